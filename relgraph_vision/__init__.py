@@ -1,0 +1,74 @@
+"""relgraph_vision: the perception half of relgraph, from an RGB image to a ``relgraph.Scene``.
+
+One multi-task network (detection, 6-D grasps, on/under/no_rel relations) plus its inference API.
+
+Importing the package is cheap: every public name is imported from its module on first use, so
+``import relgraph_vision`` neither loads torch nor fails when an optional module is absent.
+
+Examples
+--------
+>>> import relgraph_vision
+>>> "detect" in relgraph_vision.__all__
+True
+>>> relgraph_vision.__all__ == sorted(relgraph_vision.__all__)
+True
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Public name -> the module that defines it. Only this table and ``__all__`` change when the
+# public surface changes (a test pins ``__all__``).
+_EXPORTS: dict[str, str] = {
+    "ModelConfig": "relgraph_vision.config",
+    "ModelFileError": "relgraph_vision.io",
+    "RelGraphNet": "relgraph_vision.model",
+    "build_model": "relgraph_vision.config",
+    "detect": "relgraph_vision.api",
+    "detect_batch": "relgraph_vision.api",
+    "draw": "relgraph_vision.draw",
+    "draw_tree": "relgraph_vision.draw",
+    "load_image": "relgraph_vision.api",
+    "load_model": "relgraph_vision.io",
+    "result_to_scene": "relgraph_vision.api",
+    "save_model": "relgraph_vision.io",
+}
+
+__all__ = [
+    "ModelConfig",
+    "ModelFileError",
+    "RelGraphNet",
+    "build_model",
+    "detect",
+    "detect_batch",
+    "draw",
+    "draw_tree",
+    "load_image",
+    "load_model",
+    "result_to_scene",
+    "save_model",
+]
+
+if TYPE_CHECKING:  # static checkers see the real names; at run time they load lazily
+    from relgraph_vision.api import detect, detect_batch, load_image, result_to_scene
+    from relgraph_vision.config import ModelConfig, build_model
+    from relgraph_vision.draw import draw, draw_tree
+    from relgraph_vision.io import ModelFileError, load_model, save_model
+    from relgraph_vision.model import RelGraphNet
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name from its module on first access (PEP 562)."""
+    try:
+        module_name = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'relgraph_vision' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module_name), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
