@@ -1,0 +1,260 @@
+"""The ``relgraph`` command line: plan a scene file, print the Scene JSON Schema, export DOT or PDDL.
+
+Bad input ends with exit status 2 and one line on stderr naming the file and the field; an
+unknown target ends with exit status 1 and the labels present. Never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import pydantic
+
+from relgraph._errors import RelGraphError, TargetNotFoundError
+from relgraph._export import to_dot, to_pddl
+from relgraph._plan import Plan, plan
+from relgraph._scene import Scene
+
+__all__ = ["main"]
+
+EXIT_OK = 0
+EXIT_TARGET = 1
+EXIT_USAGE = 2
+
+
+class _InputError(Exception):
+    """Bad input for the CLI; the message is already one line that names the file."""
+
+
+def _one_line(text: str) -> str:
+    """Collapse a message to one line so stderr stays a single line."""
+    return " ".join(str(text).split())
+
+
+def _format_validation(error: pydantic.ValidationError) -> str:
+    """The first validation problem as ``field: message`` (``objects.1.id: ...``)."""
+    first = error.errors()[0]
+    where = ".".join(str(part) for part in first.get("loc", ())) or "scene"
+    problems = error.error_count()
+    more = f" (and {problems - 1} more)" if problems > 1 else ""
+    return f"{where}: {first.get('msg', 'invalid')}{more}"
+
+
+def _load_scene(source: str) -> Scene:
+    """Read and validate a Scene from a JSON file, or from stdin for ``-``."""
+    name = "<stdin>" if source == "-" else source
+    try:
+        if source == "-":
+            text = sys.stdin.read()
+        else:
+            path = Path(source)
+            if path.is_dir():
+                raise _InputError(f"{name}: is a directory, not a scene file")
+            text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise _InputError(f"{name}: no such file") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise _InputError(f"{name}: cannot read: {_one_line(err)}") from err
+    if not text.strip():
+        raise _InputError(f"{name}: empty file, expected a Scene JSON object")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise _InputError(
+            f"{name}: not JSON: {err.msg} at line {err.lineno} column {err.colno}"
+        ) from err
+    if not isinstance(data, dict):
+        raise _InputError(
+            f"{name}: expected a JSON object with 'objects' and 'relations', "
+            f"got {type(data).__name__}"
+        )
+    try:
+        return Scene.model_validate(data)
+    except pydantic.ValidationError as err:
+        raise _InputError(f"{name}: {_one_line(_format_validation(err))}") from err
+    except (RelGraphError, ValueError) as err:
+        raise _InputError(f"{name}: {_one_line(err)}") from err
+
+
+def _plan_for(source: str, target: str | None) -> Plan:
+    """Load ``source`` and plan it, turning bad input into :class:`_InputError`."""
+    scene = _load_scene(source)
+    try:
+        return plan(scene, target)
+    except TargetNotFoundError:
+        raise
+    except (RelGraphError, ValueError) as err:
+        name = "<stdin>" if source == "-" else source
+        raise _InputError(f"{name}: {_one_line(err)}") from err
+
+
+def format_plan(the_plan: Plan) -> str:
+    """Human-readable text of a plan: a header, numbered steps with risk, then the repairs.
+
+    Parameters
+    ----------
+    the_plan : Plan
+        The plan to print.
+
+    Returns
+    -------
+    str
+        Lines ending in a newline.
+
+    Examples
+    --------
+    >>> from relgraph import plan
+    >>> scene = {"objects": [{"id": "box", "label": "box"}, {"id": "tape", "label": "tape"}],
+    ...          "relations": [{"subject": "box", "object": "tape", "kind": "on"}]}
+    >>> print(format_plan(plan(scene, "tape")), end="")
+    plan for 'tape': 2 steps, success probability 1.000 (exact)
+      1. box   risk 0.000
+      2. tape  risk 0.000  after box
+    repairs: none
+    """
+    goal = "clear the scene" if the_plan.target is None else f"plan for {the_plan.target!r}"
+    exact = "exact" if the_plan.exact else "heuristic resolution"
+    count = len(the_plan.steps)
+    lines = [
+        f"{goal}: {count} step{'s' if count != 1 else ''}, "
+        f"success probability {the_plan.success_probability:.3f} ({exact})"
+    ]
+    names = []
+    for step in the_plan.steps:
+        name = step.label if step.label == step.object_id else f"{step.label} [{step.object_id}]"
+        names.append(name)
+    width = max((len(name) for name in names), default=0)
+    digits = len(str(count))
+    for number, (step, name) in enumerate(zip(the_plan.steps, names, strict=True), start=1):
+        line = f"  {number:>{digits}}. {name:<{width}}  risk {step.risk:.3f}"
+        if step.blocked_by:
+            line += "  after " + ", ".join(step.blocked_by)
+        lines.append(line)
+    if the_plan.repairs:
+        lines.append(f"repairs: {len(the_plan.repairs)}")
+        lines.extend(f"  {repair}" for repair in the_plan.repairs)
+    else:
+        lines.append("repairs: none")
+    return "\n".join(lines) + "\n"
+
+
+def _run_plan(args: argparse.Namespace) -> int:
+    """``relgraph plan``."""
+    the_plan = _plan_for(args.file, args.target)
+    if args.format == "json":
+        sys.stdout.write(the_plan.model_dump_json(indent=2) + "\n")
+    else:
+        sys.stdout.write(format_plan(the_plan))
+    return EXIT_OK
+
+
+def _run_schema(args: argparse.Namespace) -> int:
+    """``relgraph schema``."""
+    sys.stdout.write(json.dumps(Scene.model_json_schema(), indent=2) + "\n")
+    return EXIT_OK
+
+
+def _write(path: str, text: str) -> None:
+    """Write an output file, reporting failures as input errors."""
+    try:
+        Path(path).write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise _InputError(f"{path}: cannot write: {_one_line(err.strerror or err)}") from err
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    """``relgraph export``."""
+    if args.to == "dot" and (args.domain_out or args.problem_out):
+        raise _InputError("--domain-out/--problem-out apply to --to pddl only")
+    the_plan = _plan_for(args.file, args.target)
+    if args.to == "dot":
+        sys.stdout.write(to_dot(the_plan))
+        return EXIT_OK
+    domain, problem = to_pddl(the_plan)
+    if args.domain_out:
+        _write(args.domain_out, domain)
+    if args.problem_out:
+        _write(args.problem_out, problem)
+    # Whatever is not written to a file goes to stdout: the domain, a blank line, the problem.
+    shown = [
+        text for text, out in ((domain, args.domain_out), (problem, args.problem_out)) if not out
+    ]
+    sys.stdout.write("\n".join(shown))
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``relgraph`` argument parser (subcommands ``plan``, ``schema``, ``export``)."""
+    parser = argparse.ArgumentParser(
+        prog="relgraph",
+        description="Safe pick orders from manipulation relationships (on / under / no_rel).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p_plan = sub.add_parser(
+        "plan",
+        help="plan a scene: leaf-first steps with risk, then repairs",
+        description=(
+            "Resolve the scene to its most likely consistent form and print a leaf-first plan."
+        ),
+    )
+    p_plan.add_argument("file", metavar="FILE", help="Scene JSON file, or - for stdin")
+    p_plan.add_argument("--target", "-t", help="object id or label to fetch (default: clear all)")
+    p_plan.add_argument("--format", "-f", choices=("text", "json"), default="text")
+    p_plan.set_defaults(run=_run_plan)
+
+    p_schema = sub.add_parser("schema", help="print the Scene JSON Schema")
+    p_schema.set_defaults(run=_run_schema)
+
+    p_export = sub.add_parser(
+        "export", help="export the resolved scene as Graphviz DOT or STRIPS PDDL"
+    )
+    p_export.add_argument("file", metavar="FILE", help="Scene JSON file, or - for stdin")
+    p_export.add_argument("--to", required=True, choices=("dot", "pddl"))
+    p_export.add_argument("--target", "-t", help="object id or label (default: all objects)")
+    p_export.add_argument("--domain-out", metavar="PATH", help="write the PDDL domain here")
+    p_export.add_argument("--problem-out", metavar="PATH", help="write the PDDL problem here")
+    p_export.set_defaults(run=_run_export)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``relgraph`` command line and return its exit status.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, 1 for an unknown target, 2 for bad input or usage.
+
+    Examples
+    --------
+    >>> main(["plan", "no-such-scene.json"])  # stderr: relgraph: error: no-such-scene.json: no such file
+    2
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its usage message
+        return int(exc.code or 0)
+    try:
+        return args.run(args)
+    except _InputError as err:
+        print(f"relgraph: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except TargetNotFoundError as err:
+        name = "<stdin>" if args.file == "-" else args.file
+        print(f"relgraph: {name}: {_one_line(err)}", file=sys.stderr)
+        return EXIT_TARGET
+    except BrokenPipeError:
+        # The reader went away (``relgraph plan x | head``); nothing left to say.
+        sys.stderr.close()
+        return EXIT_OK
