@@ -1,0 +1,210 @@
+"""Benchmarks of the relgraph core against the speed goals of docs/performance.md.
+
+Run ``python benchmarks/bench_core.py [--quick]``; it prints a Markdown table of medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+
+import networkx as nx
+import numpy as np
+
+from relgraph import Scene, plan, resolve
+
+
+def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` runs (``time.perf_counter``)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def five_object_scene() -> Scene:
+    """Five objects in a stack with a record for every unordered pair (10 records)."""
+    ids = [f"o{k}" for k in range(5)]
+    relations = []
+    for a in range(5):
+        for b in range(a + 1, 5):
+            p_on = 0.85 if b == a + 1 else 0.1
+            relations.append(
+                {
+                    "subject": ids[a],
+                    "object": ids[b],
+                    "probs": {"on": p_on, "under": 0.05, "no_rel": 0.95 - p_on},
+                }
+            )
+    return Scene.model_validate(
+        {"objects": [{"id": i, "label": f"thing{i}"} for i in ids], "relations": relations}
+    )
+
+
+def dense_matrix(n: int, seed: int = 0) -> np.ndarray:
+    """[n, n, 3] mirrored (on, under, no_rel) probabilities of a random layered pile, all > 0."""
+    rng = np.random.default_rng(seed)
+    height = rng.permutation(n)
+    probs = np.empty((n, n, 3))
+    raw = rng.dirichlet((1.0, 1.0, 4.0), size=(n, n))
+    for i in range(n):
+        for j in range(n):
+            if i < j:
+                p = raw[i, j]
+                # make the higher object more likely on the lower one, as a detector would
+                on, under = (max(p[0], p[1]), min(p[0], p[1]))
+                if height[i] < height[j]:
+                    on, under = under, on
+                probs[i, j] = (on, under, p[2])
+                probs[j, i] = (under, on, p[2])
+    probs[np.arange(n), np.arange(n)] = (0.0, 0.0, 1.0)
+    return probs
+
+
+def sparse_piles(n: int, seed: int = 0, contradictions: int = 5) -> Scene:
+    """Piles of about 4 objects, ~2 records per object, and a few 3-cycles of contradiction."""
+    rng = np.random.default_rng(seed)
+    ids = [f"o{k}" for k in range(n)]
+    relations = []
+    pile = 4
+    for start in range(0, n, pile):
+        members = list(range(start, min(start + pile, n)))
+        for a, b in zip(members, members[1:], strict=False):
+            relations.append({"subject": ids[a], "object": ids[b], "kind": "on", "confidence": 0.9})
+        for a, b in zip(members, members[2:], strict=False):
+            relations.append(
+                {
+                    "subject": ids[a],
+                    "object": ids[b],
+                    "probs": {"on": 0.3, "under": 0.05, "no_rel": 0.65},
+                }
+            )
+    # cross-pile "none" records bring the count to ~2n, as a detector reporting neighbours would
+    while len(relations) < 2 * n - 3 * contradictions:
+        a, b = rng.integers(0, n, size=2)
+        if a // pile != b // pile:
+            relations.append(
+                {"subject": ids[a], "object": ids[b], "kind": "no_rel", "confidence": 0.8}
+            )
+    # each contradiction closes a pile into a cycle: bottom on top
+    for start in rng.choice(np.arange(0, n - pile, pile), size=contradictions, replace=False):
+        relations.append(
+            {
+                "subject": ids[start + pile - 1],
+                "object": ids[start],
+                "kind": "on",
+                "confidence": 0.7,
+            }
+        )
+    objects = [{"id": i, "label": f"label{k % 17}"} for k, i in enumerate(ids)]
+    return Scene.model_validate({"objects": objects, "relations": relations})
+
+
+def cyclic_component(n: int, seed: int = 0) -> Scene:
+    """n objects whose most likely states form one strongly connected component (a big cycle)."""
+    rng = np.random.default_rng(seed)
+    probs = np.zeros((n, n, 3))
+    probs[..., 2] = 1.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            p = rng.uniform(0.55, 0.9)
+            # i on j for j = i + 1 and the wrap-around n-1 on 0, otherwise a random direction
+            forward = j == i + 1 or rng.random() < 0.5
+            if (i, j) == (0, n - 1):
+                forward = False
+            probs[i, j] = (p, 1 - p, 0.0) if forward else (1 - p, p, 0.0)
+            probs[j, i] = probs[i, j][[1, 0, 2]]
+    return Scene.from_matrix([f"c{k}" for k in range(n)], probs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmarks and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    args = parser.parse_args(argv)
+    r = 3 if args.quick else 1
+
+    rows: list[tuple[str, str, str, str]] = []
+
+    scene5 = five_object_scene()
+    t = median_seconds(lambda: plan(scene5), repeats=max(50, 500 // r), warmup=20)
+    rows.append(
+        ("5 objects, all 10 pairs: `plan`", f"{t * 1e3:.3f} ms", "≤ 0.5 ms", _ok(t <= 5e-4))
+    )
+
+    labels30 = [f"obj{k}" for k in range(30)]
+    probs30 = dense_matrix(30)
+    t = median_seconds(
+        lambda: plan(Scene.from_matrix(labels30, probs30)), repeats=max(10, 100 // r), warmup=3
+    )
+    rows.append(
+        (
+            "30 objects dense (870 ordered pairs): `from_matrix` + `plan`",
+            f"{t * 1e3:.2f} ms",
+            "≤ 5 ms",
+            _ok(t <= 5e-3),
+        )
+    )
+
+    for n, goal in ((1000, None), (10000, 1.0)):
+        scene = sparse_piles(n, contradictions=5 if n == 1000 else 20)
+        result = plan(scene)
+        resolved = nx.DiGraph()
+        resolved.add_nodes_from(scene.ids)
+        resolved.add_edges_from(result.on_edges)
+        repeats = max(3, (15 if n == 1000 else 5) // r)
+        t_plan = median_seconds(lambda s=scene: plan(s), repeats=repeats)
+        t_topo = median_seconds(
+            lambda g=resolved: list(nx.topological_sort(g)), repeats=repeats * 5
+        )
+        name = f"{n:,} objects sparse piles ({len(scene.relations):,} records, {len(result.repairs)} repairs): `plan`"
+        if goal is None:
+            ratio = t_plan / t_topo
+            rows.append(
+                (
+                    name,
+                    f"{t_plan * 1e3:.1f} ms = {ratio:.1f}× topological_sort ({t_topo * 1e3:.2f} ms)",
+                    "≤ 25×",
+                    _ok(ratio <= 25),
+                )
+            )
+        else:
+            rows.append((name, f"{t_plan * 1e3:.0f} ms", "≤ 1 s", _ok(t_plan <= goal)))
+
+    scene14 = cyclic_component(14)
+    t = median_seconds(lambda: resolve(scene14), repeats=max(3, 7 // r))
+    exact = plan(scene14).exact
+    rows.append(
+        (
+            f"14-object fully cyclic component: exact `resolve` (exact={exact})",
+            f"{t * 1e3:.0f} ms",
+            "≤ 1 s",
+            _ok(t <= 1.0 and exact),
+        )
+    )
+
+    print(
+        f"Python {platform.python_version()} on {platform.machine()}, {platform.processor() or 'cpu'}"
+    )
+    print()
+    print("| benchmark | median | goal | met |")
+    print("|---|---|---|---|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    return 0
+
+
+def _ok(flag: bool) -> str:
+    return "yes" if flag else "**no**"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,244 @@
+"""Tests of relgraph.cli: `relgraph plan`, `schema` and `export`, in-process and as a subprocess."""
+
+from __future__ import annotations
+
+import doctest
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import relgraph.cli as cli
+from relgraph import Scene, plan
+from relgraph.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TAPE = ROOT / "examples" / "tape.json"
+
+
+def _run(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    """Run `python -m relgraph ARGS` in the repository root."""
+    return subprocess.run(
+        [sys.executable, "-m", "relgraph", *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+
+
+def _write(tmp_path: Path, name: str, text: str) -> str:
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def _tape_data() -> dict:
+    return json.loads(TAPE.read_text())
+
+
+def test_docstring_examples_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The doctests in relgraph.cli pass."""
+    monkeypatch.chdir(ROOT)
+    result = doctest.testmod(cli)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_subprocess_plan_text() -> None:
+    """`relgraph plan examples/tape.json --target tape` prints box, toothpaste, tape."""
+    result = _run("plan", "examples/tape.json", "--target", "tape")
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("plan for 'tape': 3 steps, success probability ")
+    steps = [line.split()[1] for line in lines[1:4]]
+    assert steps == ["box", "toothpaste", "tape"]
+    assert all("risk " in line for line in lines[1:4])
+    assert "after box" in lines[2]
+    assert lines[-1].startswith("repairs")
+    assert result.stderr == ""
+
+
+def test_plan_text_lists_repairs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A contradictory scene's text output ends with one line per repair."""
+    data = {
+        "objects": [{"id": x, "label": x} for x in "abc"],
+        "relations": [
+            {"subject": "a", "object": "b", "kind": "on", "confidence": 0.9},
+            {"subject": "b", "object": "c", "kind": "on", "confidence": 0.9},
+            {"subject": "c", "object": "a", "kind": "on", "confidence": 0.6},
+        ],
+    }
+    path = _write(tmp_path, "cycle.json", json.dumps(data))
+    assert main(["plan", path]) == 0
+    out = capsys.readouterr().out
+    the_plan = plan(data)
+    assert f"repairs: {len(the_plan.repairs)}" in out
+    for repair in the_plan.repairs:
+        assert f"  {repair}" in out
+
+
+def test_plan_json_matches_plan(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--format json` prints the Plan's JSON."""
+    assert main(["plan", str(TAPE), "--target", "tape", "--format", "json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    expected = json.loads(plan(Scene.model_validate(_tape_data()), "tape").model_dump_json())
+    assert printed == expected
+    assert [s["object_id"] for s in printed["steps"]] == ["box", "toothpaste", "tape"]
+
+
+def test_plan_from_stdin() -> None:
+    """`-` reads the scene from stdin."""
+    result = _run("plan", "-", "--format", "json", stdin=TAPE.read_text())
+    assert result.returncode == 0, result.stderr
+    assert len(json.loads(result.stdout)["steps"]) == 3
+
+
+def test_schema_prints_live_schema(capsys: pytest.CaptureFixture[str]) -> None:
+    """`relgraph schema` prints Scene.model_json_schema()."""
+    assert main(["schema"]) == 0
+    assert json.loads(capsys.readouterr().out) == Scene.model_json_schema()
+
+
+def test_export_dot(capsys: pytest.CaptureFixture[str]) -> None:
+    """`export --to dot` prints the numbered tree."""
+    assert main(["export", str(TAPE), "--to", "dot", "--target", "tape"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("digraph relgraph {")
+    assert '"box" -> "toothpaste";' in out and "3. tape" in out
+
+
+def test_export_pddl_stdout_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`export --to pddl` prints domain then problem, or writes them to the files named."""
+    assert main(["export", str(TAPE), "--to", "pddl", "--target", "tape"]) == 0
+    out = capsys.readouterr().out
+    assert out.index("(define (domain") < out.index("(define (problem")
+    domain_out, problem_out = tmp_path / "d.pddl", tmp_path / "p.pddl"
+    args = ["export", str(TAPE), "--to", "pddl", "--domain-out", str(domain_out)]
+    assert main([*args, "--problem-out", str(problem_out)]) == 0
+    assert capsys.readouterr().out == ""
+    assert "(define (domain" in domain_out.read_text()
+    assert "(:goal (and (picked box)" in problem_out.read_text()
+
+
+@pytest.mark.parametrize(
+    ("content", "field"),
+    [
+        ("{not json", "not JSON"),
+        ("", "empty file"),
+        ("   \n", "empty file"),
+        ("[1, 2]", "expected a JSON object"),
+        (
+            json.dumps(
+                {
+                    "objects": [{"id": "box", "label": "box"}],
+                    "relations": [{"subject": "box", "object": "tpae", "kind": "on"}],
+                }
+            ),
+            "tpae",
+        ),
+        (
+            json.dumps(
+                {
+                    "objects": [{"id": "a", "label": "a"}, {"id": "b", "label": "b"}],
+                    "relations": [
+                        {
+                            "subject": "a",
+                            "object": "b",
+                            "probs": {"on": 0.9, "under": 0.9, "no_rel": 0.1},
+                        }
+                    ],
+                }
+            ),
+            "relations",
+        ),
+        (
+            json.dumps(
+                {
+                    "objects": [{"id": "a", "label": "a"}, {"id": "b", "label": "b"}],
+                    "relations": [
+                        {
+                            "subject": "a",
+                            "object": "b",
+                            "probs": {"on": -0.1, "under": 1.1, "no_rel": 0},
+                        }
+                    ],
+                }
+            ),
+            "relations.0",
+        ),
+        (json.dumps({"objects": [{"id": "a"}]}), "objects.0.label"),
+        (json.dumps({"objects": [], "relations": [], "colour": 1}), "colour"),
+    ],
+    ids=[
+        "not-json",
+        "empty",
+        "blank",
+        "array",
+        "unknown-id",
+        "bad-sum",
+        "negative",
+        "missing-field",
+        "extra-field",
+    ],
+)
+def test_bad_input_exit_2_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, field: str
+) -> None:
+    """Bad scene files exit 2 with one stderr line naming the file and the field."""
+    path = _write(tmp_path, "scene.json", content)
+    for command in (["plan", path], ["export", path, "--to", "dot"]):
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1, err
+        assert path in err and field in err
+
+
+def test_missing_file_and_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A missing file or a directory exits 2 with one line naming it."""
+    missing = str(tmp_path / "nope.json")
+    assert main(["plan", missing]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and missing in err and "no such file" in err
+    assert main(["plan", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(tmp_path) in err and "directory" in err
+
+
+def test_unknown_target_exit_1_lists_labels() -> None:
+    """An unknown target exits 1 with one line listing the labels present, no traceback."""
+    result = _run("plan", "examples/tape.json", "--target", "hammer")
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1
+    assert "hammer" in result.stderr
+    for label in ("box", "toothpaste", "tape"):
+        assert label in result.stderr
+    assert "Traceback" not in result.stderr
+    assert result.stdout == ""
+
+
+def test_subprocess_bad_input_no_traceback(tmp_path: Path) -> None:
+    """Through a subprocess, bad JSON exits 2 with a single line and no traceback."""
+    path = _write(tmp_path, "bad.json", "{")
+    result = _run("export", path, "--to", "pddl")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and path in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    """Unknown commands or formats, and PDDL file options with dot, exit 2."""
+    assert main([]) == 2
+    assert main(["plan", str(TAPE), "--format", "yaml"]) == 2
+    assert main(["export", str(TAPE)]) == 2
+    assert main(["export", str(TAPE), "--to", "dot", "--domain-out", "x.pddl"]) == 2
+    assert "--domain-out" in capsys.readouterr().err
+
+
+def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--help` returns 0 and names the subcommands."""
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in ("plan", "schema", "export"))

@@ -1,0 +1,290 @@
+"""Tests of relgraph._export: networkx round trip, Graphviz DOT text and STRIPS PDDL."""
+
+from __future__ import annotations
+
+import doctest
+import json
+import logging
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import pytest
+
+import relgraph
+import relgraph._export as export
+from relgraph import Scene, SceneError, TargetNotFoundError, plan
+from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
+
+pyperplan_planner = pytest.importorskip("pyperplan.planner")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _tape() -> Scene:
+    return Scene.model_validate(json.loads((ROOT / "examples" / "tape.json").read_text()))
+
+
+def _cyclic() -> Scene:
+    """a on b, b on c, c on a (the weakest), and d on a: a contradiction to repair."""
+    objects = [{"id": x, "label": x} for x in "abcd"]
+    relations = [
+        {"subject": "a", "object": "b", "probs": {"on": 0.9, "under": 0.05, "no_rel": 0.05}},
+        {"subject": "b", "object": "c", "probs": {"on": 0.8, "under": 0.1, "no_rel": 0.1}},
+        {"subject": "c", "object": "a", "probs": {"on": 0.55, "under": 0.05, "no_rel": 0.4}},
+        {"subject": "d", "object": "a", "kind": "on", "confidence": 0.9},
+    ]
+    return Scene.model_validate({"objects": objects, "relations": relations})
+
+
+def _random_scene(seed: int, n: int, noise: float = 0.0) -> Scene:
+    """A random pile: forward edges of a random order, then optionally some reversed (cycles)."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(n)
+    probs = np.zeros((n, n, 3))
+    probs[..., 2] = 1.0
+    for a in range(n):
+        for b in range(a + 1, n):
+            i, j = order[a], order[b]
+            if rng.random() < 0.4:
+                p = rng.uniform(0.6, 0.95)
+                if rng.random() < noise:
+                    probs[i, j] = (1 - p, p, 0.0)  # a contradiction: j on i instead
+                else:
+                    probs[i, j] = (p, 1 - p, 0.0)
+                probs[j, i] = probs[i, j][[1, 0, 2]]
+    labels = [f"obj{k % max(2, n // 2)}" for k in range(n)]
+    return Scene.from_matrix(labels, probs)
+
+
+def _optimal_length(tmp_path: Path, domain: str, problem: str) -> int:
+    """Length of an optimal pyperplan plan (breadth-first search, unit costs)."""
+    from pyperplan.search import breadth_first_search
+
+    domain_file = tmp_path / "domain.pddl"
+    problem_file = tmp_path / "problem.pddl"
+    domain_file.write_text(domain)
+    problem_file.write_text(problem)
+    logging.getLogger().setLevel(logging.WARNING)
+    solution = pyperplan_planner.search_plan(
+        str(domain_file), str(problem_file), breadth_first_search, None
+    )
+    assert solution is not None, "pyperplan found no plan"
+    return len(solution)
+
+
+def test_docstring_examples_run() -> None:
+    """The doctests in relgraph._export pass."""
+    result = doctest.testmod(export, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_to_networkx_nodes_and_edge_direction() -> None:
+    """Nodes carry label/score/bbox/grasps; an edge (s, o) carries P(s on o) as `on`."""
+    graph = to_networkx(_tape())
+    assert list(graph.nodes) == ["box", "toothpaste", "tape"]
+    assert graph.nodes["box"]["bbox"] == (40, 30, 220, 150)
+    assert graph.nodes["tape"]["label"] == "tape"
+    assert graph.nodes["tape"]["score"] == 1.0
+    assert graph.nodes["tape"]["grasps"] == ()
+    edge = graph.edges["tape", "toothpaste"]
+    assert edge["on"] == pytest.approx(0.07)
+    assert edge["under"] == pytest.approx(0.81)
+    assert edge["no_rel"] == pytest.approx(0.12)
+    assert not graph.has_edge("toothpaste", "tape")
+
+
+def test_to_networkx_kind_record_probabilities() -> None:
+    """A kind + confidence record gives c to its state and (1 - c) / 2 to the others."""
+    edge = to_networkx(_cyclic()).edges["d", "a"]
+    assert (edge["on"], edge["under"], edge["no_rel"]) == pytest.approx((0.9, 0.05, 0.05))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_networkx_round_trip(seed: int) -> None:
+    """from_networkx(to_networkx(scene)) gives back the same scene and matrix."""
+    scene = _random_scene(seed, 6)
+    back = from_networkx(to_networkx(scene))
+    assert back.objects == scene.objects
+    assert sorted(back.relations, key=repr) == sorted(scene.relations, key=repr)
+    np.testing.assert_allclose(back.to_matrix(), scene.to_matrix())
+
+
+def test_round_trip_keeps_duplicate_and_mirrored_records() -> None:
+    """Two records of one ordered pair and one of its mirror all survive the round trip."""
+    scene = Scene.model_validate(
+        {
+            "objects": [{"id": "a", "label": "x", "score": 0.5}, {"id": "b", "label": "y"}],
+            "relations": [
+                {"subject": "a", "object": "b", "kind": "on", "confidence": 0.8},
+                {"subject": "a", "object": "b", "probs": {"on": 0.6, "under": 0.2, "no_rel": 0.2}},
+                {"subject": "b", "object": "a", "kind": "under"},
+            ],
+        }
+    )
+    graph = to_networkx(scene)
+    assert graph.edges["a", "b"]["on"] == pytest.approx((0.8 + 0.6) / 2)
+    back = from_networkx(graph)
+    assert back == scene
+    np.testing.assert_allclose(back.to_matrix(), scene.to_matrix())
+
+
+def test_from_networkx_hand_built_graph() -> None:
+    """Edges given by kind or by probabilities, labels defaulting to ids, plan as expected."""
+    graph = nx.DiGraph()
+    graph.add_node("tape", label="tape")
+    graph.add_edge("box", "toothpaste", kind="on")
+    graph.add_edge("tape", "toothpaste", on=0.1, under=0.8, no_rel=0.1)
+    scene = from_networkx(graph)
+    assert scene.get("box").label == "box"
+    assert [s.object_id for s in plan(scene, "tape").steps] == ["box", "toothpaste", "tape"]
+
+
+def test_from_networkx_rejects_edge_without_relation() -> None:
+    """An edge with no relation attributes is a SceneError naming the edge."""
+    graph = nx.DiGraph()
+    graph.add_edge("a", "b", weight=3)
+    with pytest.raises(SceneError, match=r"edge \('a', 'b'\)"):
+        from_networkx(graph)
+
+
+def test_from_networkx_rejects_non_string_node() -> None:
+    """Object ids must be strings; the error names the node."""
+    graph = nx.DiGraph()
+    graph.add_edge(1, 2, kind="on")
+    with pytest.raises(SceneError, match="node 1"):
+        from_networkx(graph)
+
+
+def test_from_networkx_rejects_misplaced_record() -> None:
+    """A `relations` record of another pair is rejected."""
+    scene = _tape()
+    graph = to_networkx(scene)
+    graph.edges["box", "tape"]["relations"] = graph.edges["box", "toothpaste"]["relations"]
+    with pytest.raises(SceneError, match="belongs to pair"):
+        from_networkx(graph)
+
+
+def test_to_dot_tape_example() -> None:
+    """The DOT text numbers the pick order and draws u -> v for u resting on v."""
+    text = to_dot(_tape(), target="tape")
+    assert text.startswith("digraph relgraph {") and text.rstrip().endswith("}")
+    assert '"box" [label="1. box"];' in text
+    assert '"toothpaste" [label="2. toothpaste"];' in text
+    assert '"tape" [label="3. tape", penwidth=2];' in text
+    assert '"box" -> "toothpaste";' in text
+    assert '"toothpaste" -> "tape";' in text
+    assert "->" not in text.replace('"box" -> "toothpaste";', "").replace(
+        '"toothpaste" -> "tape";', ""
+    )
+
+
+def test_to_dot_plan_argument_used_directly() -> None:
+    """A Plan is drawn as it is; the same as planning the scene for that target."""
+    the_plan = plan(_tape(), "toothpaste")
+    assert to_dot(the_plan) == to_dot(_tape(), target="toothpaste")
+    assert "tape" in to_dot(the_plan) and "color=gray" in to_dot(the_plan)
+    with pytest.raises(SceneError, match="target"):
+        to_dot(the_plan, target="tape")
+
+
+def test_to_dot_marks_repairs() -> None:
+    """Dropped predictions appear dotted with their probability; edges follow on_edges."""
+    the_plan = plan(_cyclic())
+    assert the_plan.repairs
+    text = to_dot(the_plan)
+    assert "dropped p = " in text
+    for u, v in the_plan.on_edges:
+        assert f'"{u}" -> "{v}"' in text
+
+
+def test_to_dot_quotes_odd_ids() -> None:
+    """Ids and labels with quotes or backslashes are escaped."""
+    scene = Scene.model_validate({"objects": [{"id": 'a"b', "label": "x\\y"}], "relations": []})
+    text = to_dot(scene)
+    assert '"a\\"b" [label="1. x\\\\y [a\\"b]"];' in text
+
+
+def test_to_dot_unknown_target() -> None:
+    """An unknown target raises TargetNotFoundError."""
+    with pytest.raises(TargetNotFoundError):
+        to_dot(_tape(), target="hammer")
+
+
+def test_to_pddl_structure() -> None:
+    """The domain is :strips only with pick / pick-K; the problem lists on, clear, blocked-by."""
+    domain, problem = to_pddl(_tape())
+    assert "(:requirements :strips)" in domain
+    assert "(:action pick\n" in domain and "(:action pick-1\n" in domain
+    assert "(on box toothpaste)" in problem and "(on toothpaste tape)" in problem
+    assert "(clear box)" in problem
+    assert "(blocked-by-1 toothpaste box)" in problem
+    # the transitive reduction: tape waits for toothpaste only
+    assert "(blocked-by-1 tape toothpaste)" in problem
+    assert "(:goal (and (picked box) (picked toothpaste) (picked tape)))" in problem
+
+
+def test_to_pddl_names_are_safe_and_unique() -> None:
+    """Ids that are not PDDL names are renamed uniquely and mapped in a comment."""
+    scene = Scene.model_validate(
+        {
+            "objects": [
+                {"id": "0", "label": "a"},
+                {"id": "My Box", "label": "b"},
+                {"id": "my_box", "label": "c"},
+                {"id": "and", "label": "d"},
+            ],
+            "relations": [],
+        }
+    )
+    _, problem = to_pddl(scene)
+    objects_line = next(line for line in problem.splitlines() if "(:objects" in line)
+    names = objects_line.strip()[len("(:objects ") : -1].split()
+    assert len(set(names)) == 4
+    assert all(name[0].isalpha() and name != "and" for name in names)
+    assert "; o-0 = '0'" in problem
+
+
+def test_pyperplan_tape_example(tmp_path: Path) -> None:
+    """pyperplan parses the tape example; its optimal plan has len(plan.steps) actions."""
+    scene = _tape()
+    for target in (None, "tape", "toothpaste", "box"):
+        domain, problem = to_pddl(scene, target)
+        assert _optimal_length(tmp_path, domain, problem) == len(plan(scene, target).steps)
+
+
+def test_pyperplan_scene_with_repairs(tmp_path: Path) -> None:
+    """A contradictory scene is exported resolved; the optimal length still matches."""
+    scene = _cyclic()
+    assert plan(scene).repairs
+    for target in (None, "a", "b", "c"):
+        domain, problem = to_pddl(scene, target)
+        assert _optimal_length(tmp_path, domain, problem) == len(plan(scene, target).steps)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_pyperplan_random_scenes(tmp_path: Path, seed: int) -> None:
+    """Random piles (some with contradictions): optimal lengths match for the scene and targets."""
+    scene = _random_scene(seed, 6, noise=0.3 if seed % 2 else 0.0)
+    targets = [None, *scene.ids[:2]]
+    for target in targets:
+        domain, problem = to_pddl(scene, target)
+        assert _optimal_length(tmp_path, domain, problem) == len(plan(scene, target).steps)
+
+
+def test_pddl_optimal_plan_is_safe(tmp_path: Path) -> None:
+    """Every pyperplan plan picks an object only after all objects resting on it."""
+    from pyperplan.search import breadth_first_search
+
+    scene = _random_scene(11, 7, noise=0.3)
+    the_plan = plan(scene)
+    domain, problem = to_pddl(the_plan)
+    (tmp_path / "d.pddl").write_text(domain)
+    (tmp_path / "p.pddl").write_text(problem)
+    solution = pyperplan_planner.search_plan(
+        str(tmp_path / "d.pddl"), str(tmp_path / "p.pddl"), breadth_first_search, None
+    )
+    names = {name: object_id for object_id, name in export._pddl_names(scene.ids).items()}
+    order = [names[op.name.strip("()").split()[1]] for op in solution]
+    assert sorted(order) == sorted(scene.ids)
+    assert relgraph.validate_plan(scene, order) == []
