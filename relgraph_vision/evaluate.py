@@ -1,0 +1,310 @@
+"""Evaluate a network on a VMRD-format dataset with the paper's protocol, and the ``eval`` command.
+
+Runs :func:`relgraph_vision.detect` image by image, then scores with :mod:`relgraph_vision.metrics`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
+
+__all__ = ["configure_eval", "evaluate", "format_table", "run_eval"]
+
+#: The object counts of the paper's Table III (VMRD test scenes hold 2 to 5 objects).
+TABLE_COUNTS = (2, 3, 4, 5)
+
+
+def _image(dataset: Any, i: int) -> np.ndarray:
+    """Image ``i`` as uint8 RGB [H, W, 3], from whichever accessor the dataset has."""
+    if hasattr(dataset, "load_image"):
+        return dataset.load_image(i)
+    item = dataset[i]
+    image = item[0] if isinstance(item, tuple) else item
+    if hasattr(image, "detach"):  # a float tensor [3, H, W] in [0, 1], the training format
+        image = image.detach().cpu().permute(1, 2, 0).numpy()
+        image = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+    return np.asarray(image)
+
+
+def evaluate(
+    model: Any,
+    dataset: Any,
+    *,
+    score_threshold: float = 0.5,
+    map_score_threshold: float = 0.05,
+    device: Any = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Detect on every image of a dataset and score it with the VMRN protocol.
+
+    One :func:`relgraph_vision.detect` pass per image keeps detections scoring at least
+    ``min(map_score_threshold, score_threshold)``: all of them enter the ranked detection
+    metrics (mAP, mAP-G), as in VOC evaluation, and those scoring at least ``score_threshold``
+    enter the relation metrics (OR, OP, IA). ``ms_per_image`` is the mean wall time of the
+    ``detect`` call (image decoding excluded) after one untimed warm-up call on the first image.
+
+    Parameters
+    ----------
+    model : RelGraphNet or None
+        The network; None loads the shipped default model (``load_model()``).
+    dataset : VMRD or similar
+        Has ``len()``, ``scene(i)`` (ground-truth ``relgraph.Scene`` with boxes and grasps)
+        and either ``load_image(i)`` (uint8 RGB [H, W, 3]) or items whose first element is
+        the image (uint8 array or float tensor [3, H, W] in [0, 1]).
+    score_threshold : float, default 0.5
+        Detections kept for the relation metrics (the protocol's 0.5).
+    map_score_threshold : float, default 0.05
+        Lowest detection score kept for mAP and mAP-G.
+    device : str or torch.device, optional
+        Where to run the model (default: where it is).
+    progress : bool, default True
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    dict
+        ``mAP``, ``OR``, ``OP``, ``IA``, ``mAP_G``, ``grasp_accuracy`` (fractions in [0, 1]),
+        ``IA_by_count`` and ``images_by_count`` ({ground-truth objects: value}),
+        ``ms_per_image``, the per-class ``AP`` and ``AP_G``, the counts ``tp``, ``fp``,
+        ``gt_pairs``, ``images``, and ``score_threshold``.
+
+    Raises
+    ------
+    ValueError
+        If the dataset is empty or a threshold is outside [0, 1].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from relgraph import Scene
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> class Tiny:  # one blank image whose ground truth is a single box
+    ...     def __len__(self): return 1
+    ...     def load_image(self, i): return np.zeros((64, 64, 3), np.uint8)
+    ...     def scene(self, i):
+    ...         return Scene.from_matrix(["box"], [[[0, 0, 1]]], boxes=[[8, 8, 40, 40]])
+    >>> model = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64))
+    >>> results = evaluate(model, Tiny(), progress=False)
+    >>> 0.0 <= results["mAP"] <= 1.0 and results["images"] == 1
+    True
+    """
+    from relgraph_vision.api import detect
+
+    for name, value in (
+        ("score_threshold", score_threshold),
+        ("map_score_threshold", map_score_threshold),
+    ):
+        if not 0.0 <= float(value) <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1]; got {value!r}")
+    n = len(dataset)
+    if n == 0:
+        raise ValueError(f"cannot evaluate on an empty dataset ({dataset!r})")
+    if model is None:
+        from relgraph_vision.io import load_model
+
+        model = load_model(device=device if device is not None else "cpu")
+    floor = min(float(map_score_threshold), float(score_threshold))
+    detect(_image(dataset, 0), model, score_threshold=floor, device=device)  # warm-up, untimed
+    indices: Any = range(n)
+    if progress:
+        from tqdm.auto import tqdm
+
+        indices = tqdm(indices, desc="eval", unit="image")
+    predictions, truths, seconds = [], [], 0.0
+    for i in indices:
+        image = _image(dataset, i)
+        start = time.perf_counter()
+        predictions.append(detect(image, model, score_threshold=floor, device=device))
+        seconds += time.perf_counter() - start
+        truths.append(dataset.scene(i))
+    rel = relation_metrics(predictions, truths, score_threshold=score_threshold)
+    det = detection_map(predictions, truths)
+    grasp = grasp_metrics(predictions, truths)
+    return {
+        "mAP": det["mAP"],
+        "OR": rel["OR"],
+        "OP": rel["OP"],
+        "IA": rel["IA"],
+        "IA_by_count": rel["IA_by_count"],
+        "images_by_count": rel["images_by_count"],
+        "mAP_G": grasp["mAP_G"],
+        "grasp_accuracy": grasp["grasp_accuracy"],
+        "ms_per_image": 1000.0 * seconds / n,
+        "AP": det["AP"],
+        "AP_G": grasp["AP_G"],
+        "tp": rel["tp"],
+        "fp": rel["fp"],
+        "gt_pairs": rel["gt_pairs"],
+        "images": rel["images"],
+        "score_threshold": float(score_threshold),
+    }
+
+
+def _percent(value: Any) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{100.0 * float(value):.1f}"
+
+
+def _by_count(results: Mapping[str, Any], key: str) -> dict[int, Any]:
+    # JSON round trips turn the int keys into strings
+    return {int(k): v for k, v in dict(results.get(key) or {}).items()}
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> list[str]:
+    widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"
+
+    return [line(header), line(["-" * w for w in widths]), *map(line, rows)]
+
+
+def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str:
+    """The figures of :func:`evaluate` laid out like the paper's Tables II and III.
+
+    Table II: mAP, OR, OP, IA (percent), mAP-G and time per image (ms). Table III: IA by the
+    number of ground-truth objects in the image (2, 3, 4, 5, and any other count present),
+    with the number of images of each count; "–" where the dataset has no such image.
+
+    Parameters
+    ----------
+    results : mapping
+        The dict :func:`evaluate` returns (or its JSON, read back).
+    title : str, optional
+        A first line, e.g. the dataset and model.
+
+    Returns
+    -------
+    str
+        Two Markdown tables.
+
+    Examples
+    --------
+    >>> print(format_table({"mAP": 0.974, "OR": 0.9, "OP": 0.898, "IA": 0.738, "mAP_G": 0.5,
+    ...                     "ms_per_image": 90.0, "IA_by_count": {2: 0.9, 3: 0.7},
+    ...                     "images_by_count": {2: 10, 3: 20}}))
+    | mAP  | OR   | OP   | IA   | mAP-G | time (ms) |
+    | ---- | ---- | ---- | ---- | ----- | --------- |
+    | 97.4 | 90.0 | 89.8 | 73.8 | 50.0  | 90        |
+    <BLANKLINE>
+    | objects in image | 2    | 3    | 4 | 5 |
+    | ---------------- | ---- | ---- | - | - |
+    | images           | 10   | 20   | 0 | 0 |
+    | IA               | 90.0 | 70.0 | – | – |
+    """
+    ms = results.get("ms_per_image")
+    table2 = _markdown(
+        ["mAP", "OR", "OP", "IA", "mAP-G", "time (ms)"],
+        [
+            [
+                _percent(results.get("mAP")),
+                _percent(results.get("OR")),
+                _percent(results.get("OP")),
+                _percent(results.get("IA")),
+                _percent(results.get("mAP_G")),
+                "–" if ms is None else f"{float(ms):.0f}",
+            ]
+        ],
+    )
+    ia = _by_count(results, "IA_by_count")
+    images = _by_count(results, "images_by_count")
+    counts = sorted(set(TABLE_COUNTS) | set(ia))
+    table3 = _markdown(
+        ["objects in image", *map(str, counts)],
+        [
+            ["images", *(str(images.get(c, 0)) for c in counts)],
+            ["IA", *(_percent(ia.get(c)) for c in counts)],
+        ],
+    )
+    lines = ([title, ""] if title else []) + table2 + [""] + table3
+    return "\n".join(lines)
+
+
+def _jsonable(results: Mapping[str, Any]) -> dict[str, Any]:
+    # JSON object keys are strings: {2: 0.9} is written {"2": 0.9}
+    return {
+        key: {str(k): v for k, v in value.items()} if isinstance(value, Mapping) else value
+        for key, value in results.items()
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# `relgraph-vision eval`
+
+
+def configure_eval(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``relgraph-vision eval`` to ``parser``.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> configure_eval(parser)
+    >>> args = parser.parse_args(["--data", "vmrd", "--json", "out.json"])
+    >>> args.split, args.model, args.json
+    ('test', None, 'out.json')
+    """
+    parser.add_argument("--data", required=True, metavar="DIR", help="dataset in the VMRD layout")
+    parser.add_argument(
+        "--split",
+        choices=("test", "trainval", "all"),
+        default="test",
+        help="image set to evaluate (default: test)",
+    )
+    parser.add_argument(
+        "--model", metavar="PATH", help="model file (default: the shipped default model)"
+    )
+    parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON to OUT")
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.5,
+        help="detection score kept for the relation metrics (default: 0.5)",
+    )
+    parser.add_argument("--device", help="torch device, e.g. cuda (default: cpu)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision eval``: print the tables, optionally write the JSON; return 0.
+
+    Raises
+    ------
+    ValueError, OSError
+        On a missing or malformed dataset or model file (the CLI prints one line, exit 2).
+    """
+    from relgraph_vision.datasets import VMRD
+    from relgraph_vision.io import load_model
+
+    dataset = VMRD(args.data, split=args.split)
+    device = args.device or "cpu"
+    model = load_model(args.model, device=device)
+    results = evaluate(
+        model,
+        dataset,
+        score_threshold=args.score_threshold,
+        device=device,
+        progress=not args.no_progress,
+    )
+    model_name = args.model or "default model"
+    print(
+        format_table(
+            results, title=f"{args.data} ({args.split}, {len(dataset)} images), {model_name}"
+        )
+    )
+    if args.json:
+        path = Path(args.json)
+        if path.parent != Path():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(_jsonable(results), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {path}")
+    return 0
