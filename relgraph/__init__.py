@@ -1,0 +1,47 @@
+"""relgraph: manipulation-relationship reasoning for robotic grasping.
+
+Typed scene graphs, the most likely consistent scene, and safe leaf-first pick plans.
+"""
+
+from __future__ import annotations
+
+from relgraph._errors import RelGraphError, SceneError, TargetNotFoundError
+from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
+from relgraph._plan import (
+    Plan,
+    Repair,
+    Resolution,
+    Step,
+    Violation,
+    layers,
+    plan,
+    resolve,
+    validate_plan,
+)
+from relgraph._scene import Grasp, Relation, RelationProbs, Scene, SceneObject
+
+__all__ = [
+    "Grasp",
+    "Plan",
+    "RelGraphError",
+    "Relation",
+    "RelationProbs",
+    "Repair",
+    "Resolution",
+    "Scene",
+    "SceneError",
+    "SceneObject",
+    "Step",
+    "TargetNotFoundError",
+    "Violation",
+    "from_networkx",
+    "layers",
+    "plan",
+    "resolve",
+    "to_dot",
+    "to_networkx",
+    "to_pddl",
+    "validate_plan",
+]
+
+__version__ = "0.1.0"
