@@ -1,0 +1,602 @@
+"""Inference API: an RGB image in, a ``relgraph.Scene`` out (objects, grasps, relation probs).
+
+``detect`` / ``detect_batch`` run the network; ``result_to_scene`` turns one result dict into a Scene.
+
+Also the ``relgraph-vision detect`` subcommand (``configure_detect`` / ``run_detect``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import relgraph
+
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+__all__ = [
+    "configure_detect",
+    "detect",
+    "detect_batch",
+    "load_image",
+    "result_to_scene",
+    "run_detect",
+]
+
+#: What ``detect`` accepts as one image.
+ImageLike = str | os.PathLike | np.ndarray
+
+_RESULT_KEYS = ("boxes", "labels", "scores", "relations")
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"a {value.dtype} array of shape {value.shape}"
+    return f"a {type(value).__module__}.{type(value).__qualname__}".replace("builtins.", "")
+
+
+def load_image(image: ImageLike) -> np.ndarray:
+    """Return ``image`` as a contiguous uint8 RGB array of shape (H, W, 3).
+
+    Parameters
+    ----------
+    image : str, os.PathLike or numpy.ndarray
+        A path to an image file OpenCV can decode (PNG, JPEG, ...; read as RGB), or a uint8
+        array in RGB channel order: (H, W, 3). Grayscale (H, W) or (H, W, 1) is repeated to
+        three channels; RGBA (H, W, 4) drops its alpha channel. Arrays are not copied when
+        already in this form.
+
+    Returns
+    -------
+    numpy.ndarray
+        uint8, shape (H, W, 3), RGB.
+
+    Raises
+    ------
+    TypeError
+        If ``image`` is neither a path nor an array, or the array is not uint8.
+    ValueError
+        If the array is empty or has another shape.
+    FileNotFoundError, OSError
+        If the file is missing, empty, a folder, or not an image OpenCV can decode.
+
+    Examples
+    --------
+    >>> load_image(np.zeros((4, 6), np.uint8)).shape
+    (4, 6, 3)
+    >>> load_image(np.zeros((4, 6, 4), np.uint8)).shape
+    (4, 6, 3)
+    >>> load_image(np.zeros((4, 6, 3), np.float32))
+    Traceback (most recent call last):
+    ...
+    TypeError: image array must have dtype uint8 (RGB, 0-255); got a float32 array of shape (4, 6, 3)
+    """
+    if isinstance(image, (str, os.PathLike)):
+        return _read_image(Path(image))
+    if not isinstance(image, np.ndarray):
+        hint = " (convert it with numpy.asarray first)" if hasattr(image, "__array__") else ""
+        raise TypeError(
+            "image must be a file path or a numpy uint8 array (H, W, 3) in RGB; "
+            f"got {_describe(image)}{hint}"
+        )
+    if image.dtype != np.uint8:
+        raise TypeError(f"image array must have dtype uint8 (RGB, 0-255); got {_describe(image)}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise ValueError(
+            "image array must have shape (H, W, 3) RGB, (H, W, 4) RGBA, or (H, W) / (H, W, 1) "
+            f"grayscale; got {_describe(image)}"
+        )
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise ValueError(f"image is empty: got {_describe(image)}")
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    elif image.shape[2] == 4:
+        image = image[:, :, :3]
+    return np.ascontiguousarray(image)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    if not path.exists():
+        raise FileNotFoundError(f"no image file at '{path}'")
+    if path.is_dir():
+        raise IsADirectoryError(f"'{path}' is a folder, not an image file")
+    # np.fromfile + imdecode (not imread) so non-ASCII paths work on every platform
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0:
+        raise OSError(f"image file '{path}' is empty")
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise OSError(f"cannot read '{path}': not an image file OpenCV can decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _to_tensor(image: np.ndarray) -> torch.Tensor:
+    """uint8 (H, W, 3) -> float [3, H, W] in [0, 1], the network's input."""
+    import torch
+
+    return torch.from_numpy(image).permute(2, 0, 1).float().div_(255.0)
+
+
+def _numpy(value: Any, dtype: Any) -> np.ndarray:
+    if hasattr(value, "detach"):  # a torch tensor, possibly on a GPU
+        value = (
+            value.detach().float().cpu().numpy() if dtype is float else value.detach().cpu().numpy()
+        )
+    return np.asarray(value, dtype=np.float64 if dtype is float else dtype)
+
+
+def result_to_scene(
+    result: Mapping[str, Any], classes: Sequence[str], score_threshold: float = 0.5
+) -> relgraph.Scene:
+    """Turn one eval-mode result dict of the network into a :class:`relgraph.Scene`.
+
+    Detections scoring below ``score_threshold`` are dropped. Objects are listed by descending
+    score and get ids ``"<label>-<n>"``, numbered per label from 0 in that order (the most
+    confident tape is ``"tape-0"``). Each object carries its box, score and the grasps attached
+    to it (best first); every pair of objects gets its (on, under, no_rel) probabilities.
+
+    Parameters
+    ----------
+    result : mapping
+        Tensors or arrays, coordinates in input-image pixels: ``boxes`` float [K, 4]
+        (x1, y1, x2, y2), ``labels`` int [K] (1-based into ``classes``), ``scores`` float [K],
+        ``relations`` float [K, K, 3] ((on, under, no_rel) of "i ... j", mirrored), and
+        optionally ``grasps`` float [G, 5] (x, y, w, h, theta degrees), ``grasp_scores``
+        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none).
+    classes : sequence of str
+        Class names; label ``l`` is ``classes[l - 1]``.
+    score_threshold : float, default 0.5
+        Minimum detection score kept, in [0, 1].
+
+    Returns
+    -------
+    relgraph.Scene
+
+    Raises
+    ------
+    ValueError
+        If a key is missing, shapes disagree, a label is outside ``classes`` or
+        ``score_threshold`` is outside [0, 1].
+
+    Examples
+    --------
+    >>> result = {
+    ...     "boxes": np.array([[0, 0, 50, 40], [10, 20, 90, 60], [200, 0, 220, 9]], float),
+    ...     "labels": np.array([1, 2, 2]), "scores": np.array([0.9, 0.8, 0.2]),
+    ...     "relations": np.tile([0.0, 0.0, 1.0], (3, 3, 1)),
+    ...     "grasps": np.array([[25, 20, 30, 10, 0.0]]), "grasp_scores": np.array([0.7]),
+    ...     "grasp_object": np.array([0]),
+    ... }
+    >>> result["relations"][0, 1] = [0.8, 0.1, 0.1]  # box on tape
+    >>> result["relations"][1, 0] = [0.1, 0.8, 0.1]
+    >>> scene = result_to_scene(result, ["box", "tape"])
+    >>> scene.ids
+    ('box-0', 'tape-0')
+    >>> len(scene.get("box-0").grasps)
+    1
+    >>> [round(float(p), 2) for p in scene.to_matrix()[0, 1]]
+    [0.8, 0.1, 0.1]
+    """
+    if not 0.0 <= float(score_threshold) <= 1.0:
+        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+    missing = [k for k in _RESULT_KEYS if k not in result]
+    if missing:
+        raise ValueError(
+            f"result dict lacks {', '.join(missing)}; it has {', '.join(map(str, result)) or 'no keys'}"
+        )
+    boxes = _numpy(result["boxes"], float).reshape(-1, 4)
+    labels = _numpy(result["labels"], np.int64).reshape(-1)
+    scores = _numpy(result["scores"], float).reshape(-1)
+    k = len(labels)
+    relations = _numpy(result["relations"], float)
+    if len(boxes) != k or len(scores) != k or relations.shape != (k, k, 3):
+        raise ValueError(
+            f"result shapes disagree: boxes {boxes.shape}, labels {labels.shape}, "
+            f"scores {scores.shape}, relations {relations.shape} (want [K, 4], [K], [K], [K, K, 3])"
+        )
+    bad = labels[(labels < 1) | (labels > len(classes))]
+    if bad.size:
+        raise ValueError(
+            f"result label {int(bad[0])} is outside the {len(classes)} classes (labels are 1-based)"
+        )
+
+    keep = np.flatnonzero(scores >= score_threshold)
+    keep = keep[np.argsort(-scores[keep], kind="stable")]
+    names = [str(classes[label - 1]) for label in labels[keep]]
+    counts: dict[str, int] = {}
+    ids = []
+    for name in names:
+        ids.append(f"{name}-{counts.get(name, 0)}")
+        counts[name] = counts.get(name, 0) + 1
+
+    probs = relations[np.ix_(keep, keep)]
+    # fp16 weights and float32 softmax leave sums a hair off 1; the core checks probabilities
+    probs = np.clip(probs, 0.0, 1.0)
+    probs /= np.maximum(probs.sum(axis=-1, keepdims=True), 1e-12)
+    diagonal = np.arange(len(keep))
+    probs[diagonal, diagonal] = (0.0, 0.0, 1.0)
+
+    return relgraph.Scene.from_matrix(
+        names,
+        probs,
+        ids=ids,
+        scores=np.clip(scores[keep], 0.0, 1.0),
+        boxes=boxes[keep],
+        grasps=_grasps_per_object(result, keep),
+    )
+
+
+def _grasps_per_object(result: Mapping[str, Any], keep: np.ndarray) -> list[list[relgraph.Grasp]]:
+    """For each kept detection, its attached grasps as ``relgraph.Grasp``, best first."""
+    per_object: list[list[relgraph.Grasp]] = [[] for _ in keep]
+    if "grasps" not in result or "grasp_object" not in result:
+        return per_object
+    grasps = _numpy(result["grasps"], float).reshape(-1, 5)
+    owner = _numpy(result["grasp_object"], np.int64).reshape(-1)
+    g = len(grasps)
+    gscores = (
+        _numpy(result["grasp_scores"], float).reshape(-1)
+        if "grasp_scores" in result
+        else np.ones(g)
+    )
+    if len(owner) != g or len(gscores) != g:
+        raise ValueError(
+            f"result grasp shapes disagree: grasps {grasps.shape}, grasp_object {owner.shape}, "
+            f"grasp_scores {gscores.shape}"
+        )
+    slot = {int(det): n for n, det in enumerate(keep)}
+    for index in np.argsort(-gscores, kind="stable"):
+        n = slot.get(int(owner[index]))
+        if n is None:  # attached to no object, or to a detection below the threshold
+            continue
+        x, y, w, h, theta = (float(v) for v in grasps[index])
+        if not (w > 0 and h > 0 and math.isfinite(x + y + w + h + theta)):
+            continue  # a degenerate decode is no grasp a robot can execute
+        theta -= 180.0 * math.ceil((theta - 90.0) / 180.0)  # into (-90, 90]; symmetric mod 180
+        per_object[n].append(
+            relgraph.Grasp(
+                x=x, y=y, w=w, h=h, theta=theta, score=float(np.clip(gscores[index], 0, 1))
+            )
+        )
+    return per_object
+
+
+def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -> nn.Module:
+    if model is None:
+        from relgraph_vision.io import load_model
+
+        return _default_model(str(device or "cpu"), load_model)
+    if not hasattr(model, "config") or not callable(model):
+        raise TypeError(
+            "model must be a relgraph_vision network (as build_model or load_model return); "
+            f"got {_describe(model)}"
+        )
+    if device is not None:
+        model.to(device)
+    return model
+
+
+_DEFAULT_CACHE: dict[tuple[str, str, int], nn.Module] = {}
+
+
+def _default_model(device: str, load_model: Any) -> nn.Module:
+    """The default model on ``device``, loaded once per file version (path and mtime)."""
+    from relgraph_vision import io
+
+    path = Path(io.DEFAULT_MODEL_PATH)
+    key = (str(path), device, path.stat().st_mtime_ns if path.exists() else -1)
+    if key not in _DEFAULT_CACHE:
+        _DEFAULT_CACHE.clear()
+        _DEFAULT_CACHE[key] = load_model(None, device=device)
+    return _DEFAULT_CACHE[key]
+
+
+def _model_device(model: nn.Module) -> torch.device:
+    import torch
+
+    for tensor in model.parameters():
+        return tensor.device
+    return torch.device("cpu")
+
+
+def detect_batch(
+    images: Sequence[ImageLike],
+    model: nn.Module | None = None,
+    *,
+    score_threshold: float = 0.5,
+    device: str | torch.device | None = None,
+    batch_size: int = 4,
+) -> list[relgraph.Scene]:
+    """Run :func:`detect` on several images, ``batch_size`` per forward pass.
+
+    Parameters
+    ----------
+    images : sequence of str, os.PathLike or numpy.ndarray
+        Each as :func:`detect` accepts; sizes may differ.
+    model, score_threshold, device
+        As :func:`detect`.
+    batch_size : int, default 4
+        Images per forward pass.
+
+    Returns
+    -------
+    list of relgraph.Scene
+        One per image, in order.
+
+    Raises
+    ------
+    TypeError, ValueError, OSError
+        As :func:`detect`; the message starts with the index of the offending image.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> model = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64))
+    >>> scenes = detect_batch([np.zeros((64, 64, 3), np.uint8)] * 2, model)
+    >>> len(scenes)
+    2
+    """
+    import torch
+
+    if isinstance(images, (str, os.PathLike, np.ndarray)):
+        raise TypeError(
+            f"detect_batch takes a sequence of images; got {_describe(images)} (use detect for one)"
+        )
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size must be at least 1; got {batch_size!r}")
+    if not 0.0 <= float(score_threshold) <= 1.0:
+        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+    arrays = []
+    for index, image in enumerate(images):
+        try:
+            arrays.append(load_image(image))
+        except (TypeError, ValueError, OSError) as err:
+            raise type(err)(f"images[{index}]: {err}") from err
+    model = _resolve_model(model, device)
+    target = _model_device(model)
+    classes = list(model.config.classes)
+    was_training = model.training
+    model.eval()
+    scenes = []
+    try:
+        with torch.inference_mode():
+            for start in range(0, len(arrays), int(batch_size)):
+                batch = [_to_tensor(a).to(target) for a in arrays[start : start + int(batch_size)]]
+                for result in model(batch):
+                    scenes.append(result_to_scene(result, classes, score_threshold))
+    finally:
+        model.train(was_training)
+    return scenes
+
+
+def detect(
+    image: ImageLike,
+    model: nn.Module | None = None,
+    *,
+    score_threshold: float = 0.5,
+    device: str | torch.device | None = None,
+) -> relgraph.Scene:
+    """Detect objects, their grasps and their pairwise relations in one RGB image.
+
+    Parameters
+    ----------
+    image : str, os.PathLike or numpy.ndarray
+        A path to an image file (read with OpenCV, converted to RGB), or a uint8 array
+        (H, W, 3) in RGB order; grayscale (H, W) / (H, W, 1) and RGBA (H, W, 4) are converted.
+    model : RelGraphNet, optional
+        The network (``load_model(...)`` or ``build_model(...)``). Default: the shipped default
+        model, loaded once and cached.
+    score_threshold : float, default 0.5
+        Detections scoring below it are dropped.
+    device : str or torch.device, optional
+        Where to run. Default: where ``model`` is (CPU for the default model). A given
+        ``model`` is moved there.
+
+    Returns
+    -------
+    relgraph.Scene
+        Objects with unique ids (``"tape-0"``), labels, scores, boxes (x1, y1, x2, y2 pixels)
+        and grasps, and (on, under, no_rel) probabilities for every pair, ready for
+        ``relgraph.plan``.
+
+    Raises
+    ------
+    TypeError
+        If ``image`` is neither a path nor a uint8 array, or ``model`` is not a network.
+    ValueError
+        If the array is empty or wrongly shaped, or ``score_threshold`` is outside [0, 1].
+    OSError
+        If the file is missing or unreadable (``FileNotFoundError`` when missing).
+    relgraph_vision.ModelFileError
+        If ``model`` is None and no default model is installed.
+
+    Examples
+    --------
+    >>> import relgraph
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> model = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64))
+    >>> scene = detect(np.zeros((64, 80, 3), np.uint8), model)
+    >>> isinstance(relgraph.plan(scene), relgraph.Plan)
+    True
+    """
+    image = load_image(image)  # here, so errors do not carry detect_batch's "images[0]:"
+    return detect_batch(
+        [image], model, score_threshold=score_threshold, device=device, batch_size=1
+    )[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# `relgraph-vision detect`
+
+
+def configure_detect(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``relgraph-vision detect`` to ``parser``.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> configure_detect(parser)
+    >>> parser.parse_args(["pile.png", "--target", "tape"]).target
+    'tape'
+    """
+    parser.add_argument("image", metavar="IMAGE", help="image file (PNG, JPEG, ...)")
+    parser.add_argument(
+        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--target", metavar="LABEL", help="plan a safe pick order to this object (label or id)"
+    )
+    parser.add_argument("--out", metavar="PNG", help="write the annotated image here")
+    parser.add_argument("--tree", metavar="PNG", help="write the relationship tree image here")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="minimum detection score (default 0.5)",
+    )
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+
+
+def _relations_text(scene: relgraph.Scene, minimum: float = 0.5) -> list[str]:
+    """Likely on-relations of ``scene`` as lines "'a' on 'b' (p = 0.86)"."""
+    matrix = scene.to_matrix()
+    ids = scene.ids
+    lines = []
+    for i in range(len(ids)):
+        for j in range(len(ids)):
+            p_on = matrix[i, j, 0]
+            if i != j and p_on >= minimum and p_on == matrix[i, j].max():
+                lines.append(f"{ids[i]} on {ids[j]} (p = {p_on:.2f})")
+    return lines
+
+
+def scene_text(scene: relgraph.Scene) -> str:
+    """A human-readable listing of a detected scene: objects, grasps, likely relations.
+
+    Examples
+    --------
+    >>> scene = relgraph.Scene.from_matrix(["box"], np.array([[[0, 0, 1.0]]]), ids=["box-0"])
+    >>> print(scene_text(scene))
+    1 object:
+      box-0   box  score 1.00
+    """
+    objects = scene.objects
+    lines = [f"{len(objects)} object{'s' if len(objects) != 1 else ''}:"]
+    width = max((len(o.id) for o in objects), default=0)
+    for obj in objects:
+        line = f"  {obj.id:<{width}}  {obj.label}  score {obj.score:.2f}"
+        if obj.bbox is not None:
+            line += "  box (" + ", ".join(f"{c:.0f}" for c in obj.bbox) + ")"
+        if obj.grasps:
+            line += f"  {len(obj.grasps)} grasp{'s' if len(obj.grasps) != 1 else ''}"
+        lines.append(line)
+    relations = _relations_text(scene)
+    if relations:
+        lines.append("relations:")
+        lines.extend(f"  {r}" for r in relations)
+    return "\n".join(lines)
+
+
+def plan_text(plan: relgraph.Plan) -> str:
+    """A human-readable pick order: numbered steps with risks, then repairs.
+
+    Examples
+    --------
+    >>> scene = relgraph.Scene.from_matrix(["box"], np.array([[[0, 0, 1.0]]]), ids=["box-0"])
+    >>> print(plan_text(relgraph.plan(scene, target="box-0")))
+    plan for box-0 (success probability 1.00):
+      1. pick box-0 (box)  risk 0.00
+    """
+    head = f"plan for {plan.target}" if plan.target is not None else "pick order"
+    lines = [f"{head} (success probability {plan.success_probability:.2f}):"]
+    for number, step in enumerate(plan.steps, 1):
+        line = f"  {number}. pick {step.object_id} ({step.label})  risk {step.risk:.2f}"
+        if step.blocked_by:
+            line += "  blocked by " + ", ".join(step.blocked_by)
+        lines.append(line)
+    if plan.repairs:
+        lines.append("repairs (relations dropped to make the scene consistent):")
+        lines.extend(f"  {repair}" for repair in plan.repairs)
+    return "\n".join(lines)
+
+
+def _plan_json(plan: relgraph.Plan) -> dict[str, Any]:
+    return {
+        "target": plan.target,
+        "success_probability": plan.success_probability,
+        "exact": plan.exact,
+        "steps": [
+            {
+                "object_id": s.object_id,
+                "label": s.label,
+                "risk": s.risk,
+                "blocked_by": list(s.blocked_by),
+            }
+            for s in plan.steps
+        ],
+        "repairs": [str(r) for r in plan.repairs],
+        "on_edges": [list(edge) for edge in plan.on_edges],
+    }
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision detect`` with parsed ``args``; return the exit status.
+
+    Prints the scene (or with ``--target`` the plan) as text or ``--json``; ``--out`` writes
+    the annotated image, ``--tree`` the relationship tree.
+    """
+    image = load_image(args.image)
+    for option in ("out", "tree"):  # fail before the slow part, not after it
+        value = getattr(args, option)
+        if value is not None and not Path(value).resolve().parent.is_dir():
+            raise FileNotFoundError(
+                f"--{option} {value}: folder '{Path(value).parent}' does not exist"
+            )
+    from relgraph_vision.io import load_model  # imports torch: only once the input is good
+
+    model = load_model(args.model, device=args.device)
+    scene = detect(image, model, score_threshold=args.score_threshold)
+    plan = relgraph.plan(scene, target=args.target) if args.target is not None else None
+
+    if args.json:
+        payload: dict[str, Any] = {"scene": json.loads(scene.model_dump_json())}
+        if plan is not None:
+            payload["plan"] = _plan_json(plan)
+        print(json.dumps(payload, indent=2))
+    else:
+        print(scene_text(scene))
+        if plan is not None:
+            print(plan_text(plan))
+
+    if args.out is not None or args.tree is not None:
+        import cv2
+
+        from relgraph_vision.draw import draw, draw_tree
+
+        for option, picture in (
+            ("out", lambda: draw(image, scene, plan)),
+            ("tree", lambda: draw_tree(plan if plan is not None else scene)),
+        ):
+            path = getattr(args, option)
+            if path is None:
+                continue
+            if not cv2.imwrite(str(path), cv2.cvtColor(picture(), cv2.COLOR_RGB2BGR)):
+                raise OSError(f"--{option} {path}: OpenCV could not write it (use .png or .jpg)")
+            print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
+    return 0
