@@ -1,0 +1,337 @@
+"""Model configuration (pydantic) and the builder that turns it into a RelGraphNet.
+
+Presets: "cpu" (ResNet-18, small input), "vgg16" and "resnet101" (the paper's two, 600 px).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .backbone import BACKBONE_STAGES, DEFAULT_DETECTOR_STAGE, DEFAULT_MSFA_STAGES, build_backbone
+from .grasp_head import GraspHead
+from .model import RelGraphNet, default_roi_heads, default_rpn
+from .msfa import MSFA
+from .relation_head import RelationHead
+
+__all__ = ["PRESETS", "VMRD_CLASSES", "ModelConfig", "build_model"]
+
+#: The 31 VMRD object classes, in the dataset's order (label k is ``VMRD_CLASSES[k - 1]``).
+VMRD_CLASSES: tuple[str, ...] = (
+    "box", "banana", "notebook", "screwdriver", "toothpaste", "apple", "stapler",
+    "mobile phone", "bottle", "pen", "mouse", "umbrella", "remote controller", "cans",
+    "tape", "knife", "wrench", "cup", "charger", "badminton", "wallet", "wrist developer",
+    "glasses", "pliers", "headset", "toothbrush", "card", "paper", "towel", "shaver", "watch",
+)  # fmt: skip
+
+
+class ModelConfig(BaseModel):
+    """Everything needed to build a RelGraphNet; frozen and validated.
+
+    The defaults are the paper's setting on a ResNet-18 (600 px input, alpha = beta = 5,
+    19 angle classes, MSFA and intersection on). ``ModelConfig.preset(name, **overrides)``
+    gives the named presets.
+
+    Examples
+    --------
+    >>> cfg = ModelConfig.preset("cpu", min_size=96)
+    >>> cfg.backbone, cfg.min_size, cfg.resolved_msfa_stages, len(cfg.classes)
+    ('resnet18', 96, ('layer1', 'layer2', 'layer3'), 31)
+    >>> ModelConfig(backbone="vgg16").resolved_detector_stage
+    'conv5'
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # Backbone and input.
+    backbone: Literal["resnet18", "resnet34", "resnet50", "resnet101", "vgg16"] = "resnet18"
+    weights_path: str | None = None
+    norm_layer: Literal["batch", "group", "frozen", "none"] = "batch"
+    min_size: int = Field(600, gt=0)
+    max_size: int = Field(1000, gt=0)
+    image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    detector_stage: str | None = None
+    classes: tuple[str, ...] = VMRD_CLASSES
+
+    # MSFA and relation head.
+    msfa: bool = True
+    msfa_stages: tuple[str, str, str] | None = None
+    msfa_channels: int = Field(128, gt=0)
+    msfa_rounds: int = Field(2, gt=0)
+    msfa_output_level: Literal[0, 1, 2] = 1
+    intersection: bool = True
+    relation_channels: int = Field(64, gt=0)
+    relation_pool_size: int = Field(7, gt=0)
+    relation_hidden: int = Field(256, gt=0)
+    skip_disjoint_pairs: bool = True
+    relation_train_proposals: int = Field(4, ge=0)
+    relation_train_max_pairs: int = Field(64, gt=0)
+    relation_match_iou: float = Field(0.5, ge=0.0, le=1.0)
+
+    # Loss weights: L = L_O + alpha L_G + beta L_R.
+    alpha: float = Field(5.0, ge=0.0)
+    beta: float = Field(5.0, ge=0.0)
+
+    # RPN.
+    anchor_sizes: tuple[int, ...] = (32, 64, 128, 256, 512)
+    aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
+    rpn_pre_nms_top_n_train: int = Field(2000, gt=0)
+    rpn_pre_nms_top_n_test: int = Field(1000, gt=0)
+    rpn_post_nms_top_n_train: int = Field(2000, gt=0)
+    rpn_post_nms_top_n_test: int = Field(300, gt=0)
+    rpn_nms_thresh: float = Field(0.7, ge=0.0, le=1.0)
+    rpn_fg_iou_thresh: float = Field(0.7, ge=0.0, le=1.0)
+    rpn_bg_iou_thresh: float = Field(0.3, ge=0.0, le=1.0)
+    rpn_batch_size_per_image: int = Field(256, gt=0)
+    rpn_positive_fraction: float = Field(0.5, ge=0.0, le=1.0)
+
+    # Box head.
+    roi_pool_size: int = Field(7, gt=0)
+    box_predictor_hidden: int | None = Field(None, gt=0)
+    box_fg_iou_thresh: float = Field(0.5, ge=0.0, le=1.0)
+    box_bg_iou_thresh: float = Field(0.5, ge=0.0, le=1.0)
+    box_batch_size_per_image: int = Field(256, gt=0)
+    box_positive_fraction: float = Field(0.25, ge=0.0, le=1.0)
+    box_score_thresh: float = Field(0.05, ge=0.0, le=1.0)
+    box_nms_thresh: float = Field(0.5, ge=0.0, le=1.0)
+    box_detections_per_img: int = Field(20, gt=0)
+
+    # Grasp head.
+    grasp_anchor_sizes: tuple[float, float, float] = (24.0, 48.0, 96.0)
+    grasp_angle_bins: int = Field(19, ge=2)
+    grasp_head_channels: int = Field(256, gt=0)
+    grasp_score_thresh: float = Field(0.1, ge=0.0, le=1.0)
+    grasp_nms_thresh: float = Field(0.3, ge=0.0, le=1.0)
+    grasp_pre_nms_top_n: int = Field(300, gt=0)
+    grasp_detections_per_img: int = Field(50, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> ModelConfig:
+        stages = BACKBONE_STAGES[self.backbone]
+        names = list(stages)
+        if self.norm_layer == "none" and self.backbone != "vgg16":
+            raise ValueError(f"norm_layer 'none' is only for vgg16, not {self.backbone!r}")
+        if self.detector_stage is not None and self.detector_stage not in stages:
+            raise ValueError(
+                f"detector_stage {self.detector_stage!r} is not a {self.backbone} stage; stages are {', '.join(names)}"
+            )
+        if self.msfa_stages is not None:
+            unknown = [s for s in self.msfa_stages if s not in stages]
+            if unknown:
+                raise ValueError(
+                    f"msfa_stages {unknown} are not {self.backbone} stages; stages are {', '.join(names)}"
+                )
+            order = [names.index(s) for s in self.msfa_stages]
+            if order != sorted(set(order)):
+                raise ValueError(
+                    f"msfa_stages {self.msfa_stages} must be three different stages, fine to coarse"
+                )
+        if not self.classes:
+            raise ValueError("classes must name at least one class")
+        if len(set(self.classes)) != len(self.classes):
+            dup = sorted({c for c in self.classes if self.classes.count(c) > 1})
+            raise ValueError(f"classes must be unique; repeated: {', '.join(dup)}")
+        if self.min_size > self.max_size:
+            raise ValueError(f"min_size {self.min_size} is larger than max_size {self.max_size}")
+        if not self.anchor_sizes or not self.aspect_ratios:
+            raise ValueError("anchor_sizes and aspect_ratios must not be empty")
+        return self
+
+    @property
+    def resolved_detector_stage(self) -> str:
+        """The detector stage, the backbone's default (stride 16) when not set."""
+        return self.detector_stage or DEFAULT_DETECTOR_STAGE[self.backbone]
+
+    @property
+    def resolved_msfa_stages(self) -> tuple[str, str, str]:
+        """The three MSFA stages, the backbone's default (strides 4, 8, 16) when not set."""
+        return self.msfa_stages or DEFAULT_MSFA_STAGES[self.backbone]
+
+    @property
+    def num_classes(self) -> int:
+        """Classes including background."""
+        return len(self.classes) + 1
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> ModelConfig:
+        """A named configuration, with any field overridden.
+
+        Parameters
+        ----------
+        name : {"cpu", "vgg16", "resnet101"}
+            "cpu": ResNet-18, GroupNorm, 320 px input, lighter heads and fewer proposals, for
+            laptops and CI. "vgg16" and "resnet101": the paper's two configurations at 600 px
+            (plain VGG16 as the paper; ResNet-101 with frozen BN for ImageNet weights).
+        **overrides
+            Field values replacing the preset's.
+
+        Returns
+        -------
+        ModelConfig
+
+        Raises
+        ------
+        ValueError
+            On an unknown preset name or invalid override.
+
+        Examples
+        --------
+        >>> ModelConfig.preset("vgg16").msfa_stages
+        ('conv2', 'conv3', 'conv5')
+        """
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; presets are {', '.join(PRESETS)}")
+        return cls(**{**PRESETS[name], **overrides})
+
+
+#: Field values of each preset.
+PRESETS: dict[str, dict[str, Any]] = {
+    "cpu": {
+        "backbone": "resnet18",
+        "norm_layer": "group",
+        "min_size": 320,
+        "max_size": 544,
+        "msfa_channels": 32,
+        "relation_channels": 32,
+        "relation_hidden": 128,
+        "grasp_head_channels": 128,
+        "grasp_anchor_sizes": (16.0, 32.0, 64.0),
+        "anchor_sizes": (32, 64, 128, 256),
+        "rpn_pre_nms_top_n_train": 1000,
+        "rpn_post_nms_top_n_train": 500,
+        "rpn_pre_nms_top_n_test": 300,
+        "rpn_post_nms_top_n_test": 100,
+        "box_batch_size_per_image": 128,
+    },
+    # The paper's maps for a 600 px input are 300, 100 and 40 px: strides 2, ~6 and ~15,
+    # which on VGG16 are conv2, conv3 (stride 4, the nearest) and conv5.
+    "vgg16": {
+        "backbone": "vgg16",
+        "norm_layer": "none",
+        "msfa_stages": ("conv2", "conv3", "conv5"),
+    },
+    "resnet101": {
+        "backbone": "resnet101",
+        "norm_layer": "frozen",
+        "msfa_stages": ("layer1", "layer2", "layer3"),
+    },
+}
+
+
+def build_model(config: ModelConfig | None = None) -> RelGraphNet:
+    """Build the network a configuration describes (random weights unless ``weights_path``).
+
+    Parameters
+    ----------
+    config : ModelConfig, optional
+        Default ``ModelConfig()``.
+
+    Returns
+    -------
+    RelGraphNet
+        With ``model.config`` set to ``config``.
+
+    Examples
+    --------
+    >>> import torch
+    >>> model = build_model(ModelConfig.preset("cpu", min_size=64, max_size=96)).eval()
+    >>> with torch.no_grad():
+    ...     out = model([torch.rand(3, 60, 80)])
+    >>> sorted(out[0])
+    ['boxes', 'grasp_labels', 'grasp_object', 'grasp_scores', 'grasps', 'labels', 'relations', 'scores']
+    """
+    config = config or ModelConfig()
+    detector_stage = config.resolved_detector_stage
+    msfa_stages = config.resolved_msfa_stages
+    wanted = (*msfa_stages, detector_stage) if config.msfa else (detector_stage,)
+    stage_names = list(BACKBONE_STAGES[config.backbone])
+    return_stages = sorted(set(wanted), key=stage_names.index)
+    backbone = build_backbone(
+        config.backbone,
+        return_stages=return_stages,
+        norm_layer=config.norm_layer,
+        weights_path=config.weights_path,
+    )
+    channels = backbone.out_channels[detector_stage]
+    rpn = default_rpn(
+        channels,
+        anchor_sizes=config.anchor_sizes,
+        aspect_ratios=config.aspect_ratios,
+        pre_nms_top_n_train=config.rpn_pre_nms_top_n_train,
+        pre_nms_top_n_test=config.rpn_pre_nms_top_n_test,
+        post_nms_top_n_train=config.rpn_post_nms_top_n_train,
+        post_nms_top_n_test=config.rpn_post_nms_top_n_test,
+        nms_thresh=config.rpn_nms_thresh,
+        fg_iou_thresh=config.rpn_fg_iou_thresh,
+        bg_iou_thresh=config.rpn_bg_iou_thresh,
+        batch_size_per_image=config.rpn_batch_size_per_image,
+        positive_fraction=config.rpn_positive_fraction,
+    )
+    roi_heads = default_roi_heads(
+        channels,
+        config.num_classes,
+        pool_size=config.roi_pool_size,
+        predictor_hidden=config.box_predictor_hidden,
+        fg_iou_thresh=config.box_fg_iou_thresh,
+        bg_iou_thresh=config.box_bg_iou_thresh,
+        batch_size_per_image=config.box_batch_size_per_image,
+        positive_fraction=config.box_positive_fraction,
+        score_thresh=config.box_score_thresh,
+        nms_thresh=config.box_nms_thresh,
+        detections_per_img=config.box_detections_per_img,
+    )
+    grasp_head = GraspHead(
+        channels,
+        len(config.classes),
+        anchor_sizes=config.grasp_anchor_sizes,
+        angle_bins=config.grasp_angle_bins,
+        hidden_channels=config.grasp_head_channels,
+        score_thresh=config.grasp_score_thresh,
+        nms_thresh=config.grasp_nms_thresh,
+        pre_nms_top_n=config.grasp_pre_nms_top_n,
+        detections_per_img=config.grasp_detections_per_img,
+    )
+    msfa_module = None
+    relation_in = channels
+    if config.msfa:
+        msfa_module = MSFA(
+            [backbone.out_channels[s] for s in msfa_stages],
+            config.msfa_channels,
+            rounds=config.msfa_rounds,
+            output_level=config.msfa_output_level,
+        )
+        relation_in = config.msfa_channels
+    relation_head = RelationHead(
+        relation_in,
+        channels=config.relation_channels,
+        pool_size=config.relation_pool_size,
+        hidden=config.relation_hidden,
+        intersection=config.intersection,
+        skip_disjoint=config.skip_disjoint_pairs,
+    )
+    model = RelGraphNet(
+        backbone,
+        config.num_classes,
+        detector_stage=detector_stage,
+        msfa_stages=msfa_stages,
+        msfa=config.msfa,
+        intersection=config.intersection,
+        alpha=config.alpha,
+        beta=config.beta,
+        min_size=config.min_size,
+        max_size=config.max_size,
+        image_mean=config.image_mean,
+        image_std=config.image_std,
+        rpn=rpn,
+        roi_heads=roi_heads,
+        grasp_head=grasp_head,
+        msfa_module=msfa_module,
+        relation_head=relation_head,
+        relation_train_proposals=config.relation_train_proposals,
+        relation_train_max_pairs=config.relation_train_max_pairs,
+        relation_match_iou=config.relation_match_iou,
+    )
+    model.config = config
+    return model

@@ -1,0 +1,427 @@
+"""RelGraphNet: the thin class wiring transform, backbone, detector, grasp head, MSFA and relations.
+
+Train mode returns weighted ``loss_*`` tensors, eval mode per-image result dicts (torchvision style).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.roi_heads import RoIHeads
+from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
+from torchvision.models.detection.transform import GeneralizedRCNNTransform, resize_boxes
+from torchvision.ops import MultiScaleRoIAlign, box_iou
+
+from .backbone import StagedBackbone
+from .grasp_head import GraspHead, attach_grasps
+from .losses import grasp_loss, relation_loss
+from .msfa import MSFA
+from .relation_head import RelationHead
+
+__all__ = ["LOSS_KEYS", "RelGraphNet", "default_box_head", "default_roi_heads", "default_rpn"]
+
+#: Keys of the train-mode loss dict, in order.
+LOSS_KEYS = (
+    "loss_objectness",
+    "loss_rpn_box_reg",
+    "loss_classifier",
+    "loss_box_reg",
+    "loss_grasp_conf",
+    "loss_grasp_angle",
+    "loss_grasp_class",
+    "loss_grasp_offset",
+    "loss_relation",
+)
+
+
+def default_rpn(
+    in_channels: int,
+    *,
+    anchor_sizes: Sequence[int] = (32, 64, 128, 256, 512),
+    aspect_ratios: Sequence[float] = (0.5, 1.0, 2.0),
+    pre_nms_top_n_train: int = 2000,
+    pre_nms_top_n_test: int = 1000,
+    post_nms_top_n_train: int = 2000,
+    post_nms_top_n_test: int = 300,
+    nms_thresh: float = 0.7,
+    fg_iou_thresh: float = 0.7,
+    bg_iou_thresh: float = 0.3,
+    batch_size_per_image: int = 256,
+    positive_fraction: float = 0.5,
+    score_thresh: float = 0.0,
+) -> RegionProposalNetwork:
+    """torchvision's RPN on one feature map, all anchor sizes at every cell (Faster R-CNN C4)."""
+    generator = AnchorGenerator((tuple(anchor_sizes),), (tuple(aspect_ratios),))
+    head = RPNHead(in_channels, generator.num_anchors_per_location()[0])
+    return RegionProposalNetwork(
+        generator,
+        head,
+        fg_iou_thresh,
+        bg_iou_thresh,
+        batch_size_per_image,
+        positive_fraction,
+        {"training": pre_nms_top_n_train, "testing": pre_nms_top_n_test},
+        {"training": post_nms_top_n_train, "testing": post_nms_top_n_test},
+        nms_thresh,
+        score_thresh=score_thresh,
+    )
+
+
+def default_box_head(
+    in_channels: int, pool_size: int = 7, hidden: int | None = None
+) -> tuple[nn.Module, int]:
+    """The box head before the predictor and its output width.
+
+    ``hidden=None`` is the paper's predictor without a hidden layer (the pooled features go
+    straight to the classifier and regressor); an int gives torchvision's two-layer MLP.
+    """
+    flat = in_channels * pool_size * pool_size
+    if hidden is None:
+        return nn.Flatten(), flat
+    return TwoMLPHead(flat, hidden), hidden
+
+
+def default_roi_heads(
+    in_channels: int,
+    num_classes: int,
+    *,
+    pool_size: int = 7,
+    predictor_hidden: int | None = None,
+    fg_iou_thresh: float = 0.5,
+    bg_iou_thresh: float = 0.5,
+    batch_size_per_image: int = 256,
+    positive_fraction: float = 0.25,
+    score_thresh: float = 0.05,
+    nms_thresh: float = 0.5,
+    detections_per_img: int = 20,
+) -> RoIHeads:
+    """torchvision's RoIHeads (RoI-align, box head, FastRCNNPredictor) on the map named "0"."""
+    box_head, width = default_box_head(in_channels, pool_size, predictor_hidden)
+    return RoIHeads(
+        MultiScaleRoIAlign(["0"], pool_size, sampling_ratio=2),
+        box_head,
+        FastRCNNPredictor(width, num_classes),
+        fg_iou_thresh,
+        bg_iou_thresh,
+        batch_size_per_image,
+        positive_fraction,
+        None,
+        score_thresh,
+        nms_thresh,
+        detections_per_img,
+    )
+
+
+class RelGraphNet(nn.Module):
+    """Multi-task network: Faster R-CNN detection, single-stage 6-D grasps and pairwise relations.
+
+    transform -> backbone -> RPN -> RoIHeads (boxes) ; backbone map -> grasp head ;
+    three backbone stages -> MSFA -> relation head (pairs of boxes).
+
+    Parameters
+    ----------
+    backbone : StagedBackbone
+        Returns at least ``detector_stage`` and, with MSFA, the three ``msfa_stages``.
+    num_classes : int
+        Object classes including background (so ``len(classes) + 1``).
+    detector_stage : str
+        The map read by the RPN, the box head and the grasp head.
+    msfa_stages : sequence of 3 str, optional
+        The MSFA inputs, fine to coarse. Required when ``msfa`` is on.
+    msfa : bool
+        Aggregate three scales for the relation head; off, it pools from the detector map.
+    intersection : bool
+        Give the relation head the intersection-box branch.
+    alpha, beta : float
+        Weights of the grasp and relation losses: L = L_O + alpha L_G + beta L_R.
+    min_size, max_size : int
+        Input resizing (torchvision's ``GeneralizedRCNNTransform``).
+    image_mean, image_std : sequence of float
+        Input normalisation.
+    transform, rpn, roi_heads, grasp_head, msfa_module, relation_head : nn.Module, optional
+        Injected parts; each one left None is built with defaults (torchvision ``FasterRCNN``
+        style).
+    relation_train_proposals : int
+        Training: per image, up to this many RPN proposals matched to a ground-truth box
+        (IoU > ``relation_match_iou``) join the ground-truth boxes as relation-head inputs, so
+        the head also learns from imperfect boxes as it will see them at test time.
+    relation_train_max_pairs : int
+        Training: unordered pairs per image at most (ground-truth pairs first, then a random
+        sample of the rest); each gives two ordered examples.
+    relation_match_iou : float
+        IoU above which a proposal stands for a ground-truth box.
+
+    Notes
+    -----
+    Training targets, one dict per image (pixels of the input image):
+
+    - ``boxes`` float [N, 4] (x1, y1, x2, y2); ``labels`` int64 [N], 1-based (0 is background);
+    - ``relations`` int64 [N, N]: 0 = i on j, 1 = i under j, 2 = none; the diagonal is
+      ignored. Optional: without it the image adds no relation loss;
+    - ``grasps`` float [G, 5] (x, y, w, h, theta degrees in (-90, 90]) and ``grasp_object``
+      int64 [G] (index of the owning box). Optional together: without them the image adds
+      no grasp loss.
+
+    Eval output, one dict per image, in the input image's pixels: ``boxes`` float [K, 4],
+    ``labels`` int64 [K], ``scores`` float [K], ``relations`` float [K, K, 3] (on, under,
+    no_rel) of ordered pair (i, j), both orders averaged, diagonal (0, 0, 1); ``grasps``
+    float [G, 5], ``grasp_scores`` float [G], ``grasp_labels`` int64 [G], ``grasp_object``
+    int64 [G] (index into the K detections, -1 if none).
+    """
+
+    def __init__(
+        self,
+        backbone: StagedBackbone,
+        num_classes: int,
+        *,
+        detector_stage: str,
+        msfa_stages: Sequence[str] | None = None,
+        msfa: bool = True,
+        intersection: bool = True,
+        alpha: float = 5.0,
+        beta: float = 5.0,
+        min_size: int = 600,
+        max_size: int = 1000,
+        image_mean: Sequence[float] = (0.485, 0.456, 0.406),
+        image_std: Sequence[float] = (0.229, 0.224, 0.225),
+        transform: nn.Module | None = None,
+        rpn: nn.Module | None = None,
+        roi_heads: nn.Module | None = None,
+        grasp_head: GraspHead | None = None,
+        msfa_module: nn.Module | None = None,
+        relation_head: RelationHead | None = None,
+        relation_train_proposals: int = 4,
+        relation_train_max_pairs: int = 64,
+        relation_match_iou: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if num_classes < 2:
+            raise ValueError(
+                f"num_classes counts the background and must be at least 2, got {num_classes}"
+            )
+        if detector_stage not in backbone.return_stages:
+            raise ValueError(
+                f"detector stage {detector_stage!r} is not returned by the backbone {backbone.return_stages}"
+            )
+        if msfa:
+            if msfa_stages is None or len(msfa_stages) != 3:
+                raise ValueError(f"msfa needs three msfa_stages, got {msfa_stages!r}")
+            missing = [s for s in msfa_stages if s not in backbone.return_stages]
+            if missing:
+                raise ValueError(
+                    f"msfa stages {missing} are not returned by the backbone {backbone.return_stages}"
+                )
+        #: The ModelConfig this network was built from (set by ``build_model``).
+        self.config = None
+        self.num_classes = num_classes
+        self.detector_stage = detector_stage
+        self.msfa_stages = tuple(msfa_stages) if msfa else None
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self.relation_train_proposals = relation_train_proposals
+        self.relation_train_max_pairs = relation_train_max_pairs
+        self.relation_match_iou = relation_match_iou
+        channels = backbone.out_channels[detector_stage]
+
+        self.transform = transform or GeneralizedRCNNTransform(
+            min_size, max_size, list(image_mean), list(image_std)
+        )
+        self.backbone = backbone
+        self.rpn = rpn or default_rpn(channels)
+        self.roi_heads = roi_heads or default_roi_heads(channels, num_classes)
+        self.grasp_head = grasp_head or GraspHead(channels, num_classes - 1)
+        if msfa:
+            self.msfa = msfa_module or MSFA([backbone.out_channels[s] for s in msfa_stages])
+            relation_channels = self.msfa.out_channels
+        else:
+            self.msfa = None
+            relation_channels = channels
+        self.relation_head = relation_head or RelationHead(
+            relation_channels, intersection=intersection
+        )
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def _relation_map(self, features: dict[str, Tensor]) -> Tensor:
+        if self.msfa is None:
+            return features[self.detector_stage]
+        return self.msfa([features[s] for s in self.msfa_stages])
+
+    @staticmethod
+    def _stride(feature: Tensor, batch: Tensor) -> tuple[float, float]:
+        return batch.shape[-2] / feature.shape[-2], batch.shape[-1] / feature.shape[-1]
+
+    def _grasp_targets(self, targets, scales, feature_size, stride):
+        out = []
+        for target, (sy, sx) in zip(targets, scales, strict=True):
+            if "grasps" not in target:
+                out.append(None)
+                continue
+            grasps = target["grasps"].to(torch.float32).reshape(-1, 5)
+            owner = target.get("grasp_object")
+            if owner is None:
+                raise ValueError("a target has 'grasps' but no 'grasp_object'")
+            owner = owner.to(torch.int64).reshape(-1)
+            num_boxes = target["labels"].shape[0]
+            if owner.shape[0] != grasps.shape[0]:
+                raise ValueError(
+                    f"target has {grasps.shape[0]} grasps but {owner.shape[0]} grasp_object entries"
+                )
+            bad = owner[(owner < 0) | (owner >= num_boxes)]
+            if bad.numel():
+                raise ValueError(
+                    f"grasp_object {bad[0].item()} is out of range for {num_boxes} boxes"
+                )
+            scale = math.sqrt(sx * sy)
+            factor = grasps.new_tensor([sx, sy, scale, scale, 1.0])
+            out.append(
+                self.grasp_head.targets(
+                    grasps * factor, target["labels"][owner], feature_size, stride
+                )
+            )
+        return out
+
+    def _relation_examples(self, proposals, targets):
+        """Boxes, pairs and ordered-pair labels for the relation loss (see class docstring)."""
+        boxes_out, pairs_out, labels_ij, labels_ji = [], [], [], []
+        for props, target in zip(proposals, targets, strict=True):
+            gt = target["boxes"]
+            n = gt.shape[0]
+            device = gt.device
+            relations = target.get("relations")
+            if relations is None or n < 2:
+                boxes_out.append(gt)
+                pairs_out.append(torch.zeros((0, 2), dtype=torch.int64, device=device))
+                continue
+            relations = relations.to(torch.int64)
+            if tuple(relations.shape) != (n, n):
+                raise ValueError(
+                    f"relations has shape {tuple(relations.shape)}, expected ({n}, {n})"
+                )
+            owner = torch.arange(n, device=device)
+            boxes = gt
+            if self.relation_train_proposals > 0 and props.shape[0]:
+                best, index = box_iou(props, gt).max(dim=1)
+                chosen = torch.nonzero(best > self.relation_match_iou).squeeze(1)[
+                    : self.relation_train_proposals
+                ]
+                boxes = torch.cat([gt, props[chosen].detach()])
+                owner = torch.cat([owner, index[chosen]])
+            i, j = torch.triu_indices(len(boxes), len(boxes), offset=1, device=device)
+            keep = owner[i] != owner[j]
+            i, j = i[keep], j[keep]
+            if i.numel() > self.relation_train_max_pairs:
+                # Ground-truth pairs first (lowest indices), then a random sample of the rest.
+                is_gt = (i < n) & (j < n)
+                priority = torch.rand(i.shape[0], device=device) - is_gt.to(torch.float32)
+                sel = priority.argsort()[: self.relation_train_max_pairs]
+                i, j = i[sel], j[sel]
+            boxes_out.append(boxes)
+            pairs_out.append(torch.stack([i, j], dim=1))
+            labels_ij.append(relations[owner[i], owner[j]])
+            labels_ji.append(relations[owner[j], owner[i]])
+        return boxes_out, pairs_out, labels_ij, labels_ji
+
+    # -- forward -------------------------------------------------------------------------------
+
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+        """Losses (train mode, needs ``targets``) or detections (eval mode); see the class notes.
+
+        Parameters
+        ----------
+        images : list of Tensor
+            float [3, H, W] RGB images in [0, 1], sizes may differ.
+        targets : list of dict, optional
+            One per image, required in training mode.
+
+        Returns
+        -------
+        dict of Tensor or list of dict
+            Train mode: the ``LOSS_KEYS`` losses, already weighted (their sum is the total
+            loss). Eval mode: one result dict per image.
+        """
+        if self.training and targets is None:
+            raise ValueError("targets are required in training mode")
+        if self.training:
+            for k, target in enumerate(targets):
+                for key in ("boxes", "labels"):
+                    if key not in target:
+                        raise ValueError(f"target {k} has no {key!r}; it has {sorted(target)}")
+        original_sizes = [tuple(img.shape[-2:]) for img in images]
+        image_list, targets = self.transform(images, targets)
+        batch = image_list.tensors
+        features = self.backbone(batch)
+        detector_map = features[self.detector_stage]
+        head_input = {"0": detector_map}
+        proposals, rpn_losses = self.rpn(image_list, head_input, targets)
+        detections, det_losses = self.roi_heads(
+            head_input, proposals, image_list.image_sizes, targets
+        )
+        grasp_pred = self.grasp_head(detector_map)
+        feature_size = tuple(detector_map.shape[-2:])
+        stride = self._stride(detector_map, batch)
+        relation_map = self._relation_map(features)
+        spatial_scale = relation_map.shape[-1] / batch.shape[-1]
+
+        if self.training:
+            scales = [
+                (new[0] / old[0], new[1] / old[1])
+                for new, old in zip(image_list.image_sizes, original_sizes, strict=True)
+            ]
+            g = grasp_loss(
+                grasp_pred,
+                self._grasp_targets(targets, scales, feature_size, stride),
+                self.grasp_head.angle_bins,
+            )
+            boxes, pairs, labels_ij, labels_ji = self._relation_examples(proposals, targets)
+            logits_ij, logits_ji = self.relation_head.pair_logits(
+                relation_map, boxes, pairs, spatial_scale
+            )
+            device = logits_ij.device
+            rel_targets = (
+                torch.cat([*labels_ij, *labels_ji])
+                if labels_ij
+                else torch.zeros(0, dtype=torch.int64, device=device)
+            )
+            l_rel = relation_loss(torch.cat([logits_ij, logits_ji]), rel_targets)
+            losses = {**rpn_losses, **det_losses}
+            losses["loss_grasp_conf"] = self.alpha * g["conf"]
+            losses["loss_grasp_angle"] = self.alpha * g["angle"]
+            losses["loss_grasp_class"] = self.alpha * g["class"]
+            losses["loss_grasp_offset"] = self.alpha * g["offset"]
+            losses["loss_relation"] = self.beta * l_rel
+            return {key: losses[key] for key in LOSS_KEYS}
+
+        anchors = self.grasp_head.anchors(feature_size, stride, device=batch.device)
+        grasps = self.grasp_head.postprocess(grasp_pred, anchors)
+        relations = self.relation_head(
+            relation_map, [d["boxes"] for d in detections], spatial_scale
+        )
+        results = []
+        for det, grasp, rel, resized, original in zip(
+            detections, grasps, relations, image_list.image_sizes, original_sizes, strict=True
+        ):
+            owner = attach_grasps(
+                grasp["grasps"], grasp["grasp_labels"], det["boxes"], det["labels"], det["scores"]
+            )
+            ry, rx = original[0] / resized[0], original[1] / resized[1]
+            scale = math.sqrt(rx * ry)
+            factor = grasp["grasps"].new_tensor([rx, ry, scale, scale, 1.0])
+            results.append(
+                {
+                    "boxes": resize_boxes(det["boxes"], resized, original),
+                    "labels": det["labels"],
+                    "scores": det["scores"],
+                    "relations": rel,
+                    "grasps": grasp["grasps"] * factor,
+                    "grasp_scores": grasp["grasp_scores"],
+                    "grasp_labels": grasp["grasp_labels"],
+                    "grasp_object": owner,
+                }
+            )
+        return results

@@ -1,0 +1,271 @@
+"""Relation head: on / under / no_rel for every ordered pair of objects, from pooled pair features.
+
+Each pair pools its subject, object, union and intersection boxes; both orders are averaged at test time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+from torchvision.ops import roi_align
+
+from ._boxes import intersection_boxes, union_boxes
+
+__all__ = ["RelationHead", "average_orders", "relation_matrix"]
+
+
+def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
+    """Combine the predictions of both orders of each pair into one mirror-consistent one.
+
+    "i on j" said from (i, j) is "j under i" said from (j, i), so
+    P(i on j) = (p_ij[on] + p_ji[under]) / 2, P(i under j) = (p_ij[under] + p_ji[on]) / 2 and
+    P(none) = (p_ij[none] + p_ji[none]) / 2.
+
+    Parameters
+    ----------
+    probs_ij, probs_ji : Tensor
+        float [M, 3] (on, under, no_rel) of "i ... j" and of "j ... i".
+
+    Returns
+    -------
+    Tensor
+        float [M, 3] (on, under, no_rel) of "i ... j"; still sums to 1.
+
+    Examples
+    --------
+    >>> average_orders(torch.tensor([[0.5, 0.25, 0.25]]), torch.tensor([[0.0, 1.0, 0.0]])).tolist()
+    [[0.75, 0.125, 0.125]]
+    """
+    on = (probs_ij[:, 0] + probs_ji[:, 1]) / 2
+    under = (probs_ij[:, 1] + probs_ji[:, 0]) / 2
+    none = (probs_ij[:, 2] + probs_ji[:, 2]) / 2
+    return torch.stack([on, under, none], dim=1)
+
+
+def relation_matrix(num_objects: int, pairs: Tensor, probs: Tensor) -> Tensor:
+    """Fill the [K, K, 3] relation matrix from the probabilities of some unordered pairs.
+
+    Parameters
+    ----------
+    num_objects : int
+        K.
+    pairs : Tensor
+        int64 [M, 2] pairs (i, j), each unordered pair at most once.
+    probs : Tensor
+        float [M, 3] (on, under, no_rel) of "i ... j".
+
+    Returns
+    -------
+    Tensor
+        float [K, K, 3]: [i, j] = probs, [j, i] its mirror (on and under swapped); every other
+        pair, and the diagonal, (0, 0, 1).
+
+    Examples
+    --------
+    >>> m = relation_matrix(3, torch.tensor([[0, 2]]), torch.tensor([[0.5, 0.25, 0.25]]))
+    >>> m[0, 2].tolist(), m[2, 0].tolist(), m[0, 1].tolist()
+    ([0.5, 0.25, 0.25], [0.25, 0.5, 0.25], [0.0, 0.0, 1.0])
+    """
+    out = probs.new_zeros((num_objects, num_objects, 3))
+    out[..., 2] = 1.0
+    if pairs.shape[0]:
+        i, j = pairs[:, 0], pairs[:, 1]
+        out[i, j] = probs
+        out[j, i] = probs[:, [1, 0, 2]]
+    return out
+
+
+def _branch(channels: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(channels, channels, 3, padding=1),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(channels, channels, 3, padding=1, stride=2),
+        nn.ReLU(inplace=True),
+        nn.Flatten(),
+    )
+
+
+class RelationHead(nn.Module):
+    """Predict (on, under, no_rel) logits of "i ... j" for ordered pairs of boxes.
+
+    The relation map is reduced to ``channels`` by a 1x1 conv; each box is RoI-aligned once
+    and run through a subject and an object conv branch; each unordered pair pools its union
+    box and (optionally) its intersection box through their own branches, shared by both
+    orders. The intersection of a disjoint pair is a zero feature, and an indicator input
+    says whether the pair overlaps. The concatenation goes through a hidden FC layer to three
+    logits.
+
+    Parameters
+    ----------
+    in_channels : int
+        Channels of the relation map (the MSFA output or the backbone map).
+    channels : int
+        Channels after the 1x1 reduction and in every branch.
+    pool_size : int
+        RoI-align output size.
+    hidden : int
+        Width of the hidden FC layer.
+    intersection : bool
+        Use the intersection branch (the paper's ablation switch).
+    skip_disjoint : bool
+        At inference answer pairs whose boxes do not overlap with no_rel 1.0 without running
+        the head, so the cost grows with touching pairs rather than all pairs.
+    sampling_ratio : int
+        roi_align sampling points per bin side.
+
+    Examples
+    --------
+    >>> head = RelationHead(16, channels=8, hidden=16).eval()
+    >>> boxes = [torch.tensor([[0.0, 0, 20, 20], [10.0, 10, 40, 40], [50.0, 50, 60, 60]])]
+    >>> probs = head(torch.rand(1, 16, 8, 8), boxes, spatial_scale=1 / 8)
+    >>> tuple(probs[0].shape), probs[0][0, 2].tolist()  # boxes 0 and 2 are disjoint
+    ((3, 3, 3), [0.0, 0.0, 1.0])
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        *,
+        channels: int = 64,
+        pool_size: int = 7,
+        hidden: int = 256,
+        intersection: bool = True,
+        skip_disjoint: bool = True,
+        sampling_ratio: int = 2,
+    ) -> None:
+        super().__init__()
+        self.pool_size = pool_size
+        self.sampling_ratio = sampling_ratio
+        self.intersection = intersection
+        self.skip_disjoint = skip_disjoint
+        self.reduce = nn.Sequential(nn.Conv2d(in_channels, channels, 1), nn.ReLU(inplace=True))
+        self.subject_branch = _branch(channels)
+        self.object_branch = _branch(channels)
+        self.union_branch = _branch(channels)
+        self.intersection_branch = _branch(channels) if intersection else None
+        pooled = (pool_size + 1) // 2
+        flat = channels * pooled * pooled
+        num_branches = 4 if intersection else 3
+        self.fc = nn.Sequential(
+            nn.Linear(num_branches * flat + int(intersection), hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(hidden, 3),
+        )
+
+    def _pool(self, feature: Tensor, rois: Tensor, spatial_scale: float) -> Tensor:
+        return roi_align(
+            feature,
+            rois,
+            self.pool_size,
+            spatial_scale=spatial_scale,
+            sampling_ratio=self.sampling_ratio,
+            aligned=True,
+        )
+
+    def pair_logits(
+        self,
+        feature: Tensor,
+        boxes: Sequence[Tensor],
+        pairs: Sequence[Tensor],
+        spatial_scale: float,
+    ) -> tuple[Tensor, Tensor]:
+        """Logits of both orders of each given pair.
+
+        Parameters
+        ----------
+        feature : Tensor
+            float [B, C, H, W] relation map.
+        boxes : sequence of Tensor
+            Per image float [K_b, 4] boxes (x1, y1, x2, y2) in the map's input pixels.
+        pairs : sequence of Tensor
+            Per image int64 [M_b, 2] index pairs (i, j) into that image's boxes.
+        spatial_scale : float
+            Map cells per input pixel.
+
+        Returns
+        -------
+        logits_ij, logits_ji : Tensor
+            float [sum M_b, 3] (on, under, no_rel) logits of "i ... j" and of "j ... i".
+        """
+        reduced = self.reduce(feature)
+        device = feature.device
+        batch = torch.cat(
+            [
+                torch.full((len(b), 1), k, dtype=reduced.dtype, device=device)
+                for k, b in enumerate(boxes)
+            ]
+        )
+        all_boxes = torch.cat([b.to(reduced.dtype) for b in boxes])
+        objects = self._pool(reduced, torch.cat([batch, all_boxes], dim=1), spatial_scale)
+        subject = self.subject_branch(objects)
+        obj = self.object_branch(objects)
+
+        starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]], device=device), 0)
+        first = torch.cat([p[:, 0] + starts[k] for k, p in enumerate(pairs)])
+        second = torch.cat([p[:, 1] + starts[k] for k, p in enumerate(pairs)])
+        pair_batch = batch[first]
+        union = union_boxes(all_boxes[first], all_boxes[second])
+        parts = [
+            self.union_branch(
+                self._pool(reduced, torch.cat([pair_batch, union], dim=1), spatial_scale)
+            )
+        ]
+        if self.intersection_branch is not None:
+            inter, valid = intersection_boxes(all_boxes[first], all_boxes[second])
+            inter_feat = self.intersection_branch(
+                self._pool(reduced, torch.cat([pair_batch, inter], dim=1), spatial_scale)
+            )
+            indicator = valid.to(reduced.dtype)[:, None]
+            parts += [inter_feat * indicator, indicator]
+        shared = torch.cat(parts, dim=1)
+        logits_ij = self.fc(torch.cat([subject[first], obj[second], shared], dim=1))
+        logits_ji = self.fc(torch.cat([subject[second], obj[first], shared], dim=1))
+        return logits_ij, logits_ji
+
+    def candidate_pairs(self, boxes: Tensor) -> Tensor:
+        """Unordered pairs (i < j) the head is run on at inference: all, or only overlapping ones.
+
+        Returns int64 [M, 2].
+        """
+        k = boxes.shape[0]
+        i, j = torch.triu_indices(k, k, offset=1, device=boxes.device)
+        if self.skip_disjoint and i.numel():
+            _, valid = intersection_boxes(boxes[i], boxes[j])
+            i, j = i[valid], j[valid]
+        return torch.stack([i, j], dim=1)
+
+    def forward(
+        self, feature: Tensor, boxes: Sequence[Tensor], spatial_scale: float
+    ) -> list[Tensor]:
+        """Relation probabilities of every ordered pair of each image's boxes.
+
+        Parameters
+        ----------
+        feature : Tensor
+            float [B, C, H, W] relation map.
+        boxes : sequence of Tensor
+            Per image float [K_b, 4] boxes (x1, y1, x2, y2) in the map's input pixels.
+        spatial_scale : float
+            Map cells per input pixel.
+
+        Returns
+        -------
+        list of Tensor
+            Per image float [K_b, K_b, 3] (on, under, no_rel) of ordered pair (i, j), both orders
+            averaged so [i, j] and [j, i] are mirrors; diagonal and skipped pairs (0, 0, 1).
+        """
+        pairs = [self.candidate_pairs(b) for b in boxes]
+        if sum(p.shape[0] for p in pairs) == 0:
+            return [
+                relation_matrix(len(b), p, feature.new_zeros((0, 3)))
+                for b, p in zip(boxes, pairs, strict=True)
+            ]
+        logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale)
+        probs = average_orders(logits_ij.softmax(dim=1), logits_ji.softmax(dim=1))
+        out, start = [], 0
+        for b, p in zip(boxes, pairs, strict=True):
+            out.append(relation_matrix(len(b), p, probs[start : start + len(p)]))
+            start += len(p)
+        return out
