@@ -11,6 +11,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -18,16 +19,28 @@ import numpy as np
 from relgraph import Scene, plan, resolve
 
 
-def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` runs (``time.perf_counter``)."""
+def median_seconds(
+    fn: Callable[[Any], object],
+    repeats: int,
+    setup: Callable[[], Any] = lambda: None,
+    warmup: int = 1,
+) -> float:
+    """Median wall time of ``fn(setup())`` over ``repeats`` runs, ``setup`` not timed."""
     for _ in range(warmup):
-        fn()
+        fn(setup())
     times = []
     for _ in range(repeats):
+        arg = setup()
         start = time.perf_counter()
-        fn()
+        fn(arg)
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def fresh(scene: Scene) -> Callable[[], Scene]:
+    """A setup that re-validates ``scene`` so no cached resolution is reused between runs."""
+    data = scene.model_dump()
+    return lambda: Scene.model_validate(data)
 
 
 def five_object_scene() -> Scene:
@@ -135,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[tuple[str, str, str, str]] = []
 
     scene5 = five_object_scene()
-    t = median_seconds(lambda: plan(scene5), repeats=max(50, 500 // r), warmup=20)
+    t = median_seconds(plan, repeats=max(50, 500 // r), setup=fresh(scene5), warmup=20)
     rows.append(
         ("5 objects, all 10 pairs: `plan`", f"{t * 1e3:.3f} ms", "≤ 0.5 ms", _ok(t <= 5e-4))
     )
@@ -143,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     labels30 = [f"obj{k}" for k in range(30)]
     probs30 = dense_matrix(30)
     t = median_seconds(
-        lambda: plan(Scene.from_matrix(labels30, probs30)), repeats=max(10, 100 // r), warmup=3
+        lambda _: plan(Scene.from_matrix(labels30, probs30)), repeats=max(10, 100 // r), warmup=3
     )
     rows.append(
         (
@@ -161,9 +174,9 @@ def main(argv: list[str] | None = None) -> int:
         resolved.add_nodes_from(scene.ids)
         resolved.add_edges_from(result.on_edges)
         repeats = max(3, (15 if n == 1000 else 5) // r)
-        t_plan = median_seconds(lambda s=scene: plan(s), repeats=repeats)
+        t_plan = median_seconds(plan, repeats=repeats, setup=fresh(scene))
         t_topo = median_seconds(
-            lambda g=resolved: list(nx.topological_sort(g)), repeats=repeats * 5
+            lambda _, g=resolved: list(nx.topological_sort(g)), repeats=repeats * 5
         )
         name = f"{n:,} objects sparse piles ({len(scene.relations):,} records, {len(result.repairs)} repairs): `plan`"
         if goal is None:
@@ -180,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append((name, f"{t_plan * 1e3:.0f} ms", "≤ 1 s", _ok(t_plan <= goal)))
 
     scene14 = cyclic_component(14)
-    t = median_seconds(lambda: resolve(scene14), repeats=max(3, 7 // r))
+    t = median_seconds(resolve, repeats=max(3, 7 // r), setup=fresh(scene14))
     exact = plan(scene14).exact
     rows.append(
         (

@@ -36,8 +36,9 @@ def to_networkx(scene: Scene) -> nx.DiGraph:
         :class:`Grasp`). An edge ``(subject, object)`` per ordered pair that has relation records,
         read in that direction: ``on`` is P(subject rests on object), ``under`` is P(object rests
         on subject), ``no_rel`` is P(no relation), the mean of the pair's records. The records
-        themselves are kept as ``relations`` (a tuple of :class:`Relation`, usually one), so that
-        :func:`from_networkx` gives the same scene back. Records of ``(b, a)`` become the edge
+        themselves are kept as ``relations`` (a tuple of :class:`Relation`, usually one) with
+        their indices in ``scene.relations`` as ``positions``, so that :func:`from_networkx`
+        gives the same scene back. Records of ``(b, a)`` become the edge
         ``(b, a)``; they are not folded into ``(a, b)``.
 
     See Also
@@ -59,14 +60,21 @@ def to_networkx(scene: Scene) -> nx.DiGraph:
     graph = nx.DiGraph()
     for obj in scene.objects:
         graph.add_node(obj.id, **{field: getattr(obj, field) for field in _NODE_FIELDS})
-    grouped: dict[tuple[str, str], list[Relation]] = {}
-    for relation in scene.relations:
-        grouped.setdefault((relation.subject, relation.object), []).append(relation)
-    for (subject, obj), records in grouped.items():
+    grouped: dict[tuple[str, str], list[int]] = {}
+    for position, relation in enumerate(scene.relations):
+        grouped.setdefault((relation.subject, relation.object), []).append(position)
+    for (subject, obj), positions in grouped.items():
+        records = tuple(scene.relations[k] for k in positions)
         probs = [r.triple() for r in records]
         mean = [sum(p[i] for p in probs) / len(probs) for i in range(3)]
         graph.add_edge(
-            subject, obj, on=mean[0], under=mean[1], no_rel=mean[2], relations=tuple(records)
+            subject,
+            obj,
+            on=mean[0],
+            under=mean[1],
+            no_rel=mean[2],
+            relations=records,
+            positions=tuple(positions),
         )
     return graph
 
@@ -108,15 +116,16 @@ def from_networkx(graph: nx.DiGraph) -> Scene:
     graph : networkx.DiGraph
         Nodes are object ids (``str``); node attributes ``label`` (default: the id), ``score``,
         ``bbox`` and ``grasps`` are optional. Each edge ``(subject, object)`` gives its records by
-        the first of: ``relations`` (records of that ordered pair), ``kind`` (with an optional
+        the first of: ``relations`` (records of that ordered pair, with optional ``positions``,
+        their indices in the scene's relation list), ``kind`` (with an optional
         ``confidence``), or the three probabilities ``on``, ``under``, ``no_rel`` read in the
         edge's direction. Other attributes are ignored.
 
     Returns
     -------
     Scene
-        ``from_networkx(to_networkx(scene)) == scene`` up to the order of relation records, which
-        come grouped by ordered pair.
+        ``from_networkx(to_networkx(scene)) == scene``. Records are ordered by the edges'
+        ``positions`` where present; the others follow in edge order.
 
     Raises
     ------
@@ -142,10 +151,16 @@ def from_networkx(graph: nx.DiGraph) -> Scene:
         fields = {field: data[field] for field in _NODE_FIELDS if field in data}
         fields.setdefault("label", node)
         objects.append(SceneObject(id=node, **fields))
-    relations = [
-        record for u, v, data in graph.edges(data=True) for record in _edge_relations(u, v, data)
-    ]
-    return Scene(objects=tuple(objects), relations=tuple(relations))
+    keyed = []
+    for u, v, data in graph.edges(data=True):
+        records = _edge_relations(u, v, data)
+        positions = data.get("positions", ())
+        if len(positions) != len(records):
+            # Hand-built edges have no positions: they follow the recorded ones in edge order.
+            positions = [float("inf")] * len(records)
+        keyed.extend(zip(positions, records, strict=True))
+    keyed.sort(key=lambda item: item[0])  # stable, so unpositioned records keep edge order
+    return Scene(objects=tuple(objects), relations=tuple(record for _, record in keyed))
 
 
 def _as_plan(scene_or_plan: Scene | Plan | Mapping[str, Any], target: str | None) -> Plan:

@@ -105,8 +105,7 @@ def test_networkx_round_trip(seed: int) -> None:
     """from_networkx(to_networkx(scene)) gives back the same scene and matrix."""
     scene = _random_scene(seed, 6)
     back = from_networkx(to_networkx(scene))
-    assert back.objects == scene.objects
-    assert sorted(back.relations, key=repr) == sorted(scene.relations, key=repr)
+    assert back == scene
     np.testing.assert_allclose(back.to_matrix(), scene.to_matrix())
 
 
@@ -174,9 +173,8 @@ def test_to_dot_tape_example() -> None:
     assert '"tape" [label="3. tape", penwidth=2];' in text
     assert '"box" -> "toothpaste";' in text
     assert '"toothpaste" -> "tape";' in text
-    assert "->" not in text.replace('"box" -> "toothpaste";', "").replace(
-        '"toothpaste" -> "tape";', ""
-    )
+    edges = [line for line in text.splitlines() if "->" in line and "//" not in line]
+    assert len(edges) == 2
 
 
 def test_to_dot_plan_argument_used_directly() -> None:
