@@ -6,11 +6,13 @@ Run ``python benchmarks/bench_core.py [--quick]``; it prints a Markdown table of
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import networkx as nx
@@ -205,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     print(
-        f"Python {platform.python_version()} on {platform.machine()}, {platform.processor() or 'cpu'}"
+        f"{time.strftime('%Y-%m-%d')}: Python {platform.python_version()}, {_cpu_name()}, "
+        f"{os.cpu_count()} CPUs, numpy {np.__version__}, networkx {nx.__version__}"
     )
     print()
     print("| benchmark | median | goal | met |")
@@ -213,6 +216,17 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         print("| " + " | ".join(row) + " |")
     return 0
+
+
+def _cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo where there is one."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _ok(flag: bool) -> str:
