@@ -10,11 +10,13 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
 
 import relgraph
 import relgraph._export as export
 from relgraph import Scene, SceneError, TargetNotFoundError, plan
 from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
+from relgraph.testing import consistent_scenes, noisy_scenes
 
 pyperplan_planner = pytest.importorskip("pyperplan.planner")
 
@@ -286,3 +288,21 @@ def test_pddl_optimal_plan_is_safe(tmp_path: Path) -> None:
     order = [names[op.name.strip("()").split()[1]] for op in solution]
     assert sorted(order) == sorted(scene.ids)
     assert relgraph.validate_plan(scene, order) == []
+
+
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(scene=noisy_scenes(min_objects=3, max_objects=6) | consistent_scenes(max_objects=6))
+def test_pddl_optimal_length_property(tmp_path: Path, scene: Scene) -> None:
+    """On random consistent and contradictory scenes the optimal PDDL plan has len(steps) actions."""
+    for target in (None, scene.ids[0]):
+        domain, problem = to_pddl(scene, target)
+        assert _optimal_length(tmp_path, domain, problem) == len(plan(scene, target).steps)
+
+
+@settings(max_examples=30, deadline=None)
+@given(scene=noisy_scenes(max_objects=7) | consistent_scenes(max_objects=7))
+def test_networkx_round_trip_property(scene: Scene) -> None:
+    """from_networkx(to_networkx(s)) == s for random scenes."""
+    assert from_networkx(to_networkx(scene)) == scene
