@@ -137,7 +137,9 @@ class Plan(BaseModel):
     success_probability : float
         Π (1 − risk) over the steps.
     exact : bool
-        True if both the resolution and the order optimisation were exact.
+        True if the resolution was exact (every contradictory component had at most 14
+        objects). The pick order is optimal for up to 12 chosen objects and greedy above,
+        whatever this flag says.
     target : str or None
         The target's object id, None for "clear the scene".
     scene : Scene
@@ -208,7 +210,7 @@ class _Resolved:
         n = self.table.n
         self.above: list[list[int]] = [[] for _ in range(n)]
         self.below: list[list[int]] = [[] for _ in range(n)]
-        for u, v in zip(self.pairs.top.tolist(), self.pairs.bottom.tolist()):
+        for u, v in zip(self.pairs.top.tolist(), self.pairs.bottom.tolist(), strict=True):
             self.above[v].append(u)
             self.below[u].append(v)
         for lst in self.above:
@@ -221,7 +223,7 @@ class _Resolved:
         return tuple(
             sorted(
                 (ids[u], ids[v])
-                for u, v in zip(self.pairs.top.tolist(), self.pairs.bottom.tolist())
+                for u, v in zip(self.pairs.top.tolist(), self.pairs.bottom.tolist(), strict=True)
             )
         )
 
@@ -257,12 +259,15 @@ class _Resolved:
 
     def resolution(self, scene: Scene) -> Resolution:
         if self._res is None:
-            self._res = Resolution(
-                scene=scene,
-                on_edges=self.on_edges(),
-                repairs=self.repairs(),
-                log_likelihood=self.pairs.log_likelihood,
-                exact=self.pairs.exact,
+            self._res = _construct(
+                Resolution,
+                {
+                    "scene": scene,
+                    "on_edges": self.on_edges(),
+                    "repairs": self.repairs(),
+                    "log_likelihood": self.pairs.log_likelihood,
+                    "exact": self.pairs.exact,
+                },
             )
         return self._res
 
@@ -301,8 +306,8 @@ def _log_survival(q: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(1.0 - q, 1e-300))
 
 
-def _order(res: _Resolved, chosen: list[int]) -> tuple[list[int], bool]:
-    """Return the best leaf-first order of ``chosen`` (sorted indices) and whether it is exact."""
+def _order(res: _Resolved, chosen: list[int]) -> list[int]:
+    """Return the best leaf-first order of ``chosen`` (sorted indices): exact, or greedy if large."""
     n = res.table.n
     c = len(chosen)
     if c <= ORDER_EXACT_LIMIT:
@@ -318,41 +323,47 @@ def _order(res: _Resolved, chosen: list[int]) -> tuple[list[int], bool]:
         for x_local, x in enumerate(chosen):
             for u in res.above[x]:
                 blockers[x_local] |= 1 << int(local[u])
-        return [chosen[i] for i in best_order(gain, blockers=blockers)], True
-    return _greedy(res, chosen), False
+        return [chosen[i] for i in best_order(gain, blockers=blockers)]
+    return _greedy(res, chosen)
 
 
 def _greedy(res: _Resolved, chosen: list[int]) -> list[int]:
     """Lowest-risk-first among the pickable objects, ties to the smallest id (index)."""
     n = res.table.n
-    member = np.zeros(n, dtype=bool)
-    member[chosen] = True
+    member = [False] * n
+    for x in chosen:
+        member[x] = True
     # survival[x] = sum over unpicked k != x of log(1 - P(k on x)); the risk is 1 - exp(it).
     logs = _log_survival(res.marg_q)
     survival = np.bincount(res.marg_x, weights=logs, minlength=n).tolist()
-    out_k: dict[int, list[tuple[int, float]]] = {}
-    for k, x, w in zip(res.marg_k.tolist(), res.marg_x.tolist(), logs.tolist()):
-        out_k.setdefault(k, []).append((x, w))
-    waiting = [len(res.above[x]) if member[x] else -1 for x in range(n)]
+    # Marginals grouped by k (CSR), so that picking k updates only the objects it may rest on.
+    by_k = np.argsort(res.marg_k, kind="stable")
+    starts = np.searchsorted(res.marg_k[by_k], np.arange(n + 1)).tolist()
+    targets = res.marg_x[by_k].tolist()
+    weights = logs[by_k].tolist()
+    above, below = res.above, res.below
+    waiting = [len(above[x]) for x in range(n)]
     heap = [(-survival[x], x) for x in chosen if waiting[x] == 0]
     heapq.heapify(heap)
     picked = [False] * n
     order: list[int] = []
+    push, pop = heapq.heappush, heapq.heappop
     while heap:
-        key, x = heapq.heappop(heap)
+        key, x = pop(heap)
         if picked[x] or key != -survival[x]:
             continue
         picked[x] = True
         order.append(x)
-        for y, w in out_k.get(x, ()):
-            survival[y] -= w
+        for e in range(starts[x], starts[x + 1]):
+            y = targets[e]
+            survival[y] -= weights[e]
             if member[y] and not picked[y] and waiting[y] == 0:
-                heapq.heappush(heap, (-survival[y], y))
-        for y in res.below[x]:
+                push(heap, (-survival[y], y))
+        for y in below[x]:
             if member[y]:
                 waiting[y] -= 1
                 if waiting[y] == 0:
-                    heapq.heappush(heap, (-survival[y], y))
+                    push(heap, (-survival[y], y))
     return order
 
 
@@ -370,7 +381,7 @@ def _risks(res: _Resolved, order: list[int]) -> np.ndarray:
 
 def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
     chosen = list(range(res.table.n)) if target is None else _ancestors(res, target)
-    order, exact_order = _order(res, chosen)
+    order = _order(res, chosen)
     risks = _risks(res, order)
     ids = res.table.ids
     objects = scene.objects
@@ -378,6 +389,7 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
     label_of = [""] * len(ids)
     for k, o in enumerate(objects):
         label_of[rank[k]] = o.label
+    above = res.above
     steps = tuple(
         _construct(
             Step,
@@ -385,10 +397,10 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
                 "object_id": ids[x],
                 "label": label_of[x],
                 "risk": r,
-                "blocked_by": tuple(ids[u] for u in res.above[x]),
+                "blocked_by": tuple([ids[u] for u in above[x]]) if above[x] else (),
             },
         )
-        for x, r in zip(order, risks.tolist())
+        for x, r in zip(order, risks.tolist(), strict=True)
     )
     success = float(np.prod(1.0 - risks))
     resolution = res.resolution(scene)
@@ -398,7 +410,7 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
             "steps": steps,
             "repairs": resolution.repairs,
             "success_probability": success,
-            "exact": bool(res.pairs.exact and exact_order),
+            "exact": res.pairs.exact,
             "target": None if target is None else ids[target],
             "scene": scene,
             "on_edges": resolution.on_edges,

@@ -82,7 +82,7 @@ def strong_components(n: int, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
         return labels
     live = alive[src] & alive[dst]
     adjacency: dict[int, list[int]] = {}
-    for u, v in zip(src[live].tolist(), dst[live].tolist()):
+    for u, v in zip(src[live].tolist(), dst[live].tolist(), strict=True):
         adjacency.setdefault(u, []).append(v)
     # Iterative Tarjan over the remainder.
     index: dict[int, int] = {}

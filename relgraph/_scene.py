@@ -360,10 +360,17 @@ class Scene(BaseModel):
     @cached_property
     def _table(self) -> PairTable:
         index = self._lookup[1]
-        count = len(self.relations)
-        subject = np.fromiter((index[r.subject] for r in self.relations), np.int64, count)
-        obj = np.fromiter((index[r.object] for r in self.relations), np.int64, count)
-        triples = np.array([r.triple() for r in self.relations], dtype=np.float64).reshape(-1, 3)
+        rels = self.relations
+        subject = np.fromiter([index[r.subject] for r in rels], np.int64, len(rels))
+        obj = np.fromiter([index[r.object] for r in rels], np.int64, len(rels))
+        rows = []
+        for r in rels:
+            p = r.probs
+            if p is not None:
+                rows.append((p.on, p.under, p.no_rel))
+            else:
+                rows.append(kind_triple(r.kind, r.confidence))  # type: ignore[arg-type]
+        triples = np.array(rows, dtype=np.float64).reshape(-1, 3)
         return build_table(self.ids, subject, obj, triples)
 
     def to_matrix(self) -> np.ndarray:
@@ -484,7 +491,10 @@ class Scene(BaseModel):
             columns["grasps"] = [tuple(g) for g in grasps]
         if len(ids) != n:
             raise SceneError(f"ids: {len(ids)} ids, expected {n}")
-        rows = [dict(zip(columns, values)) for values in zip(*columns.values())]
+        rows = [
+            dict(zip(columns, values, strict=True))
+            for values in zip(*columns.values(), strict=True)
+        ]
         objects_list = []
         for k, row in enumerate(rows):
             try:
@@ -509,7 +519,7 @@ class Scene(BaseModel):
                     "probs": _construct(RelationProbs, {"on": on, "under": un, "no_rel": no}),
                 },
             )
-            for i, j, (on, un, no) in zip(ii.tolist(), jj.tolist(), avg.tolist())
+            for i, j, (on, un, no) in zip(ii.tolist(), jj.tolist(), avg.tolist(), strict=True)
         )
         scene: Scene = _construct(cls, {"objects": objects, "relations": relations})
         scene.__dict__["_table"] = build_table(ids, ii, jj, avg)

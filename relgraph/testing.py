@@ -1,0 +1,183 @@
+"""Hypothesis strategies that draw relgraph scenes, for property tests of code that embeds the planner.
+
+Scenes are valid by construction: a random height order, and records only along it (plus cycles).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from hypothesis import strategies as st
+
+from relgraph._scene import Scene
+
+__all__ = ["consistent_scenes", "noisy_scenes"]
+
+_LABELS = ("box", "tape", "toothpaste", "cup", "can")
+
+
+@st.composite
+def _on_record(draw: st.DrawFn, top: str, bottom: str, *, deterministic: bool) -> dict[str, Any]:
+    """A record whose most likely state is "top on bottom", in either orientation or format."""
+    flip = draw(st.booleans())
+    subject, obj = (bottom, top) if flip else (top, bottom)
+    kind = "under" if flip else "on"
+    if deterministic:
+        if draw(st.booleans()):
+            return {"subject": subject, "object": obj, "kind": kind}
+        on, under = (0.0, 1.0) if flip else (1.0, 0.0)
+        return {"subject": subject, "object": obj, "probs": {"on": on, "under": under, "no_rel": 0.0}}
+    if draw(st.booleans()):
+        confidence = draw(st.floats(0.5, 1.0))
+        return {"subject": subject, "object": obj, "kind": kind, "confidence": confidence}
+    p_on = draw(st.floats(0.55, 0.99))
+    p_back = draw(st.floats(0.0, 1.0 - p_on))
+    p_none = 1.0 - p_on - p_back
+    on, under = (p_back, p_on) if flip else (p_on, p_back)
+    return {"subject": subject, "object": obj, "probs": {"on": on, "under": under, "no_rel": p_none}}
+
+
+@st.composite
+def _none_record(draw: st.DrawFn, a: str, b: str, *, deterministic: bool) -> dict[str, Any]:
+    """A record whose most likely state is "no relation"."""
+    if deterministic:
+        return {"subject": a, "object": b, "kind": "no_rel"}
+    p_none = draw(st.floats(0.55, 1.0))
+    p_on = draw(st.floats(0.0, 1.0 - p_none))
+    return {"subject": a, "object": b, "probs": {"on": p_on, "under": 1.0 - p_none - p_on, "no_rel": p_none}}
+
+
+@st.composite
+def _records(
+    draw: st.DrawFn,
+    *,
+    min_objects: int,
+    max_objects: int,
+    labels: Sequence[str],
+    deterministic: bool,
+) -> tuple[list[dict[str, Any]], dict[tuple[int, int], dict[str, Any]], list[str]]:
+    n = draw(st.integers(min_objects, max_objects))
+    ids = [f"o{k}" for k in range(n)]
+    objects = [
+        {"id": i, "label": draw(st.sampled_from(list(labels))), "score": draw(st.floats(0.5, 1.0))}
+        for i in ids
+    ]
+    height = draw(st.permutations(range(n)))  # height[0] is the top of every pile
+    records: dict[tuple[int, int], dict[str, Any]] = {}
+    for i in range(n):
+        for j in range(i + 1, n):
+            top, bottom = height[i], height[j]
+            what = draw(st.sampled_from(("missing", "missing", "on", "no_rel")))
+            if what == "on":
+                records[(top, bottom)] = draw(
+                    _on_record(ids[top], ids[bottom], deterministic=deterministic)
+                )
+            elif what == "no_rel":
+                records[(top, bottom)] = draw(
+                    _none_record(ids[top], ids[bottom], deterministic=deterministic)
+                )
+    return objects, records, ids
+
+
+def consistent_scenes(
+    *,
+    min_objects: int = 1,
+    max_objects: int = 8,
+    labels: Sequence[str] = _LABELS,
+    deterministic: bool = False,
+) -> st.SearchStrategy[Scene]:
+    """Draw scenes whose most likely graph is acyclic, so the planner repairs nothing.
+
+    Parameters
+    ----------
+    min_objects, max_objects : int
+        Bounds on the number of objects (ids ``"o0"``, ``"o1"``, ...).
+    labels : sequence of str
+        Labels to draw from (repeats allowed, so targets by label may be ambiguous).
+    deterministic : bool
+        If True, every record is certain (``kind`` with confidence 1, or 0/1 probabilities).
+
+    Examples
+    --------
+    >>> from hypothesis import given
+    >>> from relgraph import plan
+    >>> @given(consistent_scenes(max_objects=5))
+    ... def test_no_repairs(scene):
+    ...     assert plan(scene).repairs == ()
+    >>> test_no_repairs()
+    """
+
+    @st.composite
+    def build(draw: st.DrawFn) -> Scene:
+        objects, records, _ = draw(
+            _records(
+                min_objects=min_objects,
+                max_objects=max_objects,
+                labels=labels,
+                deterministic=deterministic,
+            )
+        )
+        relations = list(records.values())
+        return Scene.model_validate({"objects": objects, "relations": draw(st.permutations(relations))})
+
+    return build()
+
+
+def noisy_scenes(
+    *,
+    min_objects: int = 3,
+    max_objects: int = 8,
+    max_cycles: int = 2,
+    labels: Sequence[str] = _LABELS,
+) -> st.SearchStrategy[Scene]:
+    """Draw scenes whose most likely graph has at least one cycle (a contradiction to repair).
+
+    A consistent scene, then 1 to ``max_cycles`` cycles of 3 to 5 objects whose records say
+    "c0 on c1", "c1 on c2", ..., "c_last on c0" (replacing the pairs' earlier records).
+
+    Parameters
+    ----------
+    min_objects, max_objects : int
+        Bounds on the number of objects; ``min_objects`` is at least 3.
+    max_cycles : int
+        At most this many cycles are planted (at least one).
+    labels : sequence of str
+        Labels to draw from.
+
+    Examples
+    --------
+    >>> from hypothesis import given
+    >>> from relgraph import resolve
+    >>> @given(noisy_scenes(max_objects=6))
+    ... def test_repaired(scene):
+    ...     assert resolve(scene).repairs
+    >>> test_repaired()
+    """
+    if min_objects < 3:
+        raise ValueError(f"noisy_scenes needs min_objects >= 3 for a cycle, got {min_objects}")
+
+    @st.composite
+    def build(draw: st.DrawFn) -> Scene:
+        objects, records, ids = draw(
+            _records(
+                min_objects=min_objects,
+                max_objects=max_objects,
+                labels=labels,
+                deterministic=False,
+            )
+        )
+        n = len(ids)
+        for _ in range(draw(st.integers(1, max(1, max_cycles)))):
+            length = draw(st.integers(3, min(n, 5)))
+            members = draw(st.permutations(range(n)))[:length]
+            for k in range(length):
+                top, bottom = members[k], members[(k + 1) % length]
+                records.pop((bottom, top), None)
+                records[(top, bottom)] = draw(
+                    _on_record(ids[top], ids[bottom], deterministic=False)
+                )
+        relations = list(records.values())
+        return Scene.model_validate({"objects": objects, "relations": draw(st.permutations(relations))})
+
+    return build()

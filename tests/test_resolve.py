@@ -1,0 +1,218 @@
+"""Tests of cycle resolution: components, exact DP vs brute force, heuristic, repairs."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from relgraph import Repair, Scene, plan, resolve
+from relgraph._probability import A_ON_B, B_ON_A, NONE, log_probs
+from relgraph._resolve import best_order, heuristic_order, order_value, strong_components
+from relgraph.testing import consistent_scenes, noisy_scenes
+
+
+def _brute_force_log_likelihood(scene: Scene) -> float:
+    """Max over all total orders of the sum over pairs of max(log P(forward on), log P(none))."""
+    table = scene._table
+    logs = log_probs(table.p)
+    best = -math.inf
+    for perm in itertools.permutations(range(table.n)):
+        pos = np.empty(table.n, dtype=np.int64)
+        pos[list(perm)] = np.arange(table.n)
+        forward = np.where(pos[table.a] < pos[table.b], A_ON_B, B_ON_A)
+        rows = np.arange(len(forward))
+        best = max(best, float(np.maximum(logs[rows, forward], logs[:, NONE]).sum()))
+    return best
+
+
+def _cycle_scene(n: int, seed: int) -> Scene:
+    """A fully cyclic component: o0 on o1 on ... on o{n-1} on o0, plus random chords."""
+    rng = np.random.default_rng(seed)
+    m = np.zeros((n, n, 3))
+    m[:, :, 2] = 1.0
+    for i in range(n):
+        j = (i + 1) % n
+        on = rng.uniform(0.5, 0.95)
+        m[i, j] = (on, 0.0, 1.0 - on)
+        m[j, i] = (0.0, on, 1.0 - on)
+    for _ in range(n):
+        i, j = rng.choice(n, 2, replace=False)
+        if (i - j) % n in (1, n - 1):
+            continue  # keep the cycle itself intact
+        p = rng.dirichlet((2.0, 1.0, 1.0))
+        m[i, j] = p
+        m[j, i] = p[[1, 0, 2]]
+    return Scene.from_matrix([f"c{k}" for k in range(n)], m, ids=[f"c{k:02d}" for k in range(n)])
+
+
+@given(st.integers(1, 40), st.lists(st.tuples(st.integers(0, 39), st.integers(0, 39)), max_size=80))
+def test_strong_components_match_networkx(n, edges):
+    """Nodes on a cycle share a label iff networkx puts them in one component."""
+    edges = [(u % n, v % n) for u, v in edges if u % n != v % n]
+    src = np.array([u for u, _ in edges], dtype=np.int64)
+    dst = np.array([v for _, v in edges], dtype=np.int64)
+    labels = strong_components(n, src, dst)
+    graph = nx.DiGraph(edges)
+    graph.add_nodes_from(range(n))
+    expected = [c for c in nx.strongly_connected_components(graph) if len(c) > 1]
+    got: dict[int, set[int]] = {}
+    for node, lab in enumerate(labels.tolist()):
+        if lab >= 0:
+            got.setdefault(lab, set()).add(node)
+    assert sorted(map(sorted, got.values())) == sorted(map(sorted, expected))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 7])
+def test_best_order_equals_brute_force(n):
+    """The subset DP finds the maximum over all n! orders."""
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        gain = rng.normal(size=(n, n))
+        best = max(order_value(gain, p) for p in itertools.permutations(range(n)))
+        assert order_value(gain, best_order(gain)) == pytest.approx(best, abs=1e-9)
+
+
+def test_best_order_respects_blockers_and_prefers_smaller_index_on_ties():
+    """Blockers force precedence; with all values equal, the identity order wins."""
+    assert best_order(np.zeros((4, 4))) == [0, 1, 2, 3]
+    assert best_order(np.zeros((3, 3)), blockers=np.array([0b100, 0, 0])) == [1, 2, 0]
+
+
+@pytest.mark.parametrize("n", [8, 10, 12])
+def test_exact_is_at_least_heuristic_on_mid_size_components(n):
+    """On mid-size random components the exact value is >= the heuristic one."""
+    rng = np.random.default_rng(100 + n)
+    for _ in range(3):
+        gain = rng.normal(size=(n, n))
+        exact = order_value(gain, best_order(gain))
+        heuristic_value = order_value(gain, heuristic_order(gain))
+        assert exact >= heuristic_value - 1e-9
+        assert heuristic_value >= order_value(gain, list(range(n))) - 1e-9 or n < 2
+
+
+def test_heuristic_order_is_a_permutation_that_follows_a_dag():
+    """On an acyclic preference the heuristic returns a topological order."""
+    n = 20
+    gain = np.triu(np.ones((n, n)), k=1)[::-1, ::-1]  # prefer higher index first
+    assert heuristic_order(gain) == list(range(n))[::-1]
+
+
+@given(consistent_scenes(max_objects=8))
+def test_consistent_scene_is_never_changed(scene):
+    """A consistent scene resolves to its most likely states, with no repairs."""
+    res = resolve(scene)
+    assert res.repairs == () and res.exact
+    table = scene._table
+    logs = log_probs(table.p)
+    assert res.log_likelihood == pytest.approx(float(logs.max(axis=1).sum()))
+
+
+@given(noisy_scenes(max_objects=8))
+def test_resolved_graph_is_acyclic_and_repairs_explain_changes(scene):
+    """The resolved on-edges form a DAG; each repair names a changed pair with its cost."""
+    res = resolve(scene)
+    graph = nx.DiGraph(res.on_edges)
+    assert nx.is_directed_acyclic_graph(graph)
+    assert res.repairs
+    for rep in res.repairs:
+        assert rep.cost >= 0
+        assert rep.cost == pytest.approx(
+            math.log(max(rep.likely_probability, 1e-6)) - math.log(max(rep.chosen_probability, 1e-6))
+        )
+        if rep.chosen_kind == "no_rel":
+            assert not graph.has_edge(rep.subject, rep.object)
+            assert not graph.has_edge(rep.object, rep.subject)
+        elif rep.chosen_kind == "under":
+            assert graph.has_edge(rep.object, rep.subject)
+
+
+@given(st.one_of(noisy_scenes(max_objects=7), consistent_scenes(max_objects=7)))
+def test_exact_resolution_equals_brute_force_over_all_orders(scene):
+    """For n <= 7 the resolution's log-likelihood is the best over every total order."""
+    assert resolve(scene).log_likelihood == pytest.approx(_brute_force_log_likelihood(scene))
+
+
+def test_paper_style_triangle_drops_the_weakest_edge():
+    """A on B, B on C, C on A: the least confident edge is dropped, with its probability."""
+    scene = Scene(
+        objects=[{"id": i, "label": i} for i in ("box", "tape", "cup")],
+        relations=[
+            {"subject": "box", "object": "tape", "kind": "on", "confidence": 0.9},
+            {"subject": "tape", "object": "cup", "kind": "on", "confidence": 0.8},
+            {"subject": "cup", "object": "box", "kind": "on", "confidence": 0.41},
+        ],
+    )
+    res = resolve(scene)
+    assert res.on_edges == (("box", "tape"), ("tape", "cup"))
+    (rep,) = res.repairs
+    assert str(rep) == "dropped 'cup on box' (p = 0.41)"
+    assert rep.chosen_kind == "no_rel" and rep.chosen_probability == pytest.approx(0.295)
+
+
+def test_reversal_is_reported_as_reversed():
+    """A pair whose reverse is nearly as likely gets reversed, not dropped."""
+    scene = Scene(
+        objects=[{"id": i, "label": i} for i in "abc"],
+        relations=[
+            {"subject": "a", "object": "b", "kind": "on", "confidence": 0.9},
+            {"subject": "b", "object": "c", "kind": "on", "confidence": 0.9},
+            {"subject": "c", "object": "a", "probs": {"on": 0.5, "under": 0.45, "no_rel": 0.05}},
+        ],
+    )
+    (rep,) = resolve(scene).repairs
+    assert (rep.subject, rep.object, rep.likely_kind, rep.chosen_kind) == ("c", "a", "on", "under")
+    assert str(rep) == "reversed 'c on a' (p = 0.50) to 'a on c' (p = 0.45)"
+
+
+def test_repair_str_for_each_kind():
+    """str(Repair) reads as dropped / reversed / added."""
+    common = {"subject": "tape", "object": "box", "cost": 0.1}
+    dropped = Repair(likely_kind="on", likely_probability=0.41, chosen_kind="no_rel", chosen_probability=0.3, **common)
+    added = Repair(likely_kind="no_rel", likely_probability=0.5, chosen_kind="on", chosen_probability=0.4, **common)
+    assert str(dropped) == "dropped 'tape on box' (p = 0.41)"
+    assert str(added).startswith("added 'tape on box' (p = 0.40)")
+
+
+def test_large_component_is_heuristic_and_still_acyclic():
+    """A 20-object cycle is solved heuristically: exact is False, the result a DAG."""
+    scene = _cycle_scene(20, seed=5)
+    res = resolve(scene)
+    assert not res.exact and res.repairs
+    assert nx.is_directed_acyclic_graph(nx.DiGraph(res.on_edges))
+    assert plan(scene).exact is False
+
+
+def test_fourteen_object_cycle_is_exact():
+    """A fully cyclic 14-object component is solved exactly."""
+    scene = _cycle_scene(14, seed=3)
+    res = resolve(scene)
+    assert res.exact and res.repairs
+    assert nx.is_directed_acyclic_graph(nx.DiGraph(res.on_edges))
+
+
+def test_cross_component_pairs_keep_their_most_likely_state():
+    """Edges between a cycle and the rest of the scene are never repaired."""
+    scene = Scene(
+        objects=[{"id": i, "label": i} for i in "abcd"],
+        relations=[
+            {"subject": "a", "object": "b", "kind": "on", "confidence": 0.9},
+            {"subject": "b", "object": "c", "kind": "on", "confidence": 0.9},
+            {"subject": "c", "object": "a", "kind": "on", "confidence": 0.6},
+            {"subject": "c", "object": "d", "kind": "on", "confidence": 0.5},
+        ],
+    )
+    res = resolve(scene)
+    assert ("c", "d") in res.on_edges
+    assert [(r.subject, r.object) for r in res.repairs] == [("c", "a")]
+
+
+def test_resolve_accepts_a_mapping():
+    """resolve validates a mapping as a Scene."""
+    res = resolve({"objects": [{"id": "a", "label": "x"}]})
+    assert res.on_edges == () and res.repairs == () and res.log_likelihood == 0.0
