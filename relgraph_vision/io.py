@@ -1,0 +1,281 @@
+"""Model files: one ``.pt`` file holding format version, config, class names and weights.
+
+``save_model`` writes it, ``load_model`` rebuilds the network from it (``weights_only`` loading).
+
+A model file is a ``torch.save``-d dict::
+
+    {"format": "relgraph-vision-model", "format_version": 1,
+     "config": "<ModelConfig as JSON>", "classes": ["box", ...],
+     "half": False, "state_dict": {name: tensor, ...}}
+
+Only plain containers, strings, numbers and tensors are stored, so ``torch.load`` reads it with
+``weights_only=True`` and loading a file never runs code from it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from relgraph import RelGraphError
+
+if TYPE_CHECKING:
+    from torch import nn
+
+__all__ = [
+    "DEFAULT_MODEL_PATH",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "ModelFileError",
+    "ModelNotFoundError",
+    "load_model",
+    "save_model",
+]
+
+FORMAT = "relgraph-vision-model"
+FORMAT_VERSION = 1
+
+#: Where ``load_model()`` without a path looks; read at call time, so tests can monkeypatch it.
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "weights" / "default.pt"
+
+_TRAIN_HINT = (
+    "train one with `relgraph-vision train ...` (see `relgraph-vision train --help`) "
+    "and pass its path, e.g. load_model('model.pt') or `relgraph-vision detect IMAGE --model model.pt`"
+)
+
+
+class ModelFileError(RelGraphError, ValueError):
+    """A model file is corrupt, not a model file, or does not fit the network it describes.
+
+    Examples
+    --------
+    >>> issubclass(ModelFileError, ValueError)
+    True
+    """
+
+
+class ModelNotFoundError(ModelFileError, FileNotFoundError):
+    """There is no model file at the given path (or no default model is installed).
+
+    Examples
+    --------
+    >>> issubclass(ModelNotFoundError, FileNotFoundError)
+    True
+    """
+
+
+def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = False) -> Path:
+    """Write ``model`` (config, class names and weights) to one file at ``path``.
+
+    The file is written to a temporary name and renamed into place, so an interrupted save
+    never leaves a truncated model behind.
+
+    Parameters
+    ----------
+    model : RelGraphNet
+        The network; it must carry its ``config`` (a :class:`~relgraph_vision.ModelConfig`).
+    path : str or os.PathLike
+        Destination file (conventionally ``.pt``); missing parent folders are created.
+    half : bool, default False
+        Store floating-point weights as float16, halving the file. ``load_model`` casts them
+        back to the network's dtype; outputs then differ from the original by fp16 rounding.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+
+    Raises
+    ------
+    TypeError
+        If ``model`` is not an ``nn.Module`` with a ``config`` attribute.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> model = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64))
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     path = save_model(model, os.path.join(tmp, "model.pt"), half=True)
+    ...     load_model(path).config == model.config
+    True
+    """
+    from torch import nn
+
+    config = getattr(model, "config", None)
+    if not isinstance(model, nn.Module) or config is None or not hasattr(config, "model_dump_json"):
+        raise TypeError(
+            "save_model needs a relgraph_vision network (an nn.Module with a ModelConfig "
+            f"`config`, as build_model returns); got {type(model).__name__}"
+        )
+    state: dict[str, torch.Tensor] = {}
+    for name, tensor in model.state_dict().items():
+        tensor = tensor.detach().cpu()
+        if half and tensor.is_floating_point():
+            tensor = tensor.half()
+        state[name] = tensor.clone()  # a view would save its whole storage
+    payload: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": config.model_dump_json(),
+        "classes": list(config.classes),
+        "half": bool(half),
+        "state_dict": state,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(payload, handle)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """The checked payload dict of the model file at ``path``."""
+    if not path.exists():
+        raise ModelNotFoundError(f"no model file at '{path}'")
+    if path.is_dir():
+        raise ModelFileError(f"'{path}' is a folder, not a model file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except OSError:
+        raise
+    except Exception as err:  # pickle, zip and weights_only errors all mean "not ours"
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ModelFileError(
+            f"'{path}' is not a readable relgraph-vision model file (corrupt or another "
+            f"format): {first}"
+        ) from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        kind = (
+            "a plain state dict or another program's checkpoint"
+            if isinstance(payload, dict)
+            else f"a {type(payload).__name__}"
+        )
+        raise ModelFileError(
+            f"'{path}' is not a relgraph-vision model file: it holds {kind}; "
+            "write model files with relgraph_vision.save_model"
+        )
+    version = payload.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ModelFileError(
+            f"'{path}' has model-file format version {version!r}; this relgraph-vision reads "
+            f"versions up to {FORMAT_VERSION} (upgrade relgraph)"
+        )
+    missing = [k for k in ("config", "classes", "state_dict") if k not in payload]
+    if missing:
+        raise ModelFileError(f"'{path}' is an incomplete model file: no {', '.join(missing)}")
+    return payload
+
+
+def _check_state(path: Path, model: nn.Module, state: dict[str, torch.Tensor]) -> None:
+    """Raise ``ModelFileError`` listing how ``state`` does not fit ``model``."""
+    expected = model.state_dict()
+    problems = []
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [
+        f"{k} {tuple(state[k].shape)} vs {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in state and tuple(state[k].shape) != tuple(v.shape)
+    ]
+    for what, names in (
+        ("missing weights", missing),
+        ("unexpected weights", unexpected),
+        ("shape mismatches (file vs network)", shapes),
+    ):
+        if names:
+            more = f" and {len(names) - 3} more" if len(names) > 3 else ""
+            problems.append(f"{len(names)} {what}: {', '.join(names[:3])}{more}")
+    if problems:
+        raise ModelFileError(
+            f"'{path}': the weights do not fit the network its config describes ("
+            + "; ".join(problems)
+            + ")"
+        )
+
+
+def load_model(
+    path: str | os.PathLike[str] | None = None, device: str | torch.device = "cpu"
+) -> nn.Module:
+    """Load a network written by :func:`save_model`, in eval mode on ``device``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        The model file. Default: the shipped default model,
+        ``relgraph_vision/weights/default.pt`` (``DEFAULT_MODEL_PATH``).
+    device : str or torch.device, default "cpu"
+        Where to put the network, e.g. ``"cuda"``.
+
+    Returns
+    -------
+    RelGraphNet
+        The network with its ``config``, in eval mode.
+
+    Raises
+    ------
+    ModelNotFoundError
+        If there is no file at ``path``, or ``path`` is None and no default model is installed
+        (the message says how to train one). Never falls back to random weights.
+    ModelFileError
+        If the file is corrupt, not a relgraph-vision model file, from a newer format version,
+        or its weights do not fit its config (missing or unexpected names, wrong shapes).
+
+    Examples
+    --------
+    >>> import tempfile, os, torch
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> model = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     loaded = load_model(save_model(model, os.path.join(tmp, "model.pt")))
+    >>> all(torch.equal(a, b) for a, b in zip(model.state_dict().values(),
+    ...                                       loaded.state_dict().values()))
+    True
+    >>> loaded.training
+    False
+    """
+    if path is None:
+        default = Path(DEFAULT_MODEL_PATH)
+        if not default.exists():
+            raise ModelNotFoundError(
+                f"no default model is installed (looked for '{default}'); {_TRAIN_HINT}"
+            )
+        path = default
+    path = Path(path)
+    payload = _read(path)
+
+    from pydantic import ValidationError
+
+    from relgraph_vision.config import ModelConfig, build_model
+
+    try:
+        config = ModelConfig.model_validate_json(payload["config"])
+    except (ValidationError, TypeError) as err:
+        raise ModelFileError(
+            f"'{path}': its config does not fit this relgraph-vision's ModelConfig: "
+            + " ".join(str(err).split())
+        ) from err
+    classes = list(payload["classes"])
+    if classes != list(config.classes):
+        raise ModelFileError(
+            f"'{path}': its class names ({len(classes)}) differ from its config's "
+            f"({len(config.classes)})"
+        )
+    state = payload["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
+    model = build_model(config)
+    _check_state(path, model, state)
+    # load_state_dict copies into the network's own tensors, casting fp16 files back.
+    model.load_state_dict(state, strict=True)
+    return model.to(device).eval()

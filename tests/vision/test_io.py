@@ -1,0 +1,199 @@
+"""Tests of relgraph_vision.io: model-file round trips, fp16 files and every way a file is bad."""
+
+from __future__ import annotations
+
+import collections
+
+import pytest
+import torch
+
+import relgraph
+from relgraph_vision import ModelConfig, build_model
+from relgraph_vision import io as vio
+from relgraph_vision.io import ModelFileError, ModelNotFoundError, load_model, save_model
+
+TINY = {"backbone": "resnet18", "min_size": 64, "max_size": 64, "classes": ("box", "tape", "cup")}
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model(ModelConfig(**TINY)).eval()
+
+
+@pytest.fixture(scope="module")
+def saved(model, tmp_path_factory):
+    return save_model(model, tmp_path_factory.mktemp("io") / "sub" / "model.pt")
+
+
+def _outputs(net):
+    torch.manual_seed(1)
+    images = [torch.rand(3, 64, 80), torch.rand(3, 72, 64)]
+    with torch.no_grad():
+        return net(images)
+
+
+def _rewrite(saved, tmp_path, change):
+    """A copy of the saved file with ``change(payload)`` applied."""
+    payload = torch.load(saved, weights_only=True)
+    change(payload)
+    path = tmp_path / "changed.pt"
+    torch.save(payload, path)
+    return path
+
+
+def test_round_trip_gives_identical_outputs(model, saved):
+    """Saving and loading keeps the config, every weight and the exact eval outputs."""
+    loaded = load_model(saved)
+    assert loaded.config == model.config and not loaded.training
+    for (name, a), (_, b) in zip(
+        model.state_dict().items(), loaded.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+    for a, b in zip(_outputs(model), _outputs(loaded), strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_file_holds_version_config_and_classes(saved):
+    """The file is a plain dict readable with weights_only, with its format fields."""
+    payload = torch.load(saved, weights_only=True)
+    assert payload["format"] == vio.FORMAT and payload["format_version"] == vio.FORMAT_VERSION
+    assert payload["classes"] == ["box", "tape", "cup"]
+    assert ModelConfig.model_validate_json(payload["config"]).backbone == "resnet18"
+    assert payload["half"] is False
+
+
+def test_half_file_is_smaller_and_loads_as_float32(model, saved, tmp_path):
+    """half=True stores fp16 weights (about half the bytes); loading casts them back."""
+    half = save_model(model, tmp_path / "half.pt", half=True)
+    assert half.stat().st_size < 0.6 * saved.stat().st_size
+    payload = torch.load(half, weights_only=True)
+    assert payload["half"] is True
+    assert all(
+        t.dtype == torch.float16 for t in payload["state_dict"].values() if t.is_floating_point()
+    )
+    loaded = load_model(half)
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
+    for name, p in model.state_dict().items():
+        if p.is_floating_point():
+            torch.testing.assert_close(loaded.state_dict()[name], p, atol=2e-3, rtol=1e-3)
+
+
+def test_corrupt_files_raise_model_file_error(saved, tmp_path):
+    """Garbage bytes and a truncated model file are ModelFileErrors naming the file."""
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x80\x02not really a pickle" * 10)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(saved.read_bytes()[: saved.stat().st_size // 2])
+    for path in (garbage, truncated):
+        with pytest.raises(ModelFileError, match="truncated.pt|garbage.pt") as info:
+            load_model(path)
+        assert str(path) in str(info.value)
+        assert isinstance(info.value, (ValueError, relgraph.RelGraphError))
+
+
+def test_non_checkpoint_files_are_refused(model, tmp_path):
+    """A bare state dict, another dict, a list, or a pickled object is not a model file."""
+    cases = {
+        "state.pt": model.state_dict(),
+        "list.pt": [1, 2, 3],
+        "object.pt": {"format": vio.FORMAT, "extra": collections.Counter("ab")},
+    }
+    for name, content in cases.items():
+        torch.save(content, tmp_path / name)
+        with pytest.raises(ModelFileError, match=name):
+            load_model(tmp_path / name)
+
+
+def test_weights_that_do_not_fit_are_listed(saved, tmp_path):
+    """Missing, unexpected and wrongly shaped weights are named in the error."""
+
+    def damage(payload):
+        state = payload["state_dict"]
+        first, second = list(state)[:2]
+        del state[first]
+        state["extra.weight"] = torch.zeros(2)
+        name = next(k for k, v in state.items() if v.ndim == 4)
+        state[name] = torch.zeros(1, 1, 1, 1)
+
+    with pytest.raises(ModelFileError) as info:
+        load_model(_rewrite(saved, tmp_path, damage))
+    message = str(info.value)
+    for words in (
+        "changed.pt",
+        "1 missing weights",
+        "1 unexpected weights: extra.weight",
+        "(1, 1, 1, 1)",
+    ):
+        assert words in message
+
+
+def test_config_that_does_not_fit_the_weights(saved, tmp_path):
+    """Weights saved for three classes under a config of four classes are refused."""
+
+    def four_classes(payload):
+        config = ModelConfig.model_validate_json(payload["config"])
+        wider = config.model_copy(update={"classes": (*config.classes, "pen")})
+        payload["config"] = wider.model_dump_json()
+        payload["classes"] = list(wider.classes)
+
+    with pytest.raises(ModelFileError, match="shape mismatches"):
+        load_model(_rewrite(saved, tmp_path, four_classes))
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (lambda p: p.update(format_version=99), "version 99"),
+        (lambda p: p.update(config='{"backbone": "alexnet"}'), "ModelConfig"),
+        (lambda p: p.update(classes=["box"]), "class names"),
+        (lambda p: p.pop("state_dict"), "no state_dict"),
+    ],
+)
+def test_bad_header_fields(saved, tmp_path, change, words):
+    """A newer format, an invalid config, disagreeing classes or no weights are refused."""
+    with pytest.raises(ModelFileError, match=words):
+        load_model(_rewrite(saved, tmp_path, change))
+
+
+def test_missing_paths(tmp_path):
+    """A missing file is a ModelNotFoundError (also FileNotFoundError); a folder is refused."""
+    with pytest.raises(FileNotFoundError, match="nothing.pt"):
+        load_model(tmp_path / "nothing.pt")
+    with pytest.raises(ModelFileError, match="folder"):
+        load_model(tmp_path)
+
+
+def test_default_model_absent_says_how_to_train(tmp_path, monkeypatch):
+    """load_model() with no default installed names the path and the train command."""
+    monkeypatch.setattr(vio, "DEFAULT_MODEL_PATH", tmp_path / "weights" / "default.pt")
+    with pytest.raises(ModelNotFoundError) as info:
+        load_model()
+    assert "relgraph-vision train" in str(info.value)
+    assert str(tmp_path / "weights" / "default.pt") in str(info.value)
+
+
+def test_default_model_present_is_loaded(saved, monkeypatch):
+    """load_model() with no path loads the default file when there is one."""
+    monkeypatch.setattr(vio, "DEFAULT_MODEL_PATH", saved)
+    assert load_model().config.classes == ("box", "tape", "cup")
+
+
+def test_save_model_refuses_non_networks(tmp_path):
+    """Saving something without a ModelConfig is a TypeError naming its type."""
+    with pytest.raises(TypeError, match="Linear"):
+        save_model(torch.nn.Linear(2, 2), tmp_path / "x.pt")
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_docstring_examples_run():
+    """The Examples in relgraph_vision.io's docstrings pass as doctests."""
+    import doctest
+    import importlib
+
+    result = doctest.testmod(
+        importlib.import_module("relgraph_vision.io"), optionflags=doctest.ELLIPSIS
+    )
+    assert result.attempted > 0 and result.failed == 0
