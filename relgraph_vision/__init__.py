@@ -2,7 +2,7 @@
 
 One multi-task network (detection, 6-D grasps, on/under/no_rel relations) plus its inference API.
 
-Importing the package is cheap: every public name is imported from its module on first use, so
+Importing the package is cheap: public names are imported from their modules on first use, so
 ``import relgraph_vision`` neither loads torch nor fails when an optional module is absent.
 
 Examples
@@ -57,6 +57,16 @@ if TYPE_CHECKING:  # static checkers see the real names; at run time they load l
     from relgraph_vision.draw import draw, draw_tree
     from relgraph_vision.io import ModelFileError, load_model, save_model
     from relgraph_vision.model import RelGraphNet
+
+
+# `draw` is both a function and the module defining it. Importing the module binds the package
+# attribute `draw` to the module, so whoever imported relgraph_vision.draw first would turn
+# `relgraph_vision.draw(...)` into "module is not callable". Binding the function here, after the
+# module is loaded, settles it; the module is light (OpenCV and relgraph, not torch).
+try:
+    from relgraph_vision.draw import draw, draw_tree
+except ImportError:  # a broken optional install must not break the package; access will say why
+    pass
 
 
 def __getattr__(name: str) -> Any:

@@ -494,7 +494,7 @@ def scene_text(scene: relgraph.Scene) -> str:
     >>> scene = relgraph.Scene.from_matrix(["box"], np.array([[[0, 0, 1.0]]]), ids=["box-0"])
     >>> print(scene_text(scene))
     1 object:
-      box-0   box  score 1.00
+      box-0  box  score 1.00
     """
     objects = scene.objects
     lines = [f"{len(objects)} object{'s' if len(objects) != 1 else ''}:"]

@@ -245,3 +245,14 @@ def test_detect_on_a_tiny_real_model_gives_a_plannable_scene():
         assert isinstance(scene, relgraph.Scene)
         assert len(set(scene.ids)) == len(scene.ids)
         assert isinstance(relgraph.plan(scene), relgraph.Plan)
+
+
+def test_docstring_examples_run():
+    """The Examples in relgraph_vision.api's docstrings pass as doctests."""
+    import doctest
+    import importlib
+
+    result = doctest.testmod(
+        importlib.import_module("relgraph_vision.api"), optionflags=doctest.ELLIPSIS
+    )
+    assert result.attempted > 0 and result.failed == 0
