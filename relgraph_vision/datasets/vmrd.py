@@ -1,0 +1,223 @@
+"""The VMRD dataset (or any dataset in its layout) as a torch ``Dataset`` of training targets.
+
+Reads JPEGImages/, Annotations/ (VOC XML with index/father/children) and Grasps/ (4 corners).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from relgraph_vision.datasets._records import (
+    NOISE_KINDS,
+    DatasetError,
+    ImageRecord,
+    read_record,
+)
+
+__all__ = ["SPLITS", "VMRD", "VMRD_CLASSES", "LabelNoiseWarning", "collate_fn"]
+
+#: The 31 VMRD object classes, in the order of the dataset's label ids (1-based, 0 = background).
+VMRD_CLASSES: tuple[str, ...] = (
+    "box", "banana", "notebook", "screwdriver", "toothpaste", "apple", "stapler",
+    "mobile phone", "bottle", "pen", "mouse", "umbrella", "remote controller", "cans", "tape",
+    "knife", "wrench", "cup", "charger", "badminton", "wallet", "wrist developer", "glasses",
+    "pliers", "headset", "toothbrush", "card", "paper", "towel", "shaver", "watch",
+)  # fmt: skip
+
+#: Accepted values of ``VMRD(split=...)``.
+SPLITS: tuple[str, ...] = ("trainval", "test", "all")
+
+
+class LabelNoiseWarning(UserWarning):
+    """A dataset holds label noise; it was counted, skipped where needed, and not fatal."""
+
+
+def _read_ids(path: Path) -> list[str]:
+    if not path.is_file():
+        raise DatasetError(f"{path}: image set not found")
+    return [line.split()[0] for line in path.read_text().splitlines() if line.strip()]
+
+
+class VMRD(Dataset):
+    """Images and ground truth of a dataset in the VMRD layout.
+
+    All annotations are read (and checked) when the dataset is built; images are read per item.
+
+    Parameters
+    ----------
+    root : str or pathlib.Path
+        Folder holding ``JPEGImages/``, ``Annotations/``, ``Grasps/`` and ``ImageSets/Main/``.
+    split : {"trainval", "test", "all"}
+        Which image set to read; ``"all"`` is trainval followed by test.
+    transforms : callable, optional
+        ``transforms(image, target) -> (image, target)`` applied to each item (augmentation,
+        e.g. :func:`relgraph_vision.datasets.train_transforms`); never applied by :meth:`scene`.
+    classes : sequence of str
+        Class names; label ``k`` (1-based) is ``classes[k - 1]``. Defaults to
+        :data:`VMRD_CLASSES`.
+    warn : bool
+        Issue one :class:`LabelNoiseWarning` summarising label noise, if there is any.
+
+    Attributes
+    ----------
+    ids : list of str
+        Image ids in item order.
+    noise : dict of str to int
+        Label-noise counters (keys of ``NOISE_KINDS``, every one present) plus ``images``, the
+        number of images with any noise.
+    noise_details : list of str
+        One line per noise event, naming its file.
+
+    Raises
+    ------
+    DatasetError
+        (a ``ValueError``) when an image set, annotation or grasp file is missing or malformed,
+        or names a class not in ``classes``; the message names the file.
+
+    Notes
+    -----
+    An item is ``(image, target)``: ``image`` float32 [3, H, W] RGB in [0, 1]; ``target`` a
+    dict with ``boxes`` float32 [N, 4] (0-based ``x1, y1, x2, y2`` pixels), ``labels`` int64
+    [N] (1-based), ``relations`` int64 [N, N] (0 = i on j, 1 = i under j, 2 = none),
+    ``grasps`` float32 [G, 5] (``x, y, w, h, theta``, degrees in (-90, 90]) and
+    ``grasp_object`` int64 [G] (position of each grasp's box).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from relgraph_vision.datasets import generate_synthetic
+    >>> root = generate_synthetic(tempfile.mkdtemp(), 2, seed=0, size=96, progress=False)
+    >>> data = VMRD(root, split="all")
+    >>> image, target = data[0]
+    >>> image.shape, sorted(target)
+    (torch.Size([3, 96, 96]), ['boxes', 'grasp_object', 'grasps', 'labels', 'relations'])
+    >>> data.scene(0).objects[0].label in data.classes
+    True
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "trainval",
+        transforms: Callable | None = None,
+        *,
+        classes: Sequence[str] = VMRD_CLASSES,
+        warn: bool = True,
+    ) -> None:
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: dataset folder not found")
+        self.split = split
+        self.transforms = transforms
+        self.classes = tuple(classes)
+        self._label = {name: k + 1 for k, name in enumerate(self.classes)}
+        main = self.root / "ImageSets" / "Main"
+        parts = ("trainval", "test") if split == "all" else (split,)
+        ids: list[str] = []
+        for part in parts:
+            ids.extend(_read_ids(main / f"{part}.txt"))
+        self.ids = list(dict.fromkeys(ids))  # a repeated id is read once
+        known = frozenset(self.classes)
+        self._records: list[ImageRecord] = []
+        counts: Counter[str] = Counter()
+        self.noise_details: list[str] = []
+        noisy_images = 0
+        for image_id in self.ids:
+            record, events = read_record(self.root, image_id, known)
+            self._records.append(record)
+            noisy_images += bool(events)
+            for kind, message in events:
+                counts[kind] += 1
+                self.noise_details.append(message)
+        self.noise: dict[str, int] = {kind: counts[kind] for kind in NOISE_KINDS}
+        self.noise["images"] = noisy_images
+        if warn and noisy_images:
+            warnings.warn(self.noise_summary(), LabelNoiseWarning, stacklevel=2)
+
+    def noise_summary(self) -> str:
+        """One line: how many images carry label noise, and of which kinds."""
+        parts = [f"{self.noise[k]} {phrase}" for k, phrase in NOISE_KINDS.items() if self.noise[k]]
+        return (
+            f"{self.root} ({self.split}): label noise in {self.noise['images']} of "
+            f"{len(self.ids)} images: "
+            + ("; ".join(parts) or "none")
+            + " (counted and skipped; see VMRD.noise_details)"
+        )
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def _check(self, i: int) -> int:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"image {i} out of range for {len(self)} images")
+        return i % len(self)
+
+    def record(self, i: int) -> ImageRecord:
+        """The parsed annotations of image ``i`` (arrays in file order)."""
+        return self._records[self._check(i)]
+
+    def image_path(self, i: int) -> Path:
+        """Path of the JPEG of image ``i``."""
+        return self.root / "JPEGImages" / f"{self.record(i).image_id}.jpg"
+
+    def load_image(self, i: int) -> np.ndarray:
+        """Image ``i`` as uint8 RGB [H, W, 3]."""
+        import cv2
+
+        path = self.image_path(i)
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise DatasetError(f"{path}: image missing or unreadable")
+        return np.ascontiguousarray(image[..., ::-1])
+
+    def target(self, i: int) -> dict[str, torch.Tensor]:
+        """The training target of image ``i``, before any transform."""
+        rec = self.record(i)
+        return {
+            "boxes": torch.from_numpy(rec.boxes.copy()),
+            "labels": torch.tensor([self._label[n] for n in rec.names], dtype=torch.int64),
+            "relations": torch.from_numpy(rec.relation_matrix()),
+            "grasps": torch.from_numpy(rec.grasps.copy()),
+            "grasp_object": torch.from_numpy(rec.grasp_object.copy()),
+        }
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        image = torch.from_numpy(self.load_image(i)).permute(2, 0, 1).float().div_(255.0)
+        target = self.target(i)
+        if self.transforms is not None:
+            image, target = self.transforms(image, target)
+        return image, target
+
+    def scene(self, i: int):
+        """Ground truth of image ``i`` as a ``relgraph.Scene``.
+
+        Object ids are the ``<index>`` values as strings, boxes are 0-based, grasps sit on
+        their objects and every support is a ``kind="on"`` record with confidence 1.
+        """
+        return self.record(i).to_scene()
+
+    def __repr__(self) -> str:
+        return f"VMRD(root={str(self.root)!r}, split={self.split!r}, images={len(self)})"
+
+
+def collate_fn(batch: Sequence[tuple[torch.Tensor, dict]]) -> tuple[list, list]:
+    """Batch items as two lists (images, targets), the form the model takes.
+
+    Examples
+    --------
+    >>> images, targets = collate_fn([(torch.zeros(3, 2, 2), {}), (torch.ones(3, 4, 4), {})])
+    >>> len(images), len(targets)
+    (2, 2)
+    """
+    images = [item[0] for item in batch]
+    targets = [item[1] for item in batch]
+    return images, targets
