@@ -25,13 +25,19 @@ _EXPORTS: dict[str, str] = {
     "ModelConfig": "relgraph_vision.config",
     "ModelFileError": "relgraph_vision.io",
     "RelGraphNet": "relgraph_vision.model",
+    "VMRD": "relgraph_vision.datasets",
     "build_model": "relgraph_vision.config",
+    "collate_fn": "relgraph_vision.datasets",
     "detect": "relgraph_vision.api",
     "detect_batch": "relgraph_vision.api",
+    "detection_map": "relgraph_vision.metrics",
     "draw": "relgraph_vision.draw",
     "draw_tree": "relgraph_vision.draw",
+    "generate_synthetic": "relgraph_vision.datasets",
+    "grasp_metrics": "relgraph_vision.metrics",
     "load_image": "relgraph_vision.api",
     "load_model": "relgraph_vision.io",
+    "relation_metrics": "relgraph_vision.metrics",
     "result_to_scene": "relgraph_vision.api",
     "save_model": "relgraph_vision.io",
 }
@@ -40,13 +46,19 @@ __all__ = [
     "ModelConfig",
     "ModelFileError",
     "RelGraphNet",
+    "VMRD",
     "build_model",
+    "collate_fn",
     "detect",
     "detect_batch",
+    "detection_map",
     "draw",
     "draw_tree",
+    "generate_synthetic",
+    "grasp_metrics",
     "load_image",
     "load_model",
+    "relation_metrics",
     "result_to_scene",
     "save_model",
 ]
@@ -54,8 +66,10 @@ __all__ = [
 if TYPE_CHECKING:  # static checkers see the real names; at run time they load lazily
     from relgraph_vision.api import detect, detect_batch, load_image, result_to_scene
     from relgraph_vision.config import ModelConfig, build_model
+    from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic
     from relgraph_vision.draw import draw, draw_tree
     from relgraph_vision.io import ModelFileError, load_model, save_model
+    from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
     from relgraph_vision.model import RelGraphNet
 
 
