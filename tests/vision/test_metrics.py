@@ -328,3 +328,13 @@ def test_grasp_metrics_counts_top1_grasp():
     assert g["AP_G"]["pen"] == pytest.approx(6 / 11)
     assert (g["matched"], g["grasp_correct"], g["grasp_accuracy"]) == (2, 1, 0.5)
     assert detection_map([pred], [truth])["mAP"] == 1.0
+
+
+def test_docstring_examples_run():
+    """The Examples in relgraph_vision.metrics' docstrings pass as doctests."""
+    import doctest
+
+    import relgraph_vision.metrics
+
+    result = doctest.testmod(relgraph_vision.metrics)
+    assert result.attempted > 0 and result.failed == 0
