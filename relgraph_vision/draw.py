@@ -156,8 +156,6 @@ def draw(
             start, end = _centre(boxes[u]), _centre(boxes[v])
             cv2.arrowedLine(canvas, start, end, _BLACK, line + 2, cv2.LINE_AA, tipLength=0.15)
             cv2.arrowedLine(canvas, start, end, _ARROW, line, cv2.LINE_AA, tipLength=0.15)
-            middle = ((start[0] + end[0]) // 2, (start[1] + end[1]) // 2)
-            _text(canvas, "on", middle, 0.4 * scale + 0.1, _BLACK, _ARROW)
 
     for obj in objects:
         if obj.id in boxes:
@@ -268,7 +266,9 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
     pad, gap_x, gap_y, node_h = 16, 24, 56, 46
     labels = {}
     for obj in scene.objects:
-        second = f"#{steps[obj.id]}" if obj.id in steps else obj.label
+        second = "" if obj.id.startswith(obj.label) else obj.label
+        if obj.id in steps:
+            second = f"#{steps[obj.id]}  {second}".rstrip()
         labels[obj.id] = (obj.id, second)
     text_w = max(
         (
@@ -284,7 +284,14 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
         f" (target {plan.target})" if getattr(plan, "target", None) else ""
     )
     title_w = cv2.getTextSize(title, _FONT, scale, thickness)[0][0]
-    width = max(columns * node_w + (columns - 1) * gap_x + 2 * pad, title_w + 2 * pad, 160)
+    bow_step = 22
+    row_of = {node: r for r, row in enumerate(rows) for node in row}
+    spans = [row_of[v] - row_of[u] for u, v in graph.edges]
+    long_count = sum(1 for s in spans if s != 1)
+    bulge = bow_step * (min(max((abs(s) for s in spans if s != 1), default=0), 3) + long_count)
+    width = max(
+        columns * node_w + (columns - 1) * gap_x + 2 * pad + 2 * bulge, title_w + 2 * pad, 160
+    )
     height = 2 * pad + 24 + max(len(rows), 1) * node_h + max(len(rows) - 1, 0) * gap_y
     canvas = np.full((height, width, 3), 255, np.uint8)
     cv2.putText(canvas, title, (pad, pad + 12), _FONT, scale, _BLACK, thickness, cv2.LINE_AA)
@@ -299,15 +306,39 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
         for c, node in enumerate(row):
             position[node] = (x0 + c * (node_w + gap_x), pad + 24 + r * (node_h + gap_y))
 
+    grey = (90, 90, 90)
+    long_edges = 0
     for u, v in graph.edges:
         (ux, uy), (vx, vy) = position[u], position[v]
-        start = (ux + node_w // 2, uy + node_h)
-        end = (vx + node_w // 2, vy)
-        if vy <= uy:  # only after the core's fallback layering; still show the edge
-            start, end = (ux + node_w // 2, uy), (vx + node_w // 2, vy + node_h)
-        cv2.arrowedLine(canvas, start, end, (90, 90, 90), 2, cv2.LINE_AA, tipLength=0.12)
-        middle = ((start[0] + end[0]) // 2 + 4, (start[1] + end[1]) // 2)
-        cv2.putText(canvas, "on", middle, _FONT, 0.45, (90, 90, 90), 1, cv2.LINE_AA)
+        span = row_of[v] - row_of[u]
+        if span == 1:
+            start, end = (ux + node_w // 2, uy + node_h), (vx + node_w // 2, vy)
+            cv2.arrowedLine(canvas, start, end, grey, 2, cv2.LINE_AA, tipLength=0.12)
+            label_at = ((start[0] + end[0]) // 2 + 4, (start[1] + end[1]) // 2)
+        else:
+            # A straight line would run through the rows between; bow out to the right instead
+            start, end = (
+                np.array([ux + node_w, uy + node_h // 2]),
+                np.array([vx + node_w, vy + node_h // 2]),
+            )
+            bow = np.array(
+                [
+                    max(ux, vx) + node_w + bow_step * (max(1, min(abs(span), 3)) + long_edges),
+                    (uy + vy) / 2,
+                ]
+            )
+            long_edges += 1  # each further long edge bows wider, so they do not overlap
+            t = np.linspace(0.0, 1.0, 24)[:, None]
+            curve = (
+                ((1 - t) ** 2 * start + 2 * (1 - t) * t * bow + t**2 * end).round().astype(np.int32)
+            )
+            cv2.polylines(canvas, [curve[:-1]], False, grey, 2, cv2.LINE_AA)
+            tip = tuple(int(c) for c in curve[-1])
+            cv2.arrowedLine(
+                canvas, tuple(int(c) for c in curve[-4]), tip, grey, 2, cv2.LINE_AA, tipLength=0.6
+            )
+            label_at = (int(curve[12][0]) + 4, int(curve[12][1]))
+        cv2.putText(canvas, "on", label_at, _FONT, 0.45, grey, 1, cv2.LINE_AA)
 
     colours = dict(zip(scene.ids, _palette(len(scene.ids)), strict=True))
     for node, (x, y) in position.items():
