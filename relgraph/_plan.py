@@ -328,42 +328,58 @@ def _order(res: _Resolved, chosen: list[int]) -> list[int]:
 
 
 def _greedy(res: _Resolved, chosen: list[int]) -> list[int]:
-    """Lowest-risk-first among the pickable objects, ties to the smallest id (index)."""
+    """Lowest-risk-first among the pickable objects, ties to the smallest id (index).
+
+    The risk of x is tracked as the number of unpicked k with P(k on x) = 1 (then the risk is
+    1) and the sum of log(1 - P(k on x)) over the other unpicked k. That sum is updated
+    incrementally, so it is compared rounded to 1e-10: equal risks stay ties despite rounding.
+    """
     n = res.table.n
     member = [False] * n
     for x in chosen:
         member[x] = True
-    # survival[x] = sum over unpicked k != x of log(1 - P(k on x)); the risk is 1 - exp(it).
-    logs = _log_survival(res.marg_q)
+    q = res.marg_q
+    certain = q >= 1.0
+    logs = np.where(certain, 0.0, np.log1p(-np.where(certain, 0.0, q)))
     survival = np.bincount(res.marg_x, weights=logs, minlength=n).tolist()
+    zeros = np.bincount(res.marg_x, weights=certain, minlength=n).astype(np.int64).tolist()
     # Marginals grouped by k (CSR), so that picking k updates only the objects it may rest on.
     by_k = np.argsort(res.marg_k, kind="stable")
     starts = np.searchsorted(res.marg_k[by_k], np.arange(n + 1)).tolist()
     targets = res.marg_x[by_k].tolist()
     weights = logs[by_k].tolist()
-    above, below = res.above, res.below
-    waiting = [len(above[x]) for x in range(n)]
-    heap = [(-survival[x], x) for x in chosen if waiting[x] == 0]
+    drops = certain[by_k].tolist()
+    below = res.below
+    waiting = [len(a) for a in res.above]
+
+    def key(x: int) -> tuple[bool, float, int]:
+        return (zeros[x] > 0, 0.0 if zeros[x] else -round(survival[x], 10), x)
+
+    heap = [key(x) for x in chosen if waiting[x] == 0]
     heapq.heapify(heap)
     picked = [False] * n
     order: list[int] = []
     push, pop = heapq.heappush, heapq.heappop
     while heap:
-        key, x = pop(heap)
-        if picked[x] or key != -survival[x]:
+        entry = pop(heap)
+        x = entry[2]
+        if picked[x] or entry != key(x):
             continue
         picked[x] = True
         order.append(x)
         for e in range(starts[x], starts[x + 1]):
             y = targets[e]
-            survival[y] -= weights[e]
+            if drops[e]:
+                zeros[y] -= 1
+            else:
+                survival[y] -= weights[e]
             if member[y] and not picked[y] and waiting[y] == 0:
-                push(heap, (-survival[y], y))
+                push(heap, key(y))
         for y in below[x]:
             if member[y]:
                 waiting[y] -= 1
                 if waiting[y] == 0:
-                    push(heap, (-survival[y], y))
+                    push(heap, key(y))
     return order
 
 

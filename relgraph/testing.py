@@ -27,7 +27,11 @@ def _on_record(draw: st.DrawFn, top: str, bottom: str, *, deterministic: bool) -
         if draw(st.booleans()):
             return {"subject": subject, "object": obj, "kind": kind}
         on, under = (0.0, 1.0) if flip else (1.0, 0.0)
-        return {"subject": subject, "object": obj, "probs": {"on": on, "under": under, "no_rel": 0.0}}
+        return {
+            "subject": subject,
+            "object": obj,
+            "probs": {"on": on, "under": under, "no_rel": 0.0},
+        }
     if draw(st.booleans()):
         confidence = draw(st.floats(0.5, 1.0))
         return {"subject": subject, "object": obj, "kind": kind, "confidence": confidence}
@@ -35,7 +39,11 @@ def _on_record(draw: st.DrawFn, top: str, bottom: str, *, deterministic: bool) -
     p_back = draw(st.floats(0.0, 1.0 - p_on))
     p_none = 1.0 - p_on - p_back
     on, under = (p_back, p_on) if flip else (p_on, p_back)
-    return {"subject": subject, "object": obj, "probs": {"on": on, "under": under, "no_rel": p_none}}
+    return {
+        "subject": subject,
+        "object": obj,
+        "probs": {"on": on, "under": under, "no_rel": p_none},
+    }
 
 
 @st.composite
@@ -45,7 +53,11 @@ def _none_record(draw: st.DrawFn, a: str, b: str, *, deterministic: bool) -> dic
         return {"subject": a, "object": b, "kind": "no_rel"}
     p_none = draw(st.floats(0.55, 1.0))
     p_on = draw(st.floats(0.0, 1.0 - p_none))
-    return {"subject": a, "object": b, "probs": {"on": p_on, "under": 1.0 - p_none - p_on, "no_rel": p_none}}
+    return {
+        "subject": a,
+        "object": b,
+        "probs": {"on": p_on, "under": 1.0 - p_none - p_on, "no_rel": p_none},
+    }
 
 
 @st.composite
@@ -119,7 +131,9 @@ def consistent_scenes(
             )
         )
         relations = list(records.values())
-        return Scene.model_validate({"objects": objects, "relations": draw(st.permutations(relations))})
+        return Scene.model_validate(
+            {"objects": objects, "relations": draw(st.permutations(relations))}
+        )
 
     return build()
 
@@ -178,6 +192,8 @@ def noisy_scenes(
                     _on_record(ids[top], ids[bottom], deterministic=False)
                 )
         relations = list(records.values())
-        return Scene.model_validate({"objects": objects, "relations": draw(st.permutations(relations))})
+        return Scene.model_validate(
+            {"objects": objects, "relations": draw(st.permutations(relations))}
+        )
 
     return build()

@@ -33,7 +33,9 @@ def test_kind_record_gives_confidence_to_its_state_and_splits_the_rest():
 
 def test_record_of_the_reverse_pair_is_read_mirrored():
     """A probs record for (b, a) says P(a on b) = under, P(b on a) = on."""
-    m = _scene([{"subject": "b", "object": "a", "probs": {"on": 0.6, "under": 0.3, "no_rel": 0.1}}]).to_matrix()
+    m = _scene(
+        [{"subject": "b", "object": "a", "probs": {"on": 0.6, "under": 0.3, "no_rel": 0.1}}]
+    ).to_matrix()
     assert m[0, 1].tolist() == pytest.approx([0.3, 0.6, 0.1])
     assert m[1, 0].tolist() == pytest.approx([0.6, 0.3, 0.1])
 
@@ -70,8 +72,18 @@ def test_most_likely_breaks_ties_towards_none_then_smaller_id_on_top():
 
 def test_table_is_indexed_by_sorted_id_whatever_the_scene_order():
     """The table sorts ids, so object and record order do not change it."""
-    t1 = build_table(["c", "a", "b"], np.array([0, 1]), np.array([1, 2]), np.array([[0.9, 0.0, 0.1], [0.2, 0.2, 0.6]]))
-    t2 = build_table(["a", "b", "c"], np.array([0, 2]), np.array([1, 0]), np.array([[0.2, 0.2, 0.6], [0.9, 0.0, 0.1]]))
+    t1 = build_table(
+        ["c", "a", "b"],
+        np.array([0, 1]),
+        np.array([1, 2]),
+        np.array([[0.9, 0.0, 0.1], [0.2, 0.2, 0.6]]),
+    )
+    t2 = build_table(
+        ["a", "b", "c"],
+        np.array([0, 2]),
+        np.array([1, 0]),
+        np.array([[0.2, 0.2, 0.6], [0.9, 0.0, 0.1]]),
+    )
     assert t1.ids == t2.ids == ("a", "b", "c")
     assert t1.a.tolist() == t2.a.tolist() and t1.b.tolist() == t2.b.tolist()
     np.testing.assert_allclose(t1.p, t2.p)

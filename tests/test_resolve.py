@@ -123,7 +123,8 @@ def test_resolved_graph_is_acyclic_and_repairs_explain_changes(scene):
     for rep in res.repairs:
         assert rep.cost >= 0
         assert rep.cost == pytest.approx(
-            math.log(max(rep.likely_probability, 1e-6)) - math.log(max(rep.chosen_probability, 1e-6))
+            math.log(max(rep.likely_probability, 1e-6))
+            - math.log(max(rep.chosen_probability, 1e-6))
         )
         if rep.chosen_kind == "no_rel":
             assert not graph.has_edge(rep.subject, rep.object)
@@ -173,8 +174,20 @@ def test_reversal_is_reported_as_reversed():
 def test_repair_str_for_each_kind():
     """str(Repair) reads as dropped / reversed / added."""
     common = {"subject": "tape", "object": "box", "cost": 0.1}
-    dropped = Repair(likely_kind="on", likely_probability=0.41, chosen_kind="no_rel", chosen_probability=0.3, **common)
-    added = Repair(likely_kind="no_rel", likely_probability=0.5, chosen_kind="on", chosen_probability=0.4, **common)
+    dropped = Repair(
+        likely_kind="on",
+        likely_probability=0.41,
+        chosen_kind="no_rel",
+        chosen_probability=0.3,
+        **common,
+    )
+    added = Repair(
+        likely_kind="no_rel",
+        likely_probability=0.5,
+        chosen_kind="on",
+        chosen_probability=0.4,
+        **common,
+    )
     assert str(dropped) == "dropped 'tape on box' (p = 0.41)"
     assert str(added).startswith("added 'tape on box' (p = 0.40)")
 

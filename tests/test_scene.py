@@ -66,7 +66,9 @@ def test_duplicate_object_id_is_named():
 
 def test_self_relation_is_rejected():
     """A relation of an object with itself is an error naming it."""
-    with pytest.raises(SceneError, match=r"relation #0 \('box' on 'box'\): an object cannot relate"):
+    with pytest.raises(
+        SceneError, match=r"relation #0 \('box' on 'box'\): an object cannot relate"
+    ):
         Scene(objects=THREE, relations=[{"subject": "box", "object": "box", "kind": "on"}])
 
 

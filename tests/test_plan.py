@@ -1,0 +1,292 @@
+"""Tests of plans: leaf-first, sub-plans, risk and success, exact order, targets, layers, validation."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from relgraph import (
+    Plan,
+    Scene,
+    SceneError,
+    TargetNotFoundError,
+    layers,
+    plan,
+    validate_plan,
+)
+from relgraph.testing import consistent_scenes, noisy_scenes
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tape.json"
+any_scene = st.one_of(consistent_scenes(max_objects=9), noisy_scenes(max_objects=9))
+
+
+def _risks(scene: Scene, order: list[str]) -> list[float]:
+    """Risk of each step from the issue's formula, on to_matrix (independent of the planner)."""
+    m = scene.to_matrix()
+    index = {i: k for k, i in enumerate(scene.ids)}
+    left = set(scene.ids)
+    out = []
+    for x in order:
+        left.discard(x)
+        survive = 1.0
+        for k in left:
+            survive *= 1.0 - m[index[k], index[x], 0]
+        out.append(1.0 - survive)
+    return out
+
+
+def _leaf_first_orders(graph: nx.DiGraph, nodes: list[str]):
+    sub = graph.subgraph(nodes)
+    return list(nx.all_topological_sorts(sub))
+
+
+@given(any_scene)
+def test_full_plan_is_a_permutation_and_leaf_first(scene):
+    """target=None: every object once, never one with an unpicked object on it."""
+    p = plan(scene)
+    assert sorted(p.order) == sorted(scene.ids)
+    assert validate_plan(scene, p.order) == []
+    graph = p.to_networkx()
+    assert nx.is_directed_acyclic_graph(graph)
+    pos = {x: t for t, x in enumerate(p.order)}
+    assert all(pos[u] < pos[v] for u, v in graph.edges)
+
+
+@given(any_scene, st.data())
+def test_sub_plan_is_the_ancestors_then_the_target(scene, data):
+    """A sub-plan holds exactly the objects resting on the target, transitively, then it."""
+    target = data.draw(st.sampled_from(scene.ids))
+    p = plan(scene, target)
+    graph = p.to_networkx()
+    assert p.target == target and p.order[-1] == target
+    assert set(p.order[:-1]) == nx.ancestors(graph, target)
+    assert len(set(p.order)) == len(p.order)
+    assert validate_plan(scene, p.order) == []
+
+
+@given(any_scene, st.data())
+def test_risk_and_success_follow_the_formulas(scene, data):
+    """risk = 1 - prod(1 - P(k on x)) over the unpicked k; success = prod(1 - risk)."""
+    target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
+    p = plan(scene, target)
+    expected = _risks(scene, list(p.order))
+    assert [s.risk for s in p.steps] == pytest.approx(expected, abs=1e-12)
+    assert p.success_probability == pytest.approx(
+        float(np.prod([1 - r for r in expected])), abs=1e-12
+    )
+
+
+@given(st.one_of(consistent_scenes(max_objects=6), noisy_scenes(max_objects=6)))
+def test_order_is_the_best_leaf_first_order(scene):
+    """For small scenes no leaf-first order has a higher success probability."""
+    p = plan(scene)
+    best = max(
+        float(np.prod([1 - r for r in _risks(scene, order)]))
+        for order in _leaf_first_orders(p.to_networkx(), list(scene.ids))
+    )
+    assert p.success_probability == pytest.approx(best, rel=1e-9, abs=1e-300)
+
+
+def test_greedy_above_twelve_objects_is_lowest_risk_first():
+    """With 16 objects each step picks a lowest-risk pickable object, ties by id."""
+    rng = np.random.default_rng(7)
+    n = 16
+    m = np.zeros((n, n, 3))
+    m[:, :, 2] = 1.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if rng.random() < 0.3:
+                on = rng.uniform(0.5, 0.9)
+                back = rng.uniform(0, 1 - on)
+                m[i, j] = (on, back, 1 - on - back)
+                m[j, i] = (back, on, 1 - on - back)
+    ids = [f"o{k:02d}" for k in range(n)]
+    scene = Scene.from_matrix(ids, m, ids=ids)
+    p = plan(scene)
+    graph = p.to_networkx()
+    left = set(ids)
+    for step in p.steps:
+        pickable = [x for x in sorted(left) if not any(u in left for u in graph.predecessors(x))]
+        risks = {x: _risks(scene.remove(*(set(ids) - left)), [x])[0] for x in pickable}
+        lowest = min(risks.values())
+        assert step.object_id == min(x for x in pickable if risks[x] <= lowest + 1e-12)
+        left.discard(step.object_id)
+
+
+def test_paper_example_plans_box_toothpaste_tape():
+    """Box on toothpaste, tape under toothpaste: to get the tape, box, toothpaste, tape."""
+    scene = Scene.model_validate_json(EXAMPLE.read_text())
+    p = plan(scene, target="tape")
+    assert p.order == ("box", "toothpaste", "tape")
+    assert p.steps[1].blocked_by == ("box",) and p.steps[2].blocked_by == ("toothpaste",)
+    assert p.repairs == () and p.exact
+    assert plan(json.loads(EXAMPLE.read_text()), target="tape") == p
+
+
+@given(any_scene)
+def test_plan_is_deterministic(scene):
+    """The same input gives the same plan, also after a JSON round trip."""
+    again = Scene.model_validate_json(scene.model_dump_json())
+    assert plan(scene) == plan(scene)
+    assert plan(again).model_dump() == plan(scene).model_dump()
+
+
+@given(any_scene, st.data())
+def test_relabelling_invariance(scene, data):
+    """Reordering objects and records, or renaming ids in order, leaves the plan alike."""
+    objects = data.draw(st.permutations(scene.objects))
+    relations = data.draw(st.permutations(scene.relations))
+    shuffled = Scene(objects=objects, relations=relations)
+    assert plan(shuffled).order == plan(scene).order
+    assert [s.risk for s in plan(shuffled).steps] == pytest.approx(
+        [s.risk for s in plan(scene).steps]
+    )
+    rename = {i: f"z{i}" for i in scene.ids}  # order-preserving
+    renamed = Scene.model_validate_json(
+        json.dumps(
+            {
+                "objects": [{**o.model_dump(), "id": rename[o.id]} for o in scene.objects],
+                "relations": [
+                    {**r.model_dump(), "subject": rename[r.subject], "object": rename[r.object]}
+                    for r in scene.relations
+                ],
+            }
+        )
+    )
+    assert plan(renamed).order == tuple(rename[x] for x in plan(scene).order)
+
+
+@given(any_scene, st.data())
+def test_isolated_object_leaves_sub_plan_unchanged(scene, data):
+    """Adding an object with no relation changes no sub-plan."""
+    target = data.draw(st.sampled_from(scene.ids))
+    bigger = Scene(
+        objects=(*scene.objects, {"id": "lonely", "label": "lonely"}), relations=scene.relations
+    )
+    a, b = plan(scene, target), plan(bigger, target)
+    assert a.order == b.order
+    assert [s.risk for s in a.steps] == pytest.approx([s.risk for s in b.steps])
+
+
+@given(consistent_scenes(max_objects=15, deterministic=True), st.data())
+def test_removing_the_first_steps_of_a_deterministic_scene_leaves_the_rest(scene, data):
+    """After picking the first k steps, planning the rest gives the remaining steps."""
+    p = plan(scene)
+    k = data.draw(st.integers(0, len(p.steps)))
+    assert plan(scene.remove(*p.order[:k])).order == p.order[k:]
+
+
+def test_target_id_wins_over_label():
+    """A target that is an id picks that object, even if it is also a label."""
+    scene = Scene(objects=[{"id": "cup", "label": "box"}, {"id": "b", "label": "cup"}])
+    assert plan(scene, "cup").target == "cup"
+
+
+def test_target_label_prefers_fewest_steps_then_success_then_score_then_id():
+    """Among objects with the label: fewest steps, higher success, higher score, smaller id."""
+    objs = [
+        {"id": "t1", "label": "tape", "score": 0.9},
+        {"id": "t2", "label": "tape", "score": 0.5},
+        {"id": "t3", "label": "tape", "score": 0.9},
+        {"id": "t4", "label": "tape", "score": 0.9},
+        {"id": "box", "label": "box"},
+        {"id": "cup", "label": "cup"},
+    ]
+    rels = [
+        {"subject": "box", "object": "t1", "kind": "on"},  # t1 needs two steps
+        {"subject": "cup", "object": "t4", "kind": "no_rel", "confidence": 0.8},  # t4 risk > 0
+    ]
+    scene = Scene(objects=objs, relations=rels)
+    assert plan(scene, "tape").target == "t3"  # t2 lower score, t3 < t4 by success
+    assert plan(scene.remove("t3"), "tape").target == "t2"  # t2 success 1, t4 below
+    assert plan(scene.remove("t3", "t2"), "tape").target == "t4"
+    tied = Scene(objects=[{"id": "b", "label": "x"}, {"id": "a", "label": "x"}])
+    assert plan(tied, "x").target == "a"
+
+
+def test_unknown_target_lists_labels():
+    """An unknown target raises TargetNotFoundError (a LookupError) listing the labels."""
+    scene = Scene.model_validate_json(EXAMPLE.read_text())
+    with pytest.raises(TargetNotFoundError, match="labels present: box, tape, toothpaste"):
+        plan(scene, "hammer")
+    with pytest.raises(LookupError):
+        plan(scene, "hammer")
+
+
+@pytest.mark.parametrize("bad", [42, None, [1, 2], {"objects": [{"id": 1, "label": "x"}]}, {}])
+def test_bad_scene_input_raises_scene_error(bad):
+    """plan of a non-scene or an invalid mapping raises SceneError."""
+    with pytest.raises(SceneError):
+        plan(bad)  # type: ignore[arg-type]
+
+
+def test_non_string_target_raises_scene_error():
+    """A target must be a string."""
+    with pytest.raises(SceneError, match="target must be a str"):
+        plan(Scene(objects=[{"id": "a", "label": "x"}]), 3)  # type: ignore[arg-type]
+
+
+@given(any_scene)
+def test_plan_json_round_trip_and_networkx(scene):
+    """A Plan serialises to JSON and back; to_networkx has every object with its label."""
+    p = plan(scene)
+    assert Plan.model_validate_json(p.model_dump_json()) == p
+    graph = p.to_networkx()
+    assert list(graph.nodes) == list(scene.ids)
+    assert all(graph.nodes[o.id]["label"] == o.label for o in scene.objects)
+    assert set(graph.edges) == set(p.on_edges)
+
+
+@given(any_scene)
+def test_layers_are_leaf_first_waves(scene):
+    """Every object is in one wave; any order within the waves is leaf-first."""
+    waves = layers(scene)
+    flat = [x for wave in waves for x in wave]
+    assert sorted(flat) == sorted(scene.ids)
+    assert all(wave == sorted(wave) and wave for wave in waves)
+    assert validate_plan(scene, flat) == []
+    assert validate_plan(scene, [x for wave in waves for x in reversed(wave)]) == []
+
+
+def test_layers_of_the_example():
+    """The example is one stack: three waves."""
+    assert layers(Scene.model_validate_json(EXAMPLE.read_text())) == [
+        ["box"],
+        ["toothpaste"],
+        ["tape"],
+    ]
+
+
+def test_validate_plan_reports_each_kind_of_violation():
+    """Unknown, duplicate and blocked picks are reported with their step and blockers."""
+    scene = Scene.model_validate_json(EXAMPLE.read_text())
+    found = validate_plan(scene, ["toothpaste", "ghost", "box", "box", "tape"])
+    assert [(v.index, v.object_id, v.kind, v.blocked_by) for v in found] == [
+        (0, "toothpaste", "blocked", ("box",)),
+        (1, "ghost", "unknown_object", ()),
+        (3, "box", "duplicate", ()),
+    ]
+    assert str(found[0]) == "step 0 picks 'toothpaste' while box still rests on it"
+    assert validate_plan(scene, []) == []
+
+
+def test_exact_order_matches_brute_force_on_a_dense_scene():
+    """On a dense 7-object scene the order is the best over all leaf-first orders."""
+    rng = np.random.default_rng(3)
+    n = 7
+    m = rng.dirichlet((1.0, 1.0, 2.0), size=(n, n))
+    scene = Scene.from_matrix([f"l{k}" for k in range(n)], m)
+    p = plan(scene)
+    best = max(
+        float(np.prod([1 - r for r in _risks(scene, list(order))]))
+        for order in itertools.permutations(scene.ids)
+        if validate_plan(scene, order) == []
+    )
+    assert p.success_probability == pytest.approx(best, rel=1e-9)
