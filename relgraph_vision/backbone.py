@@ -12,6 +12,8 @@ from pathlib import Path
 import torch
 import torchvision
 from torch import Tensor, nn
+from torchvision.models.vgg import cfgs as vgg_cfgs
+from torchvision.models.vgg import make_layers
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 __all__ = [
@@ -147,7 +149,8 @@ def convert_norm(module: nn.Module, kind: str) -> nn.Module:
     return module
 
 
-def _load_weights(model: nn.Module, weights_path: str | Path) -> None:
+def _load_weights(model: nn.Module, weights_path: str | Path, prefix: str = "") -> None:
+    """Load a torchvision state dict; with ``prefix`` only its keys under that prefix."""
     path = Path(weights_path)
     if not path.is_file():
         raise FileNotFoundError(f"backbone weights file {str(path)!r} does not exist")
@@ -155,12 +158,14 @@ def _load_weights(model: nn.Module, weights_path: str | Path) -> None:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         raise ValueError(f"backbone weights file {str(path)!r} is not a torch state dict") from err
-    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
         state = state["state_dict"]
     if not isinstance(state, dict):
         raise ValueError(
             f"backbone weights file {str(path)!r} holds {type(state).__name__}, not a state dict"
         )
+    if prefix and any(str(k).startswith(prefix) for k in state):
+        state = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
     try:
         model.load_state_dict(state)
     except RuntimeError as err:
@@ -196,10 +201,11 @@ def _resnet_stages(
 def _vgg16_stages(
     batch_norm: bool, weights_path: str | Path | None
 ) -> tuple[OrderedDict, dict[str, int]]:
-    net = (torchvision.models.vgg16_bn if batch_norm else torchvision.models.vgg16)(weights=None)
+    # Only the convolutional part: VGG's classifier (120 M parameters) is never used.
+    features = make_layers(vgg_cfgs["D"], batch_norm=batch_norm)
     if weights_path is not None:
-        _load_weights(net, weights_path)
-    layers = list(net.features)
+        _load_weights(features, weights_path, prefix="features.")
+    layers = list(features)
     # Split before each max-pool; the last pool is dropped (conv5_3 at stride 16, as Faster R-CNN).
     pools = [i for i, layer in enumerate(layers) if isinstance(layer, nn.MaxPool2d)]
     bounds = [0, *pools[:4], pools[4]]

@@ -1,0 +1,75 @@
+"""Tests of relgraph_vision.config: ModelConfig validation, presets, JSON round trip, build_model."""
+
+import pydantic
+import pytest
+import torch
+
+from relgraph_vision.config import PRESETS, VMRD_CLASSES, ModelConfig, build_model
+
+
+def test_defaults_follow_the_paper():
+    """Defaults: 31 VMRD classes, alpha = beta = 5, 19 angle bins, MSFA and intersection on."""
+    cfg = ModelConfig()
+    assert len(cfg.classes) == 31 and cfg.classes[0] == "box" and cfg.classes[-1] == "watch"
+    assert cfg.num_classes == 32
+    assert (cfg.alpha, cfg.beta, cfg.grasp_angle_bins) == (5.0, 5.0, 19)
+    assert cfg.msfa and cfg.intersection and cfg.skip_disjoint_pairs
+    assert cfg.box_predictor_hidden is None and len(cfg.grasp_anchor_sizes) == 3
+
+
+def test_presets_and_overrides():
+    """Each preset builds a valid config; overrides win; unknown names are refused."""
+    for name in PRESETS:
+        assert isinstance(ModelConfig.preset(name), ModelConfig)
+    assert ModelConfig.preset("cpu").backbone == "resnet18"
+    assert ModelConfig.preset("vgg16").min_size == 600
+    assert ModelConfig.preset("resnet101", alpha=1.0).alpha == 1.0
+    with pytest.raises(ValueError, match="'gpu'"):
+        ModelConfig.preset("gpu")
+
+
+def test_frozen_and_forbids_extra():
+    """The config is immutable and rejects unknown fields."""
+    cfg = ModelConfig()
+    with pytest.raises(pydantic.ValidationError):
+        cfg.alpha = 1.0
+    with pytest.raises(pydantic.ValidationError, match="colour"):
+        ModelConfig(colour="red")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"msfa_stages": ("layer1", "layer2", "conv5")}, "conv5"),
+        ({"msfa_stages": ("layer3", "layer2", "layer1")}, "fine to coarse"),
+        ({"detector_stage": "layer7"}, "layer7"),
+        ({"norm_layer": "none"}, "resnet18"),
+        ({"classes": ("a", "b", "a")}, "repeated: a"),
+        ({"classes": ()}, "at least one"),
+        ({"min_size": 900, "max_size": 800}, "900"),
+    ],
+)
+def test_invalid_values_are_named(kwargs, message):
+    """Invalid combinations raise a validation error naming the value."""
+    with pytest.raises(pydantic.ValidationError, match=message):
+        ModelConfig(**kwargs)
+
+
+def test_json_round_trip():
+    """A config survives model_dump_json / model_validate_json (as checkpoints store it)."""
+    cfg = ModelConfig.preset("vgg16", classes=("cup", "tape"), box_predictor_hidden=64)
+    assert ModelConfig.model_validate_json(cfg.model_dump_json()) == cfg
+
+
+def test_build_model_wires_the_config():
+    """build_model gives the named sub-modules, honours the switches and keeps the config."""
+    cfg = ModelConfig.preset("cpu", min_size=64, max_size=64, classes=VMRD_CLASSES[:3])
+    model = build_model(cfg)
+    assert model.config is cfg
+    for name in ("backbone", "rpn", "roi_heads", "msfa", "grasp_head", "relation_head"):
+        assert isinstance(getattr(model, name), torch.nn.Module)
+    assert model.roi_heads.box_predictor.cls_score.out_features == 4
+    assert model.grasp_head.num_classes == 3
+    off = build_model(cfg.model_copy(update={"msfa": False, "intersection": False}))
+    assert off.msfa is None and off.relation_head.intersection_branch is None
+    assert "layer1" not in off.backbone.return_stages

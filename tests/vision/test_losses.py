@@ -1,0 +1,60 @@
+"""Tests of relgraph_vision.losses: grasp and relation losses, empty cases, gradients."""
+
+import torch
+
+from relgraph_vision.grasp_head import grasp_targets
+from relgraph_vision.losses import grasp_loss, relation_loss
+
+BINS = 19
+D = 5 + BINS + 3
+
+
+def _targets():
+    grasps = torch.tensor([[8.0, 8.0, 16.0, 8.0, 30.0]])
+    return grasp_targets(grasps, torch.tensor([2]), (2, 2), (16.0, 16.0), (16.0,), BINS)
+
+
+def test_empty_grasp_targets_give_zero_positive_terms():
+    """No grasps: only the confidence term (all negatives) is non-zero, and all terms backprop."""
+    pred = torch.randn(1, 4, D, requires_grad=True)
+    empty = torch.zeros(0, dtype=torch.int64)
+    losses = grasp_loss(pred, [(empty, torch.zeros(0, 4), empty, empty)], BINS)
+    assert losses["conf"] > 0
+    assert losses["angle"] == 0 and losses["class"] == 0 and losses["offset"] == 0
+    sum(losses.values()).backward()
+    assert pred.grad is not None
+
+
+def test_unannotated_images_add_nothing():
+    """An image whose target is None contributes no loss at all."""
+    pred = torch.randn(2, 4, D)
+    alone = grasp_loss(pred[:1], [_targets()], BINS)
+    mixed = grasp_loss(pred, [_targets(), None], BINS)
+    assert all(torch.allclose(alone[k], mixed[k]) for k in alone)
+    assert all(v == 0 for v in grasp_loss(pred, [None, None], BINS).values())
+
+
+def test_perfect_prediction_has_small_grasp_loss():
+    """Predicting the targets confidently gives near-zero loss; a wrong angle class costs more."""
+    index, offsets, angle, cls = _targets()
+    pred = torch.zeros(1, 4, D)
+    pred[0, :, 4] = -20.0
+    pred[0, index, 4] = 20.0
+    pred[0, index, :4] = offsets
+    pred[0, index, 5 + angle] = 20.0
+    pred[0, index, 5 + BINS + cls] = 20.0
+    good = grasp_loss(pred, [(index, offsets, angle, cls)], BINS)
+    assert all(v < 1e-6 for v in good.values())
+    pred[0, index, 5 + angle] = 0.0
+    assert grasp_loss(pred, [(index, offsets, angle, cls)], BINS)["angle"] > 1.0
+
+
+def test_relation_loss_values():
+    """Cross-entropy of the logits; an exact zero without pairs."""
+    logits = torch.tensor([[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    loss = relation_loss(logits, torch.tensor([0, 1]))
+    expected = (torch.log1p(2 * torch.exp(torch.tensor(-10.0))) + torch.log(torch.tensor(3.0))) / 2
+    assert torch.allclose(loss, expected)
+    empty = torch.zeros(0, 3, requires_grad=True)
+    zero = relation_loss(empty, torch.zeros(0, dtype=torch.int64))
+    assert zero.item() == 0.0 and zero.requires_grad

@@ -1,0 +1,176 @@
+"""Tests of relgraph_vision.model: eval outputs, train losses, empty targets, overfitting, ablations."""
+
+import math
+
+import pytest
+import torch
+
+from relgraph_vision.config import ModelConfig, build_model
+from relgraph_vision.model import LOSS_KEYS
+
+CFG = ModelConfig.preset(
+    "cpu", min_size=64, max_size=96, box_score_thresh=0.0, box_detections_per_img=6
+)
+
+
+def _target():
+    return {
+        "boxes": torch.tensor([[10.0, 10, 60, 60], [30, 30, 100, 80], [70, 5, 110, 40]]),
+        "labels": torch.tensor([1, 5, 7]),
+        "relations": torch.tensor([[2, 1, 2], [0, 2, 2], [2, 2, 2]]),
+        "grasps": torch.tensor([[30.0, 30, 20, 8, 45], [60, 50, 10, 5, -89], [90, 20, 12, 6, 90]]),
+        "grasp_object": torch.tensor([0, 1, 2]),
+    }
+
+
+def _empty_target():
+    return {
+        "boxes": torch.zeros(0, 4),
+        "labels": torch.zeros(0, dtype=torch.int64),
+        "relations": torch.zeros(0, 0, dtype=torch.int64),
+        "grasps": torch.zeros(0, 5),
+        "grasp_object": torch.zeros(0, dtype=torch.int64),
+    }
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One intra-op thread: on a small shared CPU, two threads per test process thrash."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model(CFG)
+
+
+def test_eval_output_format(model):
+    """Eval mode gives the contract's keys, dtypes and shapes, in original image pixels."""
+    torch.manual_seed(1)
+    images = [torch.rand(3, 90, 120), torch.rand(3, 50, 40)]
+    model.eval()
+    with torch.no_grad():
+        out = model(images)
+    assert len(out) == 2
+    for result, image in zip(out, images, strict=True):
+        k = result["boxes"].shape[0]
+        g = result["grasps"].shape[0]
+        assert result["boxes"].shape == (k, 4) and result["boxes"].dtype == torch.float32
+        assert result["labels"].dtype == torch.int64 and result["labels"].shape == (k,)
+        assert ((result["labels"] >= 1) & (result["labels"] <= 31)).all()
+        assert result["scores"].shape == (k,)
+        rel = result["relations"]
+        assert rel.shape == (k, k, 3)
+        assert torch.allclose(rel, rel.transpose(0, 1)[..., [1, 0, 2]])
+        assert torch.allclose(rel.sum(-1), torch.ones(k, k))
+        assert result["grasps"].shape == (g, 5) and result["grasp_scores"].shape == (g,)
+        assert (
+            result["grasp_labels"].dtype == torch.int64
+            and result["grasp_object"].dtype == torch.int64
+        )
+        assert ((result["grasp_object"] >= -1) & (result["grasp_object"] < k)).all()
+        h, w = image.shape[-2:]
+        assert (result["boxes"][:, [0, 2]] <= w + 1e-3).all() and (
+            result["boxes"][:, [1, 3]] <= h + 1e-3
+        ).all()
+    assert out[0]["boxes"].shape[0] > 0  # score threshold 0: the random network detects something
+
+
+def test_train_losses_present_finite_and_weighted(model):
+    """Train mode returns exactly the contract's loss keys, finite, grasp/relation scaled by alpha/beta."""
+    model.train()
+    torch.manual_seed(2)
+    losses = model([torch.rand(3, 90, 120)], [_target()])
+    assert tuple(losses) == LOSS_KEYS
+    assert all(v.dim() == 0 and math.isfinite(v.item()) for v in losses.values())
+    assert losses["loss_relation"] > 0 and losses["loss_grasp_offset"] > 0
+    sum(losses.values()).backward()
+    assert all(p.grad is not None for p in model.relation_head.parameters())
+    model.zero_grad()
+
+    # beta = 0 switches the relation term off; alpha scales the grasp terms linearly.
+    half = build_model(CFG.model_copy(update={"alpha": 2.5, "beta": 0.0}))
+    half.load_state_dict(model.state_dict())
+    half.train()
+    torch.manual_seed(2)
+    scaled = half([torch.rand(3, 90, 120)], [_target()])
+    assert scaled["loss_relation"].item() == 0.0
+    assert scaled["loss_grasp_angle"].item() == pytest.approx(
+        losses["loss_grasp_angle"].item() / 2, rel=1e-4
+    )
+
+
+def test_empty_targets_give_zero_regression_losses(model):
+    """An image without objects: box, grasp-positive and relation losses are exactly zero."""
+    model.train()
+    losses = model([torch.rand(3, 64, 64)], [_empty_target()])
+    for key in (
+        "loss_rpn_box_reg",
+        "loss_box_reg",
+        "loss_grasp_offset",
+        "loss_grasp_angle",
+        "loss_grasp_class",
+        "loss_relation",
+    ):
+        assert losses[key].item() == 0.0, key
+    assert losses["loss_objectness"] > 0 and losses["loss_grasp_conf"] > 0
+    sum(losses.values()).backward()
+    model.zero_grad()
+
+
+def test_optional_annotations_and_bad_targets(model):
+    """Targets without relations or grasps add no such loss; inconsistent targets are errors."""
+    model.train()
+    target = {"boxes": _target()["boxes"], "labels": _target()["labels"]}
+    losses = model([torch.rand(3, 64, 64)], [target])
+    assert losses["loss_relation"].item() == 0.0 and losses["loss_grasp_conf"].item() == 0.0
+    with pytest.raises(ValueError, match="required in training"):
+        model([torch.rand(3, 64, 64)])
+    bad = {**_target(), "grasp_object": torch.tensor([0, 1, 5])}
+    with pytest.raises(ValueError, match="grasp_object 5"):
+        model([torch.rand(3, 64, 64)], [bad])
+    with pytest.raises(ValueError, match="'labels'"):
+        model([torch.rand(3, 64, 64)], [{"boxes": torch.zeros(0, 4)}])
+
+
+def test_a_few_steps_overfit_one_image():
+    """Six Adam steps on one image lower the total loss (same sampling seed before and after)."""
+    torch.manual_seed(0)
+    model = build_model(CFG).train()
+    image, target = torch.rand(3, 64, 64), _target()
+    target["boxes"] = target["boxes"] * 0.55
+    target["grasps"][:, :4] *= 0.55
+
+    def total():
+        torch.manual_seed(123)
+        return sum(model([image], [target]).values())
+
+    before = total().item()
+    optimiser = torch.optim.Adam(model.parameters(), lr=2e-3)
+    for _ in range(6):
+        optimiser.zero_grad()
+        total().backward()
+        optimiser.step()
+    with torch.no_grad():
+        after = total().item()
+    assert after < 0.6 * before
+
+
+@pytest.mark.parametrize(("msfa", "intersection"), [(False, True), (True, False), (False, False)])
+def test_ablation_switches_build_and_run(msfa, intersection):
+    """msfa and intersection off still train and infer with the same output format."""
+    torch.manual_seed(0)
+    model = build_model(CFG.model_copy(update={"msfa": msfa, "intersection": intersection}))
+    assert (model.msfa is None) == (not msfa)
+    model.train()
+    losses = model([torch.rand(3, 64, 64)], [_target()])
+    assert all(math.isfinite(v.item()) for v in losses.values())
+    model.eval()
+    with torch.no_grad():
+        out = model([torch.rand(3, 64, 64)])[0]
+    k = out["boxes"].shape[0]
+    assert out["relations"].shape == (k, k, 3)

@@ -1,0 +1,99 @@
+"""Tests of relgraph_vision.relation_head: order convention, mirror consistency, disjoint skipping."""
+
+import pytest
+import torch
+
+from relgraph_vision.relation_head import RelationHead, average_orders, relation_matrix
+
+BOXES = torch.tensor([[0.0, 0, 30, 30], [20.0, 20, 50, 60], [25.0, 0, 60, 25], [70.0, 70, 90, 90]])
+
+
+@pytest.fixture(scope="module")
+def feature():
+    torch.manual_seed(0)
+    return torch.rand(1, 16, 12, 12)
+
+
+def _head(**kwargs):
+    torch.manual_seed(1)
+    return RelationHead(16, channels=8, hidden=16, **kwargs).eval()
+
+
+def test_average_orders_swaps_on_and_under():
+    """P(i on j) combines p_ij[on] and p_ji[under]; the result still sums to one."""
+    p_ij = torch.tensor([[0.7, 0.2, 0.1]])
+    p_ji = torch.tensor([[0.1, 0.5, 0.4]])
+    out = average_orders(p_ij, p_ji)
+    assert torch.allclose(out, torch.tensor([[0.6, 0.15, 0.25]]))
+    assert torch.allclose(average_orders(p_ji, p_ij), out[:, [1, 0, 2]])
+
+
+def test_relation_matrix_mirrors_and_defaults():
+    """[j, i] mirrors [i, j]; unlisted pairs and the diagonal are no_rel 1.0."""
+    m = relation_matrix(3, torch.tensor([[0, 1]]), torch.tensor([[0.6, 0.3, 0.1]]))
+    assert torch.allclose(m[1, 0], torch.tensor([0.3, 0.6, 0.1]))
+    assert m[0, 0].tolist() == [0.0, 0.0, 1.0] and m[1, 2].tolist() == [0.0, 0.0, 1.0]
+
+
+def test_output_is_mirror_consistent(feature):
+    """Every [i, j] is the mirror of [j, i], rows sum to one, the diagonal is (0, 0, 1)."""
+    with torch.no_grad():
+        m = _head(skip_disjoint=False)(feature, [BOXES], 1 / 8)[0]
+    assert m.shape == (4, 4, 3)
+    assert torch.allclose(m, m.transpose(0, 1)[..., [1, 0, 2]])
+    assert torch.allclose(m.sum(-1), torch.ones(4, 4))
+    assert torch.equal(m.diagonal(dim1=0, dim2=1).T, torch.tensor([[0.0, 0, 1]] * 4))
+
+
+def test_swapping_objects_swaps_on_and_under(feature):
+    """Listing the objects in another order permutes the matrix: "i on j" stays "i on j"."""
+    head = _head(skip_disjoint=False)
+    perm = torch.tensor([2, 0, 3, 1])
+    with torch.no_grad():
+        m = head(feature, [BOXES], 1 / 8)[0]
+        mp = head(feature, [BOXES[perm]], 1 / 8)[0]
+    assert torch.allclose(mp, m[perm][:, perm], atol=1e-6)
+    # In particular with two objects, swapping them swaps on and under of the pair.
+    with torch.no_grad():
+        ab = head(feature, [BOXES[[0, 1]]], 1 / 8)[0][0, 1]
+        ba = head(feature, [BOXES[[1, 0]]], 1 / 8)[0][0, 1]
+    assert torch.allclose(ba, ab[[1, 0, 2]], atol=1e-6)
+
+
+def test_skip_disjoint_pairs(feature):
+    """With skipping on, disjoint pairs are exactly no_rel; overlapping pairs are predicted."""
+    with torch.no_grad():
+        skipped = _head(skip_disjoint=True)(feature, [BOXES], 1 / 8)[0]
+        full = _head(skip_disjoint=False)(feature, [BOXES], 1 / 8)[0]
+    assert skipped[0, 3].tolist() == [0.0, 0.0, 1.0]
+    assert full[0, 3].tolist() != [0.0, 0.0, 1.0]
+    assert torch.allclose(skipped[0, 1], full[0, 1])
+    assert _head().candidate_pairs(BOXES).tolist() == [[0, 1], [0, 2], [1, 2]]
+
+
+def test_pair_logits_batches_images_and_handles_no_pairs(feature):
+    """pair_logits concatenates pairs of several images; none at all gives empty logits."""
+    head = _head()
+    two = feature.repeat(2, 1, 1, 1)
+    pairs = [torch.tensor([[0, 1], [1, 2]]), torch.tensor([[0, 3]])]
+    logits_ij, logits_ji = head.pair_logits(two, [BOXES, BOXES], pairs, 1 / 8)
+    assert logits_ij.shape == logits_ji.shape == (3, 3)
+    empty = [torch.zeros((0, 2), dtype=torch.int64)] * 2
+    logits_ij, _ = head.pair_logits(two, [BOXES[:1], BOXES[:0]], empty, 1 / 8)
+    assert logits_ij.shape == (0, 3)
+
+
+def test_intersection_switch_changes_inputs(feature):
+    """Without the intersection branch the head has no such branch and still runs."""
+    head = _head(intersection=False, skip_disjoint=False)
+    assert head.intersection_branch is None
+    with torch.no_grad():
+        m = head(feature, [BOXES], 1 / 8)[0]
+    assert torch.allclose(m, m.transpose(0, 1)[..., [1, 0, 2]])
+
+
+def test_no_or_single_box_gives_trivial_matrix(feature):
+    """Zero or one box needs no head run: a 0x0 or 1x1 matrix."""
+    with torch.no_grad():
+        out = _head()(feature.repeat(2, 1, 1, 1), [BOXES[:0], BOXES[:1]], 1 / 8)
+    assert out[0].shape == (0, 0, 3) and out[1].tolist() == [[[0.0, 0.0, 1.0]]]
