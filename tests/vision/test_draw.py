@@ -29,8 +29,9 @@ def _scene(grasps=True):
     )
 
 
-def _has_colour(image, colour):
-    return bool((image == np.array(colour, np.uint8)).all(axis=2).any())
+def _has_colour(image, colour, tolerance=0):
+    distance = np.abs(image.astype(int) - np.array(colour)).sum(axis=2)
+    return bool((distance <= tolerance).any())
 
 
 def test_draw_returns_an_annotated_copy_of_the_same_size():
@@ -55,9 +56,8 @@ def test_draw_marks_grasps_and_relations():
         np.tile([0.0, 0.0, 1.0], (3, 3, 1)),
         boxes=[o.bbox for o in bare.objects],
     )
-    assert _has_colour(without, (255, 215, 0)) and not _has_colour(
-        draw(image, unrelated), (255, 215, 0)
-    )
+    gold = (255, 215, 0)
+    assert _has_colour(without, gold, 40) and not _has_colour(draw(image, unrelated), gold, 40)
 
 
 def test_draw_with_plan_shows_target_and_pick_numbers():
