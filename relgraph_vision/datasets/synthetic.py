@@ -157,7 +157,7 @@ def _layout(rng: np.random.Generator, size: tuple[int, int], require_under: str 
     short = min(height, width)
     scale = (short / 320.0) ** 2
     n = int(rng.integers(2, 6))
-    labels = list(rng.choice(SYNTHETIC_CLASSES, size=n, replace=False))
+    labels = [str(c) for c in rng.choice(SYNTHETIC_CLASSES, size=n, replace=False)]
     if n > 2 and rng.random() < 0.15:  # VMRD scenes sometimes hold two of a kind
         labels[-1] = labels[0]
     if require_under is not None and require_under not in labels:
@@ -435,7 +435,8 @@ def generate_synthetic(
 
     Scene ``i`` is drawn from a generator seeded with ``(seed, i)``, so the same arguments give
     byte-identical files whatever ``jobs`` is. The last ``round(n * test_fraction)`` images form
-    the ``test`` split, the others ``trainval``. ``synthetic.json`` records the generator
+    the ``test`` split (at least one when ``test_fraction > 0`` and ``n > 1``), the others
+    ``trainval``. ``synthetic.json`` records the generator
     version, arguments and counts.
 
     Parameters
@@ -499,6 +500,8 @@ def generate_synthetic(
     bar.close()
     ids = [_image_id(i, n) for i in range(n)]
     n_test = int(round(n * float(test_fraction)))
+    if n_test == 0 and test_fraction > 0 and n > 1:
+        n_test = 1  # a requested test split is never silently empty
     write_image_sets(root, {"trainval": ids[: n - n_test], "test": ids[n - n_test :]})
     objects = [s["objects"] for s in stats]
     meta = {

@@ -45,6 +45,15 @@ def test_same_seed_gives_identical_files(dataset: Path, tmp_path: Path) -> None:
     assert _files(again) == _files(dataset)
 
 
+@pytest.mark.slow
+def test_worker_processes_write_the_same_files(dataset: Path, tmp_path: Path) -> None:
+    """jobs=2 writes the same bytes as one process: each scene has its own seed."""
+    again = generate_synthetic(
+        tmp_path, 6, seed=11, size=SIZE, test_fraction=0.34, jobs=2, progress=False
+    )
+    assert _files(again) == _files(dataset)
+
+
 def test_other_seed_gives_other_images(dataset: Path, tmp_path: Path) -> None:
     """A different seed draws different scenes."""
     other = generate_synthetic(tmp_path, 1, seed=12, size=SIZE, progress=False)
