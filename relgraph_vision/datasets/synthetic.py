@@ -301,7 +301,9 @@ def _scene(
         )
     for _ in range(50):
         placed, visible, on_pairs = _layout(rng, size, require_under)
-        if len(placed) >= 2 and (require_under is None or any(j == 0 for _, j in on_pairs)):
+        if len(placed) >= 2 and (
+            require_under is None or any(placed[j].label == require_under for _, j in on_pairs)
+        ):
             break
     image = _render(rng, placed, size)
     boxes, grasps, owners = [], [], []

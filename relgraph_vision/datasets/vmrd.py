@@ -119,6 +119,9 @@ class VMRD(Dataset):
         self.split = split
         self.transforms = transforms
         self.classes = tuple(classes)
+        repeated = sorted({c for c in self.classes if self.classes.count(c) > 1})
+        if repeated or not self.classes:
+            raise ValueError(f"classes must be unique and non-empty; repeated: {repeated}")
         self._label = {name: k + 1 for k, name in enumerate(self.classes)}
         main = self.root / "ImageSets" / "Main"
         parts = ("trainval", "test") if split == "all" else (split,)

@@ -179,6 +179,12 @@ def test_unknown_class_names_file_and_class(root: Path) -> None:
         VMRD(root, classes=("box", "pen", "apple", "cup"))
 
 
+def test_repeated_classes_are_refused(root: Path) -> None:
+    """A class list naming a class twice is refused, naming it."""
+    with pytest.raises(ValueError, match="'box'"):
+        VMRD(root, classes=("box", "tape", "box"))
+
+
 def test_missing_annotation_names_the_file(root: Path) -> None:
     """An image id without an annotation file is an error naming the expected path."""
     (root / "ImageSets/Main/test.txt").write_text("c\nzz\n")
