@@ -568,9 +568,17 @@ def run_detect(args: argparse.Namespace) -> int:
             raise FileNotFoundError(
                 f"--{option} {value}: folder '{Path(value).parent}' does not exist"
             )
+    import torch
+
     from relgraph_vision.io import load_model  # imports torch: only once the input is good
 
-    model = load_model(args.model, device=args.device)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as err:
+        raise ValueError(f"--device {args.device!r}: not a torch device ({err})") from err
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {args.device}: CUDA is not available on this machine")
+    model = load_model(args.model, device=device)
     scene = detect(image, model, score_threshold=args.score_threshold)
     plan = relgraph.plan(scene, target=args.target) if args.target is not None else None
 

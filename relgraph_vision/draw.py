@@ -227,7 +227,9 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
     One node per object, in rows: the top row holds the objects nothing rests on, and an
     arrow "on" runs from each object down to the one it rests on. For a plan, nodes show
     their pick step ("#1", ...) and the target is outlined in red; a scene is first planned
-    with ``relgraph.plan(scene)`` so its relations are the resolved, consistent ones.
+    with ``relgraph.plan(scene)`` so its relations are the resolved, consistent ones. Arrows
+    implied by others ("a on c" when "a on b" and "b on c") are left out, as in a Hasse diagram;
+    :func:`draw` shows every relation.
 
     Parameters
     ----------
@@ -261,6 +263,9 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
     graph = plan.to_networkx()
     steps = {step.object_id: n for n, step in enumerate(plan.steps, 1)} if show_steps else {}
     rows = _tree_layers(graph, scene)
+    if nx.is_directed_acyclic_graph(graph):
+        # "a on b on c" already says a is above c: an a -> c arrow would only add clutter
+        graph = nx.transitive_reduction(graph)
 
     scale, thickness = 0.55, 1
     pad, gap_x, gap_y, node_h = 16, 24, 56, 46
@@ -288,7 +293,9 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
     row_of = {node: r for r, row in enumerate(rows) for node in row}
     spans = [row_of[v] - row_of[u] for u, v in graph.edges]
     long_count = sum(1 for s in spans if s != 1)
-    bulge = bow_step * (min(max((abs(s) for s in spans if s != 1), default=0), 3) + long_count)
+    bulge = bow_step * (
+        min(max((abs(s) for s in spans if s != 1), default=0), 3) + min(long_count, 4)
+    )
     width = max(
         columns * node_w + (columns - 1) * gap_x + 2 * pad + 2 * bulge, title_w + 2 * pad, 160
     )
@@ -323,11 +330,11 @@ def draw_tree(scene_or_plan: relgraph.Scene | relgraph.Plan) -> np.ndarray:
             )
             bow = np.array(
                 [
-                    max(ux, vx) + node_w + bow_step * (max(1, min(abs(span), 3)) + long_edges),
+                    max(ux, vx) + node_w + bow_step * (max(1, min(abs(span), 3)) + long_edges % 4),
                     (uy + vy) / 2,
                 ]
             )
-            long_edges += 1  # each further long edge bows wider, so they do not overlap
+            long_edges += 1  # the next few long edges bow wider, so they overlap less
             t = np.linspace(0.0, 1.0, 24)[:, None]
             curve = (
                 ((1 - t) ** 2 * start + 2 * (1 - t) * t * bow + t**2 * end).round().astype(np.int32)

@@ -122,6 +122,12 @@ def test_detect_bad_files_exit_2(image_path, tmp_path, capsys):
     _one_line_error(capsys, str(bad_model))
 
 
+def test_detect_bad_device_exit_2(image_path, fake_model, capsys):
+    """An unknown --device is a one-line error naming it."""
+    assert main(["detect", str(image_path), "--device", "toaster"]) == 2
+    _one_line_error(capsys, "toaster")
+
+
 def test_detect_without_default_model_explains_training(image_path, tmp_path, monkeypatch, capsys):
     """No --model and no shipped model: exit 2 with the how-to-train hint."""
     monkeypatch.setattr(vio, "DEFAULT_MODEL_PATH", tmp_path / "absent.pt")
