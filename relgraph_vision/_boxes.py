@@ -5,6 +5,7 @@ Also rotated-rectangle corners, rotated IoU and rotated NMS used by the grasp he
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -13,6 +14,7 @@ __all__ = [
     "intersection_boxes",
     "rotated_corners",
     "rotated_iou",
+    "rotated_iou_pairs",
     "rotated_nms",
     "union_boxes",
 ]
@@ -130,21 +132,107 @@ def rotated_corners(rects: Tensor) -> Tensor:
     return torch.stack([x, y], dim=2)
 
 
-def _inside(points: Tensor, poly: Tensor, eps: float) -> Tensor:
-    """Whether points [N, M, P, 2] lie in convex quads poly [N, M, 4, 2] (either winding)."""
-    edge_start = poly[:, :, None, :, :]
-    edge = torch.roll(poly, -1, dims=2)[:, :, None] - edge_start
-    rel = points[:, :, :, None, :] - edge_start
+def _inside(points: Tensor, poly: Tensor, eps: Tensor) -> Tensor:
+    """Whether points [P, Q, 2] lie in convex quads poly [P, 4, 2] (either winding)."""
+    edge_start = poly[:, None, :, :]
+    edge = (torch.roll(poly, -1, dims=1) - poly)[:, None]
+    rel = points[:, :, None, :] - edge_start
     cross = edge[..., 0] * rel[..., 1] - edge[..., 1] * rel[..., 0]
-    return (cross >= -eps).all(dim=3) | (cross <= eps).all(dim=3)
+    tol = eps[:, None, None]
+    return (cross >= -tol).all(dim=2) | (cross <= tol).all(dim=2)
+
+
+def _intersection_area(a: Tensor, b: Tensor) -> Tensor:
+    """Overlap area of paired convex quads a, b [P, 4, 2].
+
+    The overlap is convex; its vertices are the corners of each quad inside the other plus
+    the edge crossings. They are ordered by angle around their centroid and measured with
+    the shoelace formula.
+    """
+    p_count = a.shape[0]
+    # Work relative to a's centre: float32 then keeps sub-pixel precision at any image size.
+    origin = a.mean(dim=1, keepdim=True)
+    a, b = a - origin, b - origin
+    scale = torch.maximum(a.abs().amax(dim=(1, 2)), b.abs().amax(dim=(1, 2))).clamp(min=1.0)
+    eps = 1e-6 * scale * scale
+
+    a_in_b = _inside(a, b, eps)
+    b_in_a = _inside(b, a, eps)
+    # Every edge of a against every edge of b: 16 candidate crossings.
+    p = a[:, :, None, :]
+    r = (torch.roll(a, -1, dims=1) - a)[:, :, None, :]
+    q = b[:, None, :, :]
+    s = (torch.roll(b, -1, dims=1) - b)[:, None, :, :]
+    denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+    parallel = denom.abs() <= eps[:, None, None]
+    safe = torch.where(parallel, torch.ones_like(denom), denom)
+    qp = q - p
+    t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / safe
+    u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / safe
+    crossing_ok = ~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    crossings = (p + t[..., None] * r).reshape(p_count, 16, 2)
+
+    points = torch.cat([a, b, crossings], dim=1)
+    valid = torch.cat([a_in_b, b_in_a, crossing_ok.reshape(p_count, 16)], dim=1)
+    count = valid.sum(dim=1)
+    weights = valid.to(points.dtype)
+    centroid = (points * weights[..., None]).sum(dim=1) / count.clamp(min=1)[:, None]
+    rel = points - centroid[:, None]
+    angle = torch.atan2(rel[..., 1], rel[..., 0])
+    # Invalid points sort last, then are replaced by the first valid point: they add no area.
+    angle = torch.where(valid, angle, torch.full_like(angle, 10.0))
+    order = angle.argsort(dim=1)
+    points = torch.gather(points, 1, order[..., None].expand(-1, -1, 2))
+    valid = torch.gather(valid, 1, order)
+    points = torch.where(valid[..., None], points, points[:, :1])
+    nxt = torch.roll(points, -1, dims=1)
+    area = 0.5 * (points[..., 0] * nxt[..., 1] - points[..., 1] * nxt[..., 0]).sum(dim=1).abs()
+    return torch.where(count >= 3, area, torch.zeros_like(area))
+
+
+def rotated_iou_pairs(rects_a: Tensor, rects_b: Tensor) -> Tensor:
+    """Intersection over union of rotated rectangles paired row by row.
+
+    Parameters
+    ----------
+    rects_a, rects_b : Tensor
+        float [P, 5] rectangles (x, y, w, h, theta degrees).
+
+    Returns
+    -------
+    Tensor
+        float [P] IoU in [0, 1].
+
+    Examples
+    --------
+    >>> a = torch.tensor([[0.0, 0.0, 2.0, 2.0, 0.0], [0.0, 0.0, 2.0, 2.0, 0.0]])
+    >>> b = torch.tensor([[1.0, 0.0, 2.0, 2.0, 0.0], [0.0, 0.0, 2.0, 2.0, 90.0]])
+    >>> [round(v, 4) for v in rotated_iou_pairs(a, b).tolist()]
+    [0.3333, 1.0]
+    """
+    if rects_a.shape[0] == 0:
+        return rects_a.new_zeros(0)
+    inter = _intersection_area(rotated_corners(rects_a), rotated_corners(rects_b))
+    area_a = (rects_a[:, 2] * rects_a[:, 3]).abs()
+    area_b = (rects_b[:, 2] * rects_b[:, 3]).abs()
+    union = area_a + area_b - inter
+    iou = torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+    return iou.clamp(0.0, 1.0)
+
+
+def _may_overlap(rects_a: Tensor, rects_b: Tensor) -> Tensor:
+    """[N, M] True where the circumscribed circles of two rectangles meet."""
+    radius_a = 0.5 * torch.hypot(rects_a[:, 2], rects_a[:, 3])
+    radius_b = 0.5 * torch.hypot(rects_b[:, 2], rects_b[:, 3])
+    distance = torch.cdist(rects_a[:, :2], rects_b[:, :2])
+    return distance < radius_a[:, None] + radius_b[None, :]
 
 
 def rotated_iou(rects_a: Tensor, rects_b: Tensor) -> Tensor:
     """Pairwise intersection over union of rotated rectangles.
 
-    The overlap of two convex quadrilaterals is convex; its vertices are the corners of each
-    rectangle inside the other plus the edge crossings. They are ordered by angle around
-    their centroid and measured with the shoelace formula, all vectorised.
+    Only pairs whose circumscribed circles meet are measured (see ``rotated_iou_pairs``); the
+    others are 0 without computation.
 
     Parameters
     ----------
@@ -165,54 +253,12 @@ def rotated_iou(rects_a: Tensor, rects_b: Tensor) -> Tensor:
     >>> [round(v, 4) for v in rotated_iou(a, b)[0].tolist()]
     [0.1429, 0.0]
     """
-    n, m = rects_a.shape[0], rects_b.shape[0]
-    if n == 0 or m == 0:
-        return rects_a.new_zeros((n, m))
-    dtype = rects_a.dtype
-    # float64 keeps the crossing points exact enough for near-parallel edges.
-    a = rotated_corners(rects_a.double())[:, None].expand(n, m, 4, 2)
-    b = rotated_corners(rects_b.double())[None].expand(n, m, 4, 2)
-    scale = torch.cat([rects_a[:, 2:4].flatten(), rects_b[:, 2:4].flatten()]).abs().max()
-    eps = 1e-9 * float(max(scale.item(), 1.0)) ** 2
-
-    a_in_b = _inside(a, b, eps)
-    b_in_a = _inside(b, a, eps)
-
-    # Every edge of a against every edge of b: 16 candidate crossings.
-    p = a[:, :, :, None, :]
-    r = (torch.roll(a, -1, dims=2) - a)[:, :, :, None, :]
-    q = b[:, :, None, :, :]
-    s = (torch.roll(b, -1, dims=2) - b)[:, :, None, :, :]
-    denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
-    qp = q - p
-    safe = torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom))
-    t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / safe
-    u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / safe
-    crossing_ok = (denom.abs() > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    crossings = (p + t[..., None] * r).reshape(n, m, 16, 2)
-
-    points = torch.cat([a, b, crossings], dim=2)
-    valid = torch.cat([a_in_b, b_in_a, crossing_ok.reshape(n, m, 16)], dim=2)
-    count = valid.sum(dim=2)
-    weights = valid.to(points.dtype)
-    centroid = (points * weights[..., None]).sum(dim=2) / count.clamp(min=1)[..., None]
-    rel = points - centroid[:, :, None]
-    angle = torch.atan2(rel[..., 1], rel[..., 0])
-    # Invalid points sort last, then are replaced by the first valid point: they add no area.
-    angle = torch.where(valid, angle, torch.full_like(angle, 10.0))
-    order = angle.argsort(dim=2)
-    points = torch.gather(points, 2, order[..., None].expand(-1, -1, -1, 2))
-    valid = torch.gather(valid, 2, order)
-    points = torch.where(valid[..., None], points, points[:, :, :1])
-    nxt = torch.roll(points, -1, dims=2)
-    area = 0.5 * (points[..., 0] * nxt[..., 1] - points[..., 1] * nxt[..., 0]).sum(dim=2).abs()
-    area = torch.where(count >= 3, area, torch.zeros_like(area))
-
-    area_a = (rects_a[:, 2] * rects_a[:, 3]).double().abs()[:, None]
-    area_b = (rects_b[:, 2] * rects_b[:, 3]).double().abs()[None]
-    union = area_a + area_b - area
-    iou = torch.where(union > 0, area / union.clamp(min=1e-12), torch.zeros_like(area))
-    return iou.clamp(0.0, 1.0).to(dtype)
+    out = rects_a.new_zeros((rects_a.shape[0], rects_b.shape[0]))
+    if out.numel() == 0:
+        return out
+    i, j = torch.nonzero(_may_overlap(rects_a, rects_b), as_tuple=True)
+    out[i, j] = rotated_iou_pairs(rects_a[i], rects_b[j])
+    return out
 
 
 def rotated_nms(
@@ -245,17 +291,20 @@ def rotated_nms(
     if rects.shape[0] == 0:
         return torch.zeros(0, dtype=torch.int64, device=rects.device)
     order = scores.argsort(descending=True)
-    iou = rotated_iou(rects[order], rects[order])
+    rects = rects[order]
+    # Only later (lower-scoring) rectangles of the same label can be suppressed.
+    candidate = torch.triu(_may_overlap(rects, rects), diagonal=1)
     if labels is not None:
         sorted_labels = labels[order]
-        iou = iou * (sorted_labels[:, None] == sorted_labels[None, :])
-    overlaps = (iou > iou_threshold).cpu()
-    n = overlaps.shape[0]
-    removed = torch.zeros(n, dtype=torch.bool)
+        candidate &= sorted_labels[:, None] == sorted_labels[None, :]
+    i, j = torch.nonzero(candidate, as_tuple=True)
+    overlaps = torch.zeros_like(candidate)
+    overlaps[i, j] = rotated_iou_pairs(rects[i], rects[j]) > iou_threshold
+    overlaps = overlaps.cpu().numpy()
+    removed = np.zeros(overlaps.shape[0], dtype=bool)
     keep = []
-    for i in range(n):
-        if removed[i]:
-            continue
-        keep.append(i)
-        removed |= overlaps[i]
+    for k in range(overlaps.shape[0]):
+        if not removed[k]:
+            keep.append(k)
+            removed |= overlaps[k]
     return order[torch.tensor(keep, dtype=torch.int64, device=order.device)]

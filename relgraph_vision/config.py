@@ -204,6 +204,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "rpn_pre_nms_top_n_test": 300,
         "rpn_post_nms_top_n_test": 100,
         "box_batch_size_per_image": 128,
+        "grasp_pre_nms_top_n": 100,
+        "grasp_detections_per_img": 30,
     },
     # The paper's maps for a 600 px input are 300, 100 and 40 px: strides 2, ~6 and ~15,
     # which on VGG16 are conv2, conv3 (stride 4, the nearest) and conv5.

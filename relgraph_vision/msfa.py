@@ -91,8 +91,8 @@ class MSFA(nn.Module):
             p1 = top_down[0](x[1] + F.interpolate(p2, size=x[1].shape[-2:], mode="nearest"))
             p0 = top_down[1](x[0] + F.interpolate(p1, size=x[0].shape[-2:], mode="nearest"))
             n0 = p0
-            n1 = bottom_up[0](p1 + F.adaptive_max_pool2d(n0, p1.shape[-2:]))
-            n2 = bottom_up[1](p2 + F.adaptive_max_pool2d(n1, p2.shape[-2:]))
+            n1 = bottom_up[0](p1 + _downsample(n0, p1.shape[-2:]))
+            n2 = bottom_up[1](p2 + _downsample(n1, p2.shape[-2:]))
             x = [n0, n1, n2]
         size = x[self.output_level].shape[-2:]
         return self.fuse(torch.cat([_resize(f, size) for f in x], dim=1))
@@ -103,5 +103,14 @@ def _resize(feature: Tensor, size: torch.Size) -> Tensor:
     if feature.shape[-2:] == size:
         return feature
     if feature.shape[-1] > size[-1]:
-        return F.adaptive_max_pool2d(feature, size)
+        return _downsample(feature, size)
     return F.interpolate(feature, size=size, mode="bilinear", align_corners=False)
+
+
+def _downsample(feature: Tensor, size: torch.Size) -> Tensor:
+    """Max-pool to ``size``; plain strided pooling when the sizes divide (much faster on CPU)."""
+    h, w = feature.shape[-2:]
+    if h % size[0] == 0 and w % size[1] == 0 and h // size[0] == w // size[1]:
+        k = h // size[0]
+        return F.max_pool2d(feature, k, k)
+    return F.adaptive_max_pool2d(feature, size)
