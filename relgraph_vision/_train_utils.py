@@ -247,6 +247,16 @@ def any_rank(ctx: DistContext, flag: bool) -> bool:
     return bool(tensor.item())
 
 
+def mean_over_ranks(ctx: DistContext, values: dict[str, float]) -> dict[str, float]:
+    """The mean of each value over all ranks (every rank passes the same keys)."""
+    if not ctx.distributed or not values:
+        return values
+    keys = sorted(values)
+    tensor = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=ctx.device)
+    dist.all_reduce(tensor)
+    return dict(zip(keys, (tensor / ctx.world_size).tolist(), strict=True))
+
+
 def barrier(ctx: DistContext) -> None:
     """Wait for every rank (a no-op without torchrun)."""
     if ctx.distributed:

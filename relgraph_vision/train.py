@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from torch import nn
 
 from relgraph_vision import _train_utils as tu
@@ -175,6 +175,11 @@ class TrainConfig(BaseModel):
     amp: bool = False
     progress: bool = True
 
+    @field_validator("data", mode="before")
+    @classmethod
+    def _path_to_str(cls, value: Any) -> Any:
+        return os.fspath(value) if isinstance(value, os.PathLike) else value
+
     @model_validator(mode="after")
     def _check_device(self) -> TrainConfig:
         try:
@@ -262,7 +267,7 @@ def _train_mode(model: nn.Module, stage: int) -> None:
     model.train()
     if stage == 2:
         for attr in _STAGE_MODULES[1]:
-            for module in getattr(model, attr).modules():
+            for module in getattr(_unwrap(model), attr).modules():
                 if isinstance(module, (nn.modules.batchnorm._BatchNorm, nn.Dropout)):
                     module.eval()
 
@@ -483,6 +488,7 @@ def train(
     if not isinstance(config, TrainConfig):
         config = TrainConfig.model_validate(config)
     out = Path(out_dir)
+    threads = torch.get_num_threads()
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     ctx = tu.setup_distributed(config.device)
@@ -490,6 +496,7 @@ def train(
         return _train(config, out, ctx, resume=resume, until=until, time_limit=time_limit)
     finally:
         tu.teardown_distributed(ctx)
+        torch.set_num_threads(threads)  # a library call leaves the process as it found it
 
 
 def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
@@ -513,6 +520,10 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
         elif run.metrics_path.exists():
             run.metrics_path.unlink()
 
+    # the datasets first: a wrong --data fails before any model is built
+    train_set = VMRD(config.data, split="trainval")
+    eval_set = VMRD(config.data, split=config.eval_split) if ctx.is_main else None
+
     # Same initial weights on every rank (DDP also broadcasts rank 0's); then a per-rank stream.
     tu.seed_everything(config.seed)
     model = build_model(run.model_config)
@@ -520,8 +531,6 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     model.to(ctx.device)
     tu.seed_everything(config.seed + 1000 * ctx.rank)
 
-    train_set = VMRD(config.data, split="trainval")
-    eval_set = VMRD(config.data, split=config.eval_split) if ctx.is_main else None
     transform = train_transforms() if config.augment else None
     wrapped = tu.SeededDataset(train_set, transform)
     sampler = tu.ResumableSampler(
@@ -633,14 +642,15 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
                 bar.set_postfix(_postfix(window.means()), refresh=False)
                 stage_done = stage_iter == total
                 if iteration % config.log_every == 0 or stage_done:
+                    means = tu.mean_over_ranks(ctx, window.means())
                     run.log(
                         {
                             "kind": "train",
                             "iteration": iteration,
                             "stage": stage,
                             "lr": lr,
-                            "loss": sum(window.means().values()),
-                            "losses": window.means(),
+                            "loss": sum(means.values()),
+                            "losses": means,
                             "s_per_iter": window.seconds / max(window.count, 1),
                         }
                     )

@@ -1,0 +1,318 @@
+"""Tests of relgraph_vision.train: two-stage runs, exact resume, torchrun DDP, CLI and ablation."""
+
+from __future__ import annotations
+
+import argparse
+import doctest
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+pytest.importorskip("torchvision")
+
+from relgraph_vision import _train_utils as tu  # noqa: E402
+from relgraph_vision import train as train_module  # noqa: E402
+from relgraph_vision.config import ModelConfig, build_model  # noqa: E402
+from relgraph_vision.datasets import generate_synthetic  # noqa: E402
+from relgraph_vision.train import (  # noqa: E402
+    TrainConfig,
+    _config_from_args,
+    ablation,
+    configure_train,
+    format_ablation,
+    train,
+)
+
+TINY_MODEL = ModelConfig.preset("cpu", min_size=64, max_size=96)
+DETECTOR = ("backbone.", "rpn.", "roi_heads.")
+HEADS = ("msfa.", "grasp_head.", "relation_head.")
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Four 96 px synthetic scenes: three to train on, one held out."""
+    root = tmp_path_factory.mktemp("synth") / "data"
+    return generate_synthetic(root, 4, seed=0, size=96, test_fraction=0.25, progress=False)
+
+
+@pytest.fixture(scope="module")
+def config(data_dir: Path) -> TrainConfig:
+    """Two iterations of each stage of a tiny model, one thread, an evaluation every 3."""
+    return TrainConfig.preset(
+        "cpu",
+        data=data_dir,
+        model=TINY_MODEL,
+        stage1_iters=2,
+        stage2_iters=2,
+        eval_every=3,
+        eval_max_images=1,
+        log_every=1,
+        checkpoint_every=100,
+        progress=False,
+        threads=1,
+    )
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory: pytest.TempPathFactory, config: TrainConfig):
+    """An uninterrupted run: its directory and train()'s result."""
+    out = tmp_path_factory.mktemp("full") / "run"
+    return out, train(config, out)
+
+
+@pytest.fixture(scope="module")
+def chunked_run(tmp_path_factory: pytest.TempPathFactory, config: TrainConfig):
+    """The same run in three calls: a zero time limit, until the stage boundary, the rest."""
+    out = tmp_path_factory.mktemp("chunked") / "run"
+    first = train(config, out, time_limit=0.0)
+    second = train(config, out, resume=True, until=2)
+    boundary = torch.load(out / "checkpoint.pt", weights_only=True)["model"]
+    third = train(config, out, resume=True)
+    return out, (first, second, third), boundary
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+
+
+def _comparable(records: list[dict]) -> list[dict]:
+    """metrics.jsonl records without their timings."""
+    out = []
+    for record in records:
+        record = {k: v for k, v in record.items() if k != "s_per_iter"}
+        if "metrics" in record:
+            record["metrics"] = {k: v for k, v in record["metrics"].items() if k != "ms_per_image"}
+        out.append(record)
+    return out
+
+
+def test_doctests() -> None:
+    """The doctests of relgraph_vision.train and its helpers pass."""
+    for module in (train_module, tu):
+        result = doctest.testmod(module)
+        assert result.failed == 0, module.__name__
+
+
+def test_run_writes_its_files(full_run) -> None:
+    """A tiny two-stage run writes config, checkpoint, metrics log, curves and a loadable model."""
+    out, result = full_run
+    assert result["finished"] and result["iteration"] == 4 and result["stage"] == 2
+    assert {p.name for p in out.iterdir()} >= {
+        "config.json",
+        "checkpoint.pt",
+        "metrics.jsonl",
+        "curves.png",
+        "model.pt",
+    }
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    saved = TrainConfig.model_validate_json((out / "config.json").read_text())
+    assert saved.model == TINY_MODEL and saved.stage1_iters == 2
+    records = tu.read_jsonl(out / "metrics.jsonl")
+    train_records = [r for r in records if r["kind"] == "train"]
+    assert [(r["iteration"], r["stage"]) for r in train_records] == [(1, 1), (2, 1), (3, 2), (4, 2)]
+    assert set(train_records[0]["losses"]) == set(train_module.DETECTOR_LOSSES)
+    assert set(train_records[-1]["losses"]) == set(train_module.HEAD_LOSSES)
+    # every 3 iterations and at the end of each stage
+    assert [r["iteration"] for r in records if r["kind"] == "eval"] == [2, 3, 4]
+    assert 0.0 <= result["metrics"]["mAP"] <= 1.0
+
+    from relgraph_vision.io import load_model
+
+    model = load_model(out / "model.pt")
+    assert model.config == TINY_MODEL
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert (ckpt["stage"], ckpt["stage_iteration"], ckpt["iteration"]) == (2, 2, 4)
+    assert {"optimizer", "scheduler", "rng", "batches"} <= set(ckpt)
+
+
+def test_resume_continues_exactly(full_run, chunked_run) -> None:
+    """Stopping and resuming twice gives the same weights and log as an uninterrupted run."""
+    full_out, _ = full_run
+    out, (first, second, third), _ = chunked_run
+    assert (first["iteration"], first["finished"]) == (1, False)
+    assert (second["iteration"], second["stage"], second["finished"]) == (2, 1, False)
+    assert (third["iteration"], third["finished"]) == (4, True)
+    full, chunked = _weights(full_out / "model.pt"), _weights(out / "model.pt")
+    assert full.keys() == chunked.keys()
+    assert all(torch.equal(full[k], chunked[k]) for k in full)
+    assert _comparable(tu.read_jsonl(out / "metrics.jsonl")) == _comparable(
+        tu.read_jsonl(full_out / "metrics.jsonl")
+    )
+
+
+def test_stages_train_only_their_modules(config: TrainConfig, chunked_run) -> None:
+    """Stage 1 leaves the heads at their initial weights; stage 2 leaves backbone and detector."""
+    out, _, boundary = chunked_run
+    tu.seed_everything(config.seed)
+    initial = build_model(TINY_MODEL).state_dict()
+    final = _weights(out / "model.pt")
+
+    def same(a, b, prefixes):
+        names = [k for k in a if k.startswith(prefixes) and a[k].is_floating_point()]
+        assert names
+        return [k for k in names if not torch.equal(a[k], b[k])]
+
+    assert same(initial, boundary, HEADS) == []
+    assert same(initial, boundary, DETECTOR)  # stage 1 changed the detector
+    assert same(boundary, final, DETECTOR) == []
+    assert same(boundary, final, HEADS)  # stage 2 changed the heads
+
+
+def test_existing_run_is_not_overwritten(full_run, config: TrainConfig) -> None:
+    """Training into a run directory without resume raises FileExistsError."""
+    out, _ = full_run
+    with pytest.raises(FileExistsError, match="resume"):
+        train(config, out)
+
+
+def test_resume_needs_a_checkpoint(tmp_path: Path, config: TrainConfig) -> None:
+    """Resuming where no checkpoint exists raises FileNotFoundError naming the path."""
+    with pytest.raises(FileNotFoundError, match="checkpoint.pt"):
+        train(config, tmp_path / "empty", resume=True)
+
+
+def test_resume_rejects_another_model(full_run, config: TrainConfig) -> None:
+    """Resuming with a different model config raises ValueError naming the changed field."""
+    out, _ = full_run
+    other = config.model_copy(update={"model": TINY_MODEL.model_copy(update={"msfa": False})})
+    with pytest.raises(ValueError, match="msfa"):
+        train(other, out, resume=True)
+
+
+def test_sampler_resumes_mid_epoch() -> None:
+    """A sampler started at position k yields the tail of the same epoch, with the same seeds."""
+    data = list(range(10))
+    full = tu.ResumableSampler(data, num_replicas=2, rank=1, seed=3)
+    full.set_position(4, 0)
+    tail = tu.ResumableSampler(data, num_replicas=2, rank=1, seed=3)
+    tail.set_position(4, 2)
+    assert list(tail) == list(full)[2:] and len(tail) == 3
+    other = tu.ResumableSampler(data, num_replicas=2, rank=0, seed=3)
+    other.set_position(4, 0)
+    assert {i for i, _ in full} | {i for i, _ in other} == set(data)
+
+
+def test_batch_stream_starts_at_any_batch() -> None:
+    """The batch stream started at batch b continues exactly as the stream from batch 0."""
+    data = tu.SeededDataset(list(range(7)))
+    sampler = tu.ResumableSampler(data, num_replicas=1, rank=0, seed=0)
+    loader = torch.utils.data.DataLoader(data, batch_size=2, sampler=sampler, drop_last=True)
+    stream = tu.BatchStream(loader, sampler)
+    assert stream.batches_per_epoch == 3
+    whole = [b.tolist() for b, _ in zip(stream(0), range(8), strict=False)]
+    resumed = [b.tolist() for b, _ in zip(stream(5), range(3), strict=False)]
+    assert resumed == whole[5:8]
+    assert len(set(sum(whole[:3], []))) == 6  # an epoch draws each sample at most once
+
+
+def test_seeded_dataset_is_repeatable_and_leaves_rng() -> None:
+    """A seeded item is the same each time and does not move the global torch RNG."""
+
+    def noisy(image, target):
+        return image + torch.rand(1), target
+
+    data = tu.SeededDataset([(torch.zeros(1), {})], noisy)
+    torch.manual_seed(0)
+    before = torch.get_rng_state()
+    a, b = data[(0, 7)][0], data[(0, 7)][0]
+    assert torch.equal(a, b) and not torch.equal(a, data[(0, 8)][0])
+    assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_preset_and_validation() -> None:
+    """Presets fill the fields; unknown presets and bad values are errors naming them."""
+    cpu = TrainConfig.preset("cpu", data="d")
+    assert (cpu.model, cpu.batch_size, cpu.lr, cpu.num_workers) == ("cpu", 2, 1e-3, 0)
+    assert cpu.resolved_model() == ModelConfig.preset("cpu")
+    assert TrainConfig.preset("resnet101", data="d").batch_size == 8
+    with pytest.raises(ValueError, match="'tiny'"):
+        TrainConfig.preset("tiny", data="d")
+    with pytest.raises(ValueError, match="gpu0"):
+        TrainConfig(data="d", device="gpu0")
+    assert TrainConfig(data=Path("x")).data == "x"
+
+
+def _train_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    configure_train(parser)
+    return parser.parse_args(argv)
+
+
+def test_cli_config_resolution(full_run, tmp_path: Path) -> None:
+    """Flags override the preset or --config file; --resume alone reuses the run's config.json."""
+    out, _ = full_run
+    args = _train_args(["--out", str(out), "--resume", "--stage2-iters", "5", "--no-augment"])
+    resumed = _config_from_args(args, out)
+    saved = TrainConfig.model_validate_json((out / "config.json").read_text())
+    assert resumed == saved.model_copy(update={"stage2_iters": 5, "augment": False})
+    args = _train_args(["--data", "d", "--out", "o", "--preset", "vgg16", "--batch-size", "4"])
+    assert _config_from_args(args).model_dump() == {
+        **TrainConfig.preset("vgg16", data="d").model_dump(),
+        "batch_size": 4,
+    }
+    (tmp_path / "cfg.json").write_text(json.dumps({"data": "d", "lr": 0.01}))
+    args = _train_args(["--config", str(tmp_path / "cfg.json"), "--out", "o"])
+    assert _config_from_args(args).lr == 0.01
+    with pytest.raises(ValueError, match="--data"):
+        _config_from_args(_train_args(["--out", "o"]))
+
+
+def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """relgraph-vision train with a missing dataset or a bad value prints one line, exits 2."""
+    from relgraph_vision.cli import main
+
+    missing = str(tmp_path / "nowhere")
+    assert main(["train", "--data", missing, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "nowhere" in err and len(err.strip().splitlines()) == 1
+    assert main(["train", "--data", missing, "--out", "o", "--batch-size", "0"]) == 2
+    assert "batch_size" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_gloo(tmp_path: Path, config: TrainConfig) -> None:
+    """Two CPU processes under torchrun (gloo) train one model; only rank 0 writes the files."""
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(config.model_copy(update={"eval_every": 0}).model_dump_json())
+    out = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+        "-m", "relgraph_vision", "train", "--config", str(cfg), "--out", str(out),
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.count("trained 4 iterations") == 1  # rank 0 alone reports
+    records = tu.read_jsonl(out / "metrics.jsonl")
+    assert [r["iteration"] for r in records if r["kind"] == "train"] == [1, 2, 3, 4]
+    assert (out / "model.pt").exists()
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert len(ckpt["rng"]) == 2  # each rank's random state, for an exact resume
+
+
+@pytest.mark.slow
+def test_ablation_runs_four_variants(tmp_path: Path, config: TrainConfig) -> None:
+    """The ablation trains and evaluates the four MSFA × intersection variants of Table I."""
+    short = config.model_copy(update={"stage1_iters": 1, "stage2_iters": 1, "eval_every": 0})
+    rows = ablation(short, tmp_path / "abl", eval_max_images=1)
+    assert [(r["msfa"], r["intersection"]) for r in rows] == [
+        (False, False),
+        (True, False),
+        (False, True),
+        (True, True),
+    ]
+    assert all(0.0 <= r["OR"] <= 1.0 for r in rows)
+    assert json.loads((tmp_path / "abl" / "ablation.json").read_text()) == rows
+    table = format_ablation(rows).splitlines()
+    assert len(table) == 5 and table[0].split() == ["MSFA", "Intersection", "mAP", "OR", "OP", "IA"]
+    # a second call finds every variant trained and only evaluates
+    model = tmp_path / "abl" / "baseline" / "model.pt"
+    stamp = model.stat().st_mtime_ns
+    again = ablation(short, tmp_path / "abl", resume=True, eval_max_images=1)
+    assert [r["OR"] for r in again] == [r["OR"] for r in rows]
+    assert model.stat().st_mtime_ns == stamp
