@@ -1,6 +1,6 @@
 """Backbones split into named stages, returning the detector map and the MSFA maps.
 
-ResNet-18/34/50/101 and VGG16 from torchvision, randomly initialised or from a local file.
+ResNet-18/34/50/101, VGG16 and MobileNetV3-Large from torchvision, randomly initialised or from a local file.
 """
 
 from __future__ import annotations
@@ -32,12 +32,14 @@ BACKBONE_STAGES: dict[str, dict[str, int]] = {
         for name in ("resnet18", "resnet34", "resnet50", "resnet101")
     },
     "vgg16": {"conv1": 1, "conv2": 2, "conv3": 4, "conv4": 8, "conv5": 16},
+    "mobilenet_v3": {"stem": 2, "c2": 4, "c3": 8, "c4": 16, "c5": 32},
 }
 
 #: The map the RPN, the box head and the grasp head read (stride 16, as Faster R-CNN C4).
 DEFAULT_DETECTOR_STAGE: dict[str, str] = {
     **{name: "layer3" for name in ("resnet18", "resnet34", "resnet50", "resnet101")},
     "vgg16": "conv5",
+    "mobilenet_v3": "c4",
 }
 
 #: The three MSFA scales (strides 4, 8, 16).
@@ -47,6 +49,7 @@ DEFAULT_MSFA_STAGES: dict[str, tuple[str, str, str]] = {
         for name in ("resnet18", "resnet34", "resnet50", "resnet101")
     },
     "vgg16": ("conv3", "conv4", "conv5"),
+    "mobilenet_v3": ("c2", "c3", "c4"),
 }
 
 
@@ -216,6 +219,17 @@ def _vgg16_stages(
     return stages, channels
 
 
+def _mobilenet_v3_stages(weights_path: str | Path | None) -> tuple[OrderedDict, dict[str, int]]:
+    net = torchvision.models.mobilenet_v3_large(weights=None)
+    if weights_path is not None:
+        _load_weights(net, weights_path)
+    f = net.features
+    # Cut where the stride changes; c4 (stride 16) ends with the last 112-channel block.
+    stages = OrderedDict(stem=f[0:2], c2=f[2:4], c3=f[4:7], c4=f[7:13], c5=f[13:17])
+    channels = {"stem": 16, "c2": 24, "c3": 40, "c4": 112, "c5": 960}
+    return stages, channels
+
+
 def build_backbone(
     name: str = "resnet18",
     *,
@@ -227,8 +241,8 @@ def build_backbone(
 
     Parameters
     ----------
-    name : {"resnet18", "resnet34", "resnet50", "resnet101", "vgg16"}
-        Architecture.
+    name : {"resnet18", "resnet34", "resnet50", "resnet101", "vgg16", "mobilenet_v3"}
+        Architecture ("mobilenet_v3" is torchvision's MobileNetV3-Large).
     return_stages : sequence of str, optional
         Stages to return (see ``BACKBONE_STAGES``); default the detector stage plus the
         default MSFA stages.
@@ -260,6 +274,8 @@ def build_backbone(
         raise ValueError(f"norm_layer 'none' is only for vgg16, not {name!r}")
     if name == "vgg16":
         stages, channels = _vgg16_stages(norm_layer != "none", weights_path)
+    elif name == "mobilenet_v3":
+        stages, channels = _mobilenet_v3_stages(weights_path)
     else:
         stages, channels = _resnet_stages(name, weights_path)
     if norm_layer in ("frozen", "group"):

@@ -45,7 +45,9 @@ class ModelConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     # Backbone and input.
-    backbone: Literal["resnet18", "resnet34", "resnet50", "resnet101", "vgg16"] = "resnet18"
+    backbone: Literal["resnet18", "resnet34", "resnet50", "resnet101", "vgg16", "mobilenet_v3"] = (
+        "resnet18"
+    )
     weights_path: str | None = None
     norm_layer: Literal["batch", "group", "frozen", "none"] = "batch"
     min_size: int = Field(600, gt=0)

@@ -50,7 +50,8 @@ def grasp_loss(
     >>> {k: round(v.item(), 4) for k, v in losses.items()}
     {'conf': 0.6931, 'angle': 0.0, 'class': 0.0, 'offset': 0.0}
     """
-    zero = predictions.sum() * 0.0
+    # abs() turns the -0.0 of a negative sum into 0.0; the zero still reaches every prediction.
+    zero = (predictions.sum() * 0.0).abs()
     conf_target = torch.zeros(
         predictions.shape[:2], dtype=predictions.dtype, device=predictions.device
     )
@@ -112,5 +113,5 @@ def relation_loss(logits: Tensor, targets: Tensor) -> Tensor:
     0.0
     """
     if logits.shape[0] == 0:
-        return logits.sum() * 0.0
+        return (logits.sum() * 0.0).abs()
     return F.cross_entropy(logits, targets)

@@ -31,6 +31,17 @@ def test_vgg16_stages():
     assert not any(isinstance(m, nn.BatchNorm2d) for m in backbone.modules())
 
 
+def test_mobilenet_v3_stages():
+    """MobileNetV3-Large stages have their documented strides and channels."""
+    backbone = build_backbone("mobilenet_v3", return_stages=("c2", "c3", "c4"))
+    out = backbone(torch.rand(1, 3, 64, 64))
+    assert {k: tuple(v.shape[1:]) for k, v in out.items()} == {
+        "c2": (24, 16, 16),
+        "c3": (40, 8, 8),
+        "c4": (112, 4, 4),
+    }
+
+
 @pytest.mark.parametrize(("kind", "cls"), [("group", nn.GroupNorm), ("frozen", FrozenBatchNorm2d)])
 def test_norm_choice(kind, cls):
     """norm_layer replaces every BatchNorm2d."""
