@@ -297,7 +297,7 @@ def test_torchrun_two_processes_gloo(tmp_path: Path, config: TrainConfig) -> Non
 
 @pytest.mark.slow
 def test_ablation_runs_four_variants(tmp_path: Path, config: TrainConfig) -> None:
-    """The ablation trains and evaluates the four MSFA × intersection variants of Table I."""
+    """The ablation trains one stage 1 and the four MSFA × intersection stage-2 variants."""
     short = config.model_copy(update={"stage1_iters": 1, "stage2_iters": 1, "eval_every": 0})
     rows = ablation(short, tmp_path / "abl", eval_max_images=1)
     assert [(r["msfa"], r["intersection"]) for r in rows] == [
@@ -307,6 +307,13 @@ def test_ablation_runs_four_variants(tmp_path: Path, config: TrainConfig) -> Non
         (True, True),
     ]
     assert all(0.0 <= r["OR"] <= 1.0 for r in rows)
+    # one shared stage 1: every variant has the same detector, its own heads
+    weights = [_weights(tmp_path / "abl" / r["variant"] / "model.pt") for r in rows]
+    detector = [k for k in weights[0] if k.startswith(DETECTOR)]
+    assert all(torch.equal(w[k], weights[0][k]) for w in weights for k in detector)
+    tu.seed_everything(config.seed)
+    initial = build_model(TINY_MODEL).state_dict()
+    assert any(not torch.equal(weights[0][k], initial[k]) for k in detector)  # it was trained
     assert json.loads((tmp_path / "abl" / "ablation.json").read_text()) == rows
     table = format_ablation(rows).splitlines()
     assert len(table) == 5 and table[0].split() == ["MSFA", "Intersection", "mAP", "OR", "OP", "IA"]
