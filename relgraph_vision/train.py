@@ -883,6 +883,11 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
             flag, dest=field, type=kind, metavar="N" if kind is int else None, help=text
         )
     parser.add_argument(
+        "--backbone-weights",
+        metavar="PATH",
+        help="torchvision state dict to start the backbone from (e.g. ImageNet VGG16 weights)",
+    )
+    parser.add_argument(
         "--no-augment",
         dest="augment",
         action="store_false",
@@ -957,6 +962,10 @@ def _config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> 
             values[field] = getattr(args, field)
     if args.data is not None:
         values["data"] = args.data
+    if getattr(args, "backbone_weights", None) is not None:
+        model = values.get("model", "cpu")
+        fields = ModelConfig.preset(model).model_dump() if isinstance(model, str) else dict(model)
+        values["model"] = {**fields, "weights_path": args.backbone_weights}
     if "data" not in values:
         raise ValueError("no dataset: pass --data DIR (a VMRD-layout folder)")
     try:

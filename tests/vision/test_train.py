@@ -258,6 +258,10 @@ def test_cli_config_resolution(full_run, tmp_path: Path) -> None:
     (tmp_path / "cfg.json").write_text(json.dumps({"data": "d", "lr": 0.01}))
     args = _train_args(["--config", str(tmp_path / "cfg.json"), "--out", "o"])
     assert _config_from_args(args).lr == 0.01
+    args = _train_args(
+        ["--data", "d", "--out", "o", "--preset", "vgg16", "--backbone-weights", "w.pth"]
+    )
+    assert _config_from_args(args).model == ModelConfig.preset("vgg16", weights_path="w.pth")
     with pytest.raises(ValueError, match="--data"):
         _config_from_args(_train_args(["--out", "o"]))
 
