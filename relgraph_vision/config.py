@@ -181,7 +181,7 @@ class ModelConfig(BaseModel):
         Examples
         --------
         >>> ModelConfig.preset("vgg16").msfa_stages
-        ('conv2', 'conv3', 'conv5')
+        ('conv3', 'conv4', 'conv5')
         """
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; presets are {', '.join(PRESETS)}")
@@ -198,7 +198,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "msfa_channels": 32,
         "relation_channels": 32,
         "relation_hidden": 128,
-        "grasp_head_channels": 128,
+        "grasp_head_channels": 64,
         "grasp_anchor_sizes": (16.0, 32.0, 64.0),
         "anchor_sizes": (32, 64, 128, 256),
         "rpn_pre_nms_top_n_train": 1000,
@@ -209,12 +209,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "grasp_pre_nms_top_n": 100,
         "grasp_detections_per_img": 30,
     },
-    # The paper's maps for a 600 px input are 300, 100 and 40 px: strides 2, ~6 and ~15,
-    # which on VGG16 are conv2, conv3 (stride 4, the nearest) and conv5.
+    # The paper's maps for a 600 px input are 300, 100 and 40 px (strides 2, ~6, ~15). The
+    # preset uses strides 4, 8, 16: a stride-2 conv2 map makes MSFA cost half of VGG16 itself
+    # (1.5x a bare Faster R-CNN); msfa_stages=("conv2", "conv3", "conv5") restores it.
     "vgg16": {
         "backbone": "vgg16",
         "norm_layer": "none",
-        "msfa_stages": ("conv2", "conv3", "conv5"),
+        "msfa_stages": ("conv3", "conv4", "conv5"),
     },
     "resnet101": {
         "backbone": "resnet101",

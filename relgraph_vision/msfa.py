@@ -91,11 +91,15 @@ class MSFA(nn.Module):
             p1 = top_down[0](x[1] + F.interpolate(p2, size=x[1].shape[-2:], mode="nearest"))
             p0 = top_down[1](x[0] + F.interpolate(p1, size=x[0].shape[-2:], mode="nearest"))
             n0 = p0
-            n1 = bottom_up[0](p1 + _downsample(n0, p1.shape[-2:]))
+            n0_down = _downsample(n0, p1.shape[-2:])
+            n1 = bottom_up[0](p1 + n0_down)
             n2 = bottom_up[1](p2 + _downsample(n1, p2.shape[-2:]))
             x = [n0, n1, n2]
         size = x[self.output_level].shape[-2:]
-        return self.fuse(torch.cat([_resize(f, size) for f in x], dim=1))
+        resized = [_resize(f, size) for f in x[1:]]
+        # At the middle scale the fine map's pooled copy is the last round's n0_down.
+        fine = n0_down if self.output_level == 1 else _resize(x[0], size)
+        return self.fuse(torch.cat([fine, *resized], dim=1))
 
 
 def _resize(feature: Tensor, size: torch.Size) -> Tensor:

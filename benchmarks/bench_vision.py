@@ -1,0 +1,192 @@
+"""Speed of the vision network: full RelGraphNet against a bare torchvision FasterRCNN, and the
+relation head's cost for 2 to 30 objects with and without skipping disjoint pairs.
+
+Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2]``.
+Times are the best of ``--repeats`` runs. Both detectors share backbone, RPN and box-head weights, so they return the same detections;
+timings are interleaved (full, bare, full, ...) so a busy machine slows both alike. Prints
+Markdown tables for docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import torch
+from torch import nn
+from torchvision.models.detection import FasterRCNN
+
+from relgraph_vision.config import ModelConfig, build_model
+
+
+class _DetectorMap(nn.Module):
+    """The staged backbone cut at the detector stage, in FasterRCNN's backbone format."""
+
+    def __init__(self, backbone, stage: str) -> None:
+        super().__init__()
+        self.body = backbone
+        self.stage = stage
+        self.out_channels = backbone.out_channels[stage]
+
+    def forward(self, x):
+        return {"0": self.body(x)[self.stage]}
+
+
+def bare_faster_rcnn(model) -> FasterRCNN:
+    """A torchvision FasterRCNN with the same backbone (cut at the detector map), RPN and box
+    head as ``model``, weights included."""
+    cfg = model.config
+    stage = model.detector_stage
+    backbone = type(model.backbone)(
+        dict(model.backbone.stages.items()),
+        model.backbone.out_channels,
+        model.backbone.strides,
+        (stage,),
+    )
+    bare = FasterRCNN(
+        _DetectorMap(backbone, stage),
+        num_classes=None,
+        min_size=cfg.min_size,
+        max_size=cfg.max_size,
+        image_mean=list(cfg.image_mean),
+        image_std=list(cfg.image_std),
+        rpn_anchor_generator=model.rpn.anchor_generator,
+        rpn_head=model.rpn.head,
+        box_roi_pool=model.roi_heads.box_roi_pool,
+        box_head=model.roi_heads.box_head,
+        box_predictor=model.roi_heads.box_predictor,
+        rpn_pre_nms_top_n_test=cfg.rpn_pre_nms_top_n_test,
+        rpn_post_nms_top_n_test=cfg.rpn_post_nms_top_n_test,
+        rpn_nms_thresh=cfg.rpn_nms_thresh,
+        box_score_thresh=cfg.box_score_thresh,
+        box_nms_thresh=cfg.box_nms_thresh,
+        box_detections_per_img=cfg.box_detections_per_img,
+    )
+    return bare.eval()
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _time(fn, device: torch.device) -> float:
+    _sync(device)
+    start = time.perf_counter()
+    fn()
+    _sync(device)
+    return (time.perf_counter() - start) * 1000.0
+
+
+def bench_detectors(model, device: torch.device, repeats: int, image_size=(480, 640)) -> dict:
+    """Median ms per image of the full model and the bare FasterRCNN, interleaved."""
+    bare = bare_faster_rcnn(model).to(device)
+    model = model.to(device).eval()
+    torch.manual_seed(0)
+    images = [torch.rand(3, *image_size, device=device)]
+    full_ms, bare_ms = [], []
+    with torch.inference_mode():
+        for _ in range(2):  # warm-up
+            model(images)
+            bare(images)
+        for _ in range(repeats):
+            full_ms.append(_time(lambda: model(images), device))
+            bare_ms.append(_time(lambda: bare(images), device))
+        out = model(images)[0]
+        bare_out = bare(images)[0]
+    return {
+        "full": min(full_ms),
+        "bare": min(bare_ms),
+        "objects": int(out["boxes"].shape[0]),
+        "same_boxes": bool(torch.allclose(out["boxes"], bare_out["boxes"])),
+    }
+
+
+def _pile(k: int, width: int, height: int, generator: torch.Generator) -> torch.Tensor:
+    """k boxes of 15-30 % of the image side scattered over it (a cluttered table)."""
+    side = torch.tensor([width, height], dtype=torch.float32)
+    size = (torch.rand(k, 2, generator=generator) * 0.15 + 0.15) * side
+    top_left = torch.rand(k, 2, generator=generator) * (side - size)
+    return torch.cat([top_left, top_left + size], dim=1)
+
+
+def bench_relations(
+    model, device: torch.device, repeats: int, counts=(2, 5, 10, 20, 30)
+) -> list[dict]:
+    """Relation-head ms for k objects, skipping disjoint pairs and not."""
+    model = model.to(device).eval()
+    cfg = model.config
+    batch = torch.rand(1, 3, cfg.min_size, round(cfg.min_size * 4 / 3 / 32) * 32, device=device)
+    head = model.relation_head
+    rows = []
+    with torch.inference_mode():
+        features = model.backbone(batch)
+        relation_map = model._relation_map(features)
+        scale = relation_map.shape[-1] / batch.shape[-1]
+        generator = torch.Generator().manual_seed(0)
+        for k in counts:
+            boxes = [_pile(k, batch.shape[-1], batch.shape[-2], generator).to(device)]
+            row = {"objects": k, "pairs": k * (k - 1) // 2}
+            for skip in (True, False):
+                head.skip_disjoint = skip
+                run = lambda boxes=boxes: head(relation_map, boxes, scale)  # noqa: E731
+                run()
+                row["skip" if skip else "all"] = min(_time(run, device) for _ in range(repeats))
+                if skip:
+                    row["touching"] = int(head.candidate_pairs(boxes[0]).shape[0])
+            rows.append(row)
+        head.skip_disjoint = cfg.skip_disjoint_pairs
+        msfa_ms = min(_time(lambda: model._relation_map(features), device) for _ in range(repeats))
+    return rows, msfa_ms
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="cpu", help="ModelConfig preset (default cpu)")
+    parser.add_argument("--min-size", type=int, default=None, help="override the preset's min_size")
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
+    parser.add_argument(
+        "--device", action="append", help="cpu and/or cuda (default: cpu, plus cuda if present)"
+    )
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    devices = args.device or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
+    overrides = {} if args.min_size is None else {"min_size": args.min_size}
+    # Grasp threshold 0: every image sends grasp_pre_nms_top_n candidates through rotated NMS,
+    # as a trained network does, instead of the near-zero confidences of random weights.
+    cfg = ModelConfig.preset(args.preset, grasp_score_thresh=0.0, **overrides)
+    print(
+        f"preset {args.preset} ({cfg.backbone}, min_size {cfg.min_size}), random weights, "
+        f"best of {args.repeats}, torch {torch.__version__}, {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} CPU threads"
+    )
+    for name in devices:
+        device = torch.device(name)
+        label = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
+        torch.manual_seed(0)
+        model = build_model(cfg)
+        d = bench_detectors(model, device, args.repeats)
+        print(f"\n### {label}: full model vs bare FasterRCNN, one 640x480 image\n")
+        print("| model | ms / image | ratio |")
+        print("| --- | --- | --- |")
+        print(f"| torchvision FasterRCNN (same backbone, RPN, box head) | {d['bare']:.1f} | 1.00 |")
+        print(
+            f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['full'] / d['bare']:.2f} |"
+        )
+        print(f"\n{d['objects']} detections per image; identical boxes in both: {d['same_boxes']}")
+        rows, msfa_ms = bench_relations(model, device, args.repeats)
+        print(f"\n### {label}: relation head (MSFA map computed once: {msfa_ms:.1f} ms)\n")
+        print("| objects | pairs | touching pairs | ms, skip disjoint | ms, all pairs |")
+        print("| --- | --- | --- | --- | --- |")
+        for r in rows:
+            print(
+                f"| {r['objects']} | {r['pairs']} | {r['touching']} | {r['skip']:.1f} | {r['all']:.1f} |"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
