@@ -283,8 +283,10 @@ def _stage_loss(losses: dict[str, torch.Tensor], stage: int, iteration: int):
             f"(it returned {', '.join(sorted(losses)) or 'nothing'})"
         )
     total = sum(losses[k] for k in keys)
-    parts = {k: float(losses[k].detach()) for k in keys}
-    if not math.isfinite(float(total.detach())):
+    # one device-to-host copy for all parts, not one per loss
+    values = torch.stack([losses[k].detach().float() for k in keys]).tolist()
+    parts = dict(zip(keys, values, strict=True))
+    if not math.isfinite(sum(values)):
         raise FloatingPointError(
             f"iteration {iteration} (stage {stage}): non-finite loss "
             + ", ".join(f"{k}={v}" for k, v in parts.items())
@@ -659,10 +661,10 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
                     window = _Window()
                 if (config.eval_every and iteration % config.eval_every == 0) or stage_done:
                     evaluate_now()
-                out_of_time = time_limit is not None and time.monotonic() - started > time_limit
-                stopped = (until is not None and iteration >= until) or tu.any_rank(
-                    ctx, out_of_time
-                )
+                stopped = until is not None and iteration >= until
+                if time_limit is not None:
+                    # one rank out of time stops them all, at the same iteration
+                    stopped |= tu.any_rank(ctx, time.monotonic() - started > time_limit)
                 if stopped or stage_done or iteration % config.checkpoint_every == 0:
                     checkpoint(optimizer, scheduler)
                     run.plot()
