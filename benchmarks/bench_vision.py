@@ -2,7 +2,8 @@
 relation head's cost for 2 to 30 objects with and without skipping disjoint pairs.
 
 Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2]``.
-Times are the best of ``--repeats`` runs. Both detectors share backbone, RPN and box-head weights, so they return the same detections;
+Times are the best of ``--repeats`` runs; the ratio is the median over
+consecutive (full, bare) pairs. Both detectors share backbone, RPN and box-head weights, so they return the same detections;
 timings are interleaved (full, bare, full, ...) so a busy machine slows both alike. Prints
 Markdown tables for docs/performance.md.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import statistics
 import time
 
 import torch
@@ -98,6 +100,8 @@ def bench_detectors(model, device: torch.device, repeats: int, image_size=(480, 
     return {
         "full": min(full_ms),
         "bare": min(bare_ms),
+        # Each full run is paired with the bare run right after it, so load drift cancels.
+        "ratio": statistics.median(f / b for f, b in zip(full_ms, bare_ms, strict=True)),
         "objects": int(out["boxes"].shape[0]),
         "same_boxes": bool(torch.allclose(out["boxes"], bare_out["boxes"])),
     }
@@ -170,12 +174,10 @@ def main(argv=None) -> int:
         model = build_model(cfg)
         d = bench_detectors(model, device, args.repeats)
         print(f"\n### {label}: full model vs bare FasterRCNN, one 640x480 image\n")
-        print("| model | ms / image | ratio |")
+        print("| model | ms / image (best) | ratio (median of paired runs) |")
         print("| --- | --- | --- |")
         print(f"| torchvision FasterRCNN (same backbone, RPN, box head) | {d['bare']:.1f} | 1.00 |")
-        print(
-            f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['full'] / d['bare']:.2f} |"
-        )
+        print(f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['ratio']:.2f} |")
         print(f"\n{d['objects']} detections per image; identical boxes in both: {d['same_boxes']}")
         rows, msfa_ms = bench_relations(model, device, args.repeats)
         print(f"\n### {label}: relation head (MSFA map computed once: {msfa_ms:.1f} ms)\n")

@@ -122,6 +122,14 @@ def test_empty_targets_give_zero_regression_losses(model):
     model.zero_grad()
 
 
+def test_mixed_batch_of_empty_and_annotated_images(model):
+    """A batch mixing an empty image and an annotated one of another size trains."""
+    model.train()
+    losses = model([torch.rand(3, 64, 80), torch.rand(3, 90, 120)], [_empty_target(), _target()])
+    assert all(math.isfinite(v.item()) for v in losses.values())
+    assert losses["loss_relation"] > 0 and losses["loss_grasp_offset"] > 0
+
+
 def test_optional_annotations_and_bad_targets(model):
     """Targets without relations or grasps add no such loss; inconsistent targets are errors."""
     model.train()
