@@ -395,7 +395,9 @@ class GraspHead(nn.Module):
         """
         results = []
         bins = self.angle_bins
-        for pred in predictions:
+        # Decode and NMS in float32 even under autocast: pixel coordinates need the precision.
+        anchors = anchors.float()
+        for pred in predictions.float():
             conf = torch.sigmoid(pred[:, 4])
             keep = torch.nonzero(conf > self.score_thresh).squeeze(1)
             if keep.numel() > self.pre_nms_top_n:

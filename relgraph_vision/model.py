@@ -414,10 +414,11 @@ class RelGraphNet(nn.Module):
             factor = grasp["grasps"].new_tensor([rx, ry, scale, scale, 1.0])
             results.append(
                 {
-                    "boxes": resize_boxes(det["boxes"], resized, original),
+                    # float() undoes autocast's half precision: the contract is float32.
+                    "boxes": resize_boxes(det["boxes"].float(), resized, original),
                     "labels": det["labels"],
-                    "scores": det["scores"],
-                    "relations": rel,
+                    "scores": det["scores"].float(),
+                    "relations": rel.float(),
                     "grasps": grasp["grasps"] * factor,
                     "grasp_scores": grasp["grasp_scores"],
                     "grasp_labels": grasp["grasp_labels"],

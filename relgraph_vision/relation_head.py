@@ -259,11 +259,11 @@ class RelationHead(nn.Module):
         pairs = [self.candidate_pairs(b) for b in boxes]
         if sum(p.shape[0] for p in pairs) == 0:
             return [
-                relation_matrix(len(b), p, feature.new_zeros((0, 3)))
+                relation_matrix(len(b), p, feature.new_zeros((0, 3), dtype=torch.float32))
                 for b, p in zip(boxes, pairs, strict=True)
             ]
         logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale)
-        probs = average_orders(logits_ij.softmax(dim=1), logits_ji.softmax(dim=1))
+        probs = average_orders(logits_ij.float().softmax(dim=1), logits_ji.float().softmax(dim=1))
         out, start = [], 0
         for b, p in zip(boxes, pairs, strict=True):
             out.append(relation_matrix(len(b), p, probs[start : start + len(p)]))

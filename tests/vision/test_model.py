@@ -80,6 +80,15 @@ def test_eval_output_format(model):
     assert out[0]["boxes"].shape[0] > 0  # score threshold 0: the random network detects something
 
 
+def test_eval_outputs_stay_float32_under_autocast(model):
+    """Under bfloat16 autocast the float outputs are still float32, as the contract says."""
+    model.eval()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model([torch.rand(3, 64, 64)])[0]
+    for key in ("boxes", "scores", "relations", "grasps", "grasp_scores"):
+        assert out[key].dtype == torch.float32, key
+
+
 def test_train_losses_present_finite_and_weighted(model):
     """Train mode returns exactly the contract's loss keys, finite, grasp/relation scaled by alpha/beta."""
     model.train()
