@@ -1,6 +1,6 @@
 """Box geometry shared by the vision heads: union and intersection boxes of pairs.
 
-Also rotated-rectangle corners, rotated IoU and rotated NMS used by the grasp head and metrics.
+Also rotated-rectangle corners, rotated IoU and the rotated NMS of the grasp head.
 """
 
 from __future__ import annotations
