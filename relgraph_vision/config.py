@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from ._classes import VMRD_CLASSES
 from .backbone import BACKBONE_STAGES, DEFAULT_DETECTOR_STAGE, DEFAULT_MSFA_STAGES, build_backbone
 from .grasp_head import GraspHead
 from .model import RelGraphNet, default_roi_heads, default_rpn
@@ -16,14 +17,6 @@ from .msfa import MSFA
 from .relation_head import RelationHead
 
 __all__ = ["PRESETS", "VMRD_CLASSES", "ModelConfig", "build_model"]
-
-#: The 31 VMRD object classes, in the dataset's order (label k is ``VMRD_CLASSES[k - 1]``).
-VMRD_CLASSES: tuple[str, ...] = (
-    "box", "banana", "notebook", "screwdriver", "toothpaste", "apple", "stapler",
-    "mobile phone", "bottle", "pen", "mouse", "umbrella", "remote controller", "cans",
-    "tape", "knife", "wrench", "cup", "charger", "badminton", "wallet", "wrist developer",
-    "glasses", "pliers", "headset", "toothbrush", "card", "paper", "towel", "shaver", "watch",
-)  # fmt: skip
 
 
 class ModelConfig(BaseModel):

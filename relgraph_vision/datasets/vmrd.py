@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from relgraph_vision._classes import VMRD_CLASSES
 from relgraph_vision.datasets._records import (
     NOISE_KINDS,
     DatasetError,
@@ -22,14 +23,6 @@ from relgraph_vision.datasets._records import (
 )
 
 __all__ = ["SPLITS", "VMRD", "VMRD_CLASSES", "LabelNoiseWarning", "collate_fn"]
-
-#: The 31 VMRD object classes, in the order of the dataset's label ids (1-based, 0 = background).
-VMRD_CLASSES: tuple[str, ...] = (
-    "box", "banana", "notebook", "screwdriver", "toothpaste", "apple", "stapler",
-    "mobile phone", "bottle", "pen", "mouse", "umbrella", "remote controller", "cans", "tape",
-    "knife", "wrench", "cup", "charger", "badminton", "wallet", "wrist developer", "glasses",
-    "pliers", "headset", "toothbrush", "card", "paper", "towel", "shaver", "watch",
-)  # fmt: skip
 
 #: Accepted values of ``VMRD(split=...)``.
 SPLITS: tuple[str, ...] = ("trainval", "test", "all")

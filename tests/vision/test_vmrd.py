@@ -218,11 +218,11 @@ def test_collate_fn_makes_lists(root: Path) -> None:
     assert targets[1]["relations"].tolist() == [[2, 1], [0, 2]]
 
 
-def test_classes_match_the_model_config() -> None:
-    """The dataset's class order is the one the model's config uses."""
-    from relgraph_vision.config import VMRD_CLASSES as model_classes
-
-    assert VMRD_CLASSES == model_classes and len(VMRD_CLASSES) == 31
+def test_classes_are_the_31_vmrd_classes_in_order() -> None:
+    """The loader's classes are VMRD's 31, unique, in the dataset's order."""
+    assert len(VMRD_CLASSES) == 31 and len(set(VMRD_CLASSES)) == 31
+    assert VMRD_CLASSES[:3] == ("box", "banana", "notebook") and VMRD_CLASSES[-1] == "watch"
+    assert VMRD_CLASSES.index("tape") == 14
 
 
 def test_docstring_examples() -> None:
