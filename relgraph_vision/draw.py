@@ -6,7 +6,6 @@ Both are drawn with OpenCV into uint8 RGB arrays (no graphviz, no display needed
 from __future__ import annotations
 
 import colorsys
-import math
 from typing import Any
 
 import cv2
@@ -14,6 +13,7 @@ import networkx as nx
 import numpy as np
 
 import relgraph
+from relgraph_vision._geometry import grasps_to_corners
 from relgraph_vision.api import ImageLike, load_image
 
 __all__ = ["draw", "draw_tree", "grasp_corners"]
@@ -46,11 +46,7 @@ def grasp_corners(x: float, y: float, w: float, h: float, theta: float) -> np.nd
     >>> grasp_corners(10, 20, 8, 4, 0).round(1).tolist()
     [[6.0, 18.0], [14.0, 18.0], [14.0, 22.0], [6.0, 22.0]]
     """
-    t = math.radians(theta)
-    u = np.array([math.cos(t), math.sin(t)]) * (w / 2)
-    v = np.array([-math.sin(t), math.cos(t)]) * (h / 2)
-    c = np.array([x, y], dtype=float)
-    return np.stack([c - u - v, c + u - v, c + u + v, c - u + v])
+    return grasps_to_corners(np.array([[x, y, w, h, theta]], dtype=float)).reshape(4, 2)
 
 
 def _text(

@@ -1,17 +1,18 @@
 """Scores of the VMRN evaluation protocol: relations (OR, OP, IA), VOC07 mAP and grasps.
 
-Pure numpy over lists of :class:`relgraph.Scene`, so predictions can be scored without torch.
+Computed over lists of :class:`relgraph.Scene`, so any detector's output can be scored.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import torch
 
 from relgraph import Scene
+from relgraph_vision._boxes import rotated_iou_pairs
 
 __all__ = [
     "angle_difference",
@@ -440,46 +441,6 @@ def _grasp_array(grasp: Any) -> np.ndarray:
     return arr
 
 
-def _corners(g: np.ndarray) -> np.ndarray:
-    """The 4 corners of a grasp rectangle, edge p1->p2 of length w along theta."""
-    x, y, w, h, theta = g
-    c, s = math.cos(math.radians(theta)), math.sin(math.radians(theta))
-    u = np.array([c, s]) * (w / 2.0)
-    v = np.array([-s, c]) * (h / 2.0)
-    centre = np.array([x, y])
-    return np.array([centre - u - v, centre + u - v, centre + u + v, centre - u + v])
-
-
-def _area(poly: np.ndarray) -> float:
-    if len(poly) < 3:
-        return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
-def _clip(subject: np.ndarray, clipper: np.ndarray) -> np.ndarray:
-    """Sutherland-Hodgman: the part of convex polygon ``subject`` inside convex ``clipper``."""
-    x, y = clipper[:, 0], clipper[:, 1]
-    orientation = 1.0 if np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)) >= 0 else -1.0
-    out = subject
-    for a, b in zip(clipper, np.roll(clipper, -1, axis=0), strict=True):
-        if len(out) == 0:
-            break
-        edge = b - a
-        # > 0 inside (left of the edge for a counter-clockwise clipper)
-        side = orientation * (edge[0] * (out[:, 1] - a[1]) - edge[1] * (out[:, 0] - a[0]))
-        kept = []
-        for p, q, sp, sq in zip(
-            out, np.roll(out, -1, axis=0), side, np.roll(side, -1), strict=True
-        ):
-            if sp >= 0:
-                kept.append(p)
-            if (sp >= 0) != (sq >= 0):
-                kept.append(p + (q - p) * (sp / (sp - sq)))
-        out = np.array(kept).reshape(-1, 2)
-    return out
-
-
 def rotated_iou(grasp1: Any, grasp2: Any) -> float:
     """Jaccard index (intersection over union) of two rotated rectangles.
 
@@ -500,13 +461,9 @@ def rotated_iou(grasp1: Any, grasp2: Any) -> float:
     >>> round(rotated_iou((0, 0, 2, 2, 0), (0, 0, 2, 2, 45)), 4)
     0.7071
     """
-    g1, g2 = _grasp_array(grasp1), _grasp_array(grasp2)
-    p1, p2 = _corners(g1), _corners(g2)
-    a1, a2 = _area(p1), _area(p2)
-    if a1 <= 0 or a2 <= 0:
-        return 0.0
-    inter = _area(_clip(p1, p2))
-    return float(min(max(inter / (a1 + a2 - inter), 0.0), 1.0))
+    # One implementation serves the metric and the grasp head's rotated NMS.
+    pair = torch.from_numpy(np.stack([_grasp_array(grasp1), _grasp_array(grasp2)]))
+    return float(rotated_iou_pairs(pair[:1], pair[1:])[0])
 
 
 def angle_difference(theta1: float, theta2: float) -> float:

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from relgraph_vision.datasets._geometry import corners_to_grasps, grasps_to_corners
+from relgraph_vision._geometry import corners_to_grasps, grasps_to_corners
 from relgraph_vision.datasets._records import ImageRecord, write_image_sets, write_record
 from relgraph_vision.datasets._shapes import NOMINAL_SIZE, SHAPES, Shape, paint_shape, rasterise
 

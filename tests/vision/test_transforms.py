@@ -17,7 +17,7 @@ from relgraph_vision.datasets import (
     train_transforms,
     transforms,
 )
-from relgraph_vision.datasets._geometry import grasps_to_corners
+from relgraph_vision._geometry import grasps_to_corners
 
 
 @pytest.fixture(scope="module")

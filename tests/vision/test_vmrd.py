@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from relgraph_vision import _geometry
 from relgraph_vision.datasets import (
     VMRD,
     VMRD_CLASSES,
     DatasetError,
     LabelNoiseWarning,
-    _geometry,
     _records,
     collate_fn,
     vmrd,
