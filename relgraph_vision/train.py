@@ -484,7 +484,8 @@ def train(
     ...                           progress=False)
     >>> model = ModelConfig.preset("cpu", min_size=64, max_size=96)
     >>> config = TrainConfig.preset("cpu", data=str(data), model=model, stage1_iters=1,
-    ...                             stage2_iters=1, eval_max_images=1, progress=False)
+    ...                             stage2_iters=1, eval_max_images=1, progress=False,
+    ...                             threads=1)
     >>> result = train(config, f"{tmp}/run")
     >>> result["finished"], result["iteration"]
     (True, 2)
