@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING, Any
 _EXPORTS: dict[str, str] = {
     "ModelConfig": "relgraph_vision.config",
     "ModelFileError": "relgraph_vision.io",
+    "ModelNotFoundError": "relgraph_vision.io",
     "RelGraphNet": "relgraph_vision.model",
+    "TrainConfig": "relgraph_vision.train",
     "VMRD": "relgraph_vision.datasets",
     "build_model": "relgraph_vision.config",
     "collate_fn": "relgraph_vision.datasets",
@@ -38,6 +40,7 @@ _EXPORTS: dict[str, str] = {
     "load_image": "relgraph_vision.api",
     "load_model": "relgraph_vision.io",
     "relation_metrics": "relgraph_vision.metrics",
+    "render_scene": "relgraph_vision.datasets",
     "result_to_scene": "relgraph_vision.api",
     "save_model": "relgraph_vision.io",
 }
@@ -45,7 +48,9 @@ _EXPORTS: dict[str, str] = {
 __all__ = [
     "ModelConfig",
     "ModelFileError",
+    "ModelNotFoundError",
     "RelGraphNet",
+    "TrainConfig",
     "VMRD",
     "build_model",
     "collate_fn",
@@ -59,6 +64,7 @@ __all__ = [
     "load_image",
     "load_model",
     "relation_metrics",
+    "render_scene",
     "result_to_scene",
     "save_model",
 ]
@@ -66,11 +72,12 @@ __all__ = [
 if TYPE_CHECKING:  # static checkers see the real names; at run time they load lazily
     from relgraph_vision.api import detect, detect_batch, load_image, result_to_scene
     from relgraph_vision.config import ModelConfig, build_model
-    from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic
+    from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic, render_scene
     from relgraph_vision.draw import draw, draw_tree
-    from relgraph_vision.io import ModelFileError, load_model, save_model
+    from relgraph_vision.io import ModelFileError, ModelNotFoundError, load_model, save_model
     from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
     from relgraph_vision.model import RelGraphNet
+    from relgraph_vision.train import TrainConfig
 
 
 # `draw` is both a function and the module defining it. Importing the module binds the package

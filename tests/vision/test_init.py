@@ -10,6 +10,9 @@ import relgraph_vision
 EXPECTED = {
     "ModelConfig",
     "ModelFileError",
+    "ModelNotFoundError",
+    "TrainConfig",
+    "render_scene",
     "RelGraphNet",
     "VMRD",
     "collate_fn",
