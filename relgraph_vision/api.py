@@ -536,25 +536,6 @@ def plan_text(plan: relgraph.Plan) -> str:
     return "\n".join(lines)
 
 
-def _plan_json(plan: relgraph.Plan) -> dict[str, Any]:
-    return {
-        "target": plan.target,
-        "success_probability": plan.success_probability,
-        "exact": plan.exact,
-        "steps": [
-            {
-                "object_id": s.object_id,
-                "label": s.label,
-                "risk": s.risk,
-                "blocked_by": list(s.blocked_by),
-            }
-            for s in plan.steps
-        ],
-        "repairs": [str(r) for r in plan.repairs],
-        "on_edges": [list(edge) for edge in plan.on_edges],
-    }
-
-
 def run_detect(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision detect`` with parsed ``args``; return the exit status.
 
@@ -585,7 +566,8 @@ def run_detect(args: argparse.Namespace) -> int:
     if args.json:
         payload: dict[str, Any] = {"scene": json.loads(scene.model_dump_json())}
         if plan is not None:
-            payload["plan"] = _plan_json(plan)
+            # The Plan's own JSON, less the scene printed just above it.
+            payload["plan"] = json.loads(plan.model_dump_json(exclude={"scene"}))
         print(json.dumps(payload, indent=2))
     else:
         print(scene_text(scene))
