@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from relgraph_vision._geometry import grasps_to_corners
 from relgraph_vision.datasets import (
     VMRD,
     ColorJitterHSV,
@@ -17,7 +18,6 @@ from relgraph_vision.datasets import (
     train_transforms,
     transforms,
 )
-from relgraph_vision._geometry import grasps_to_corners
 
 
 @pytest.fixture(scope="module")
