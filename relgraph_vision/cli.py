@@ -7,7 +7,8 @@ Every subcommand ``NAME`` is defined in its module by two functions,
 module of the subcommand being run is imported, so ``relgraph-vision --help`` is fast and a
 subcommand whose module is missing or broken cannot break the others. Bad input (a
 :class:`UsageError`, ``ValueError``, ``OSError``, ``LookupError`` or ``relgraph.RelGraphError``
-raised by ``run_NAME``) prints one line on stderr and exits with status 2, never a traceback.
+raised by ``run_NAME``) prints one line on stderr and exits with status 2, never a traceback;
+a target that is not in the scene (``relgraph.TargetNotFoundError``) exits with 1, as in ``relgraph plan``.
 """
 
 from __future__ import annotations
@@ -172,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
 
-    from relgraph import RelGraphError
+    from relgraph import RelGraphError, TargetNotFoundError
 
     try:
         run = _load(args.command, "run")
@@ -182,6 +183,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # output piped into e.g. `head`, which closed early
         return 0
+    except TargetNotFoundError as err:  # as `relgraph plan`: a valid request with no answer
+        print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        return 1
     except (ValueError, OSError, LookupError, RelGraphError) as err:
         print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return 2

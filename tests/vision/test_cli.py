@@ -155,8 +155,8 @@ def test_detect_target_json(image_path, fake_model, capsys):
 
 
 def test_detect_unknown_target_and_bad_out_folder(image_path, tmp_path, fake_model, capsys):
-    """An unknown --target and an --out in a missing folder are one-line errors, exit 2."""
-    assert main(["detect", str(image_path), "--target", "unicorn"]) == 2
+    """An unknown --target exits 1 (as `relgraph plan`), a missing --out folder 2; one line each."""
+    assert main(["detect", str(image_path), "--target", "unicorn"]) == 1
     _one_line_error(capsys, "unicorn")
     assert main(["detect", str(image_path), "--out", str(tmp_path / "no" / "a.png")]) == 2
     _one_line_error(capsys, "does not exist")
