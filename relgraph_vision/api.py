@@ -443,6 +443,28 @@ def detect(
 # `relgraph-vision detect`
 
 
+def _add_model_options(parser: argparse.ArgumentParser) -> None:
+    """``--model`` and ``--score-threshold``, shared by the subcommands that run detection."""
+    parser.add_argument(
+        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="minimum detection score (default 0.5)",
+    )
+
+
+def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
+    """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
+    import cv2
+
+    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
+
+
 def configure_detect(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``relgraph-vision detect`` to ``parser``.
 
@@ -455,21 +477,12 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
     """
     parser.add_argument("image", metavar="IMAGE", help="image file (PNG, JPEG, ...)")
     parser.add_argument(
-        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
-    )
-    parser.add_argument(
         "--target", metavar="LABEL", help="plan a safe pick order to this object (label or id)"
     )
     parser.add_argument("--out", metavar="PNG", help="write the annotated image here")
     parser.add_argument("--tree", metavar="PNG", help="write the relationship tree image here")
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
-    parser.add_argument(
-        "--score-threshold",
-        type=float,
-        default=0.5,
-        metavar="P",
-        help="minimum detection score (default 0.5)",
-    )
+    _add_model_options(parser)
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
 
@@ -575,8 +588,6 @@ def run_detect(args: argparse.Namespace) -> int:
             print(plan_text(plan))
 
     if args.out is not None or args.tree is not None:
-        import cv2
-
         from relgraph_vision.draw import draw, draw_tree
 
         for option, picture in (
@@ -586,7 +597,6 @@ def run_detect(args: argparse.Namespace) -> int:
             path = getattr(args, option)
             if path is None:
                 continue
-            if not cv2.imwrite(str(path), cv2.cvtColor(picture(), cv2.COLOR_RGB2BGR)):
-                raise OSError(f"--{option} {path}: OpenCV could not write it (use .png or .jpg)")
+            _write_rgb(path, picture(), f"--{option} {path}")
             print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
     return 0

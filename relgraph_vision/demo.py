@@ -97,9 +97,7 @@ def demo(
     relgraph.TargetNotFoundError
         If the model does not detect ``target`` in the scene (the message lists what it saw).
     """
-    import cv2
-
-    from relgraph_vision.api import detect
+    from relgraph_vision.api import _write_rgb, detect
     from relgraph_vision.datasets import render_scene
     from relgraph_vision.draw import draw, draw_tree
     from relgraph_vision.io import load_model
@@ -127,8 +125,7 @@ def demo(
     out.mkdir(parents=True, exist_ok=True)
     files = {"annotated": out / "annotated.png", "tree": out / "tree.png"}
     for name, picture in (("annotated", draw(image, scene, plan)), ("tree", draw_tree(plan))):
-        if not cv2.imwrite(str(files[name]), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {files[name]}")
+        _write_rgb(files[name], picture, str(files[name]))
     return DemoResult(image, truth, scene, plan, truth_plan, files, seconds)
 
 
@@ -150,16 +147,9 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", default="demo-out", metavar="DIR", help="folder for the PNGs (default demo-out)"
     )
-    parser.add_argument(
-        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
-    )
-    parser.add_argument(
-        "--score-threshold",
-        type=float,
-        default=0.5,
-        metavar="P",
-        help="minimum detection score (default 0.5)",
-    )
+    from relgraph_vision.api import _add_model_options
+
+    _add_model_options(parser)
 
 
 def _order(plan: relgraph.Plan) -> str:
