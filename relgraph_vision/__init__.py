@@ -39,6 +39,7 @@ _EXPORTS: dict[str, str] = {
     "grasp_metrics": "relgraph_vision.metrics",
     "load_image": "relgraph_vision.api",
     "load_model": "relgraph_vision.io",
+    "load_weights": "relgraph_vision.io",
     "relation_metrics": "relgraph_vision.metrics",
     "render_scene": "relgraph_vision.datasets",
     "result_to_scene": "relgraph_vision.api",
@@ -63,6 +64,7 @@ __all__ = [
     "grasp_metrics",
     "load_image",
     "load_model",
+    "load_weights",
     "relation_metrics",
     "render_scene",
     "result_to_scene",
@@ -74,7 +76,13 @@ if TYPE_CHECKING:  # static checkers see the real names; at run time they load l
     from relgraph_vision.config import ModelConfig, build_model
     from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic, render_scene
     from relgraph_vision.draw import draw, draw_tree
-    from relgraph_vision.io import ModelFileError, ModelNotFoundError, load_model, save_model
+    from relgraph_vision.io import (
+        ModelFileError,
+        ModelNotFoundError,
+        load_model,
+        load_weights,
+        save_model,
+    )
     from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
     from relgraph_vision.model import RelGraphNet
     from relgraph_vision.train import TrainConfig

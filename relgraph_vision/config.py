@@ -60,6 +60,7 @@ class ModelConfig(BaseModel):
     relation_channels: int = Field(64, gt=0)
     relation_pool_size: int = Field(7, gt=0)
     relation_hidden: int = Field(256, gt=0)
+    relation_norm: bool = True
     skip_disjoint_pairs: bool = True
     relation_train_proposals: int = Field(4, ge=0)
     relation_train_max_pairs: int = Field(64, gt=0)
@@ -308,6 +309,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         hidden=config.relation_hidden,
         intersection=config.intersection,
         skip_disjoint=config.skip_disjoint_pairs,
+        norm=config.relation_norm,
     )
     model = RelGraphNet(
         backbone,

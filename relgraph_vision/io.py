@@ -14,6 +14,7 @@ Only plain containers, strings, numbers and tensors are stored, so ``torch.load`
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,11 +33,16 @@ __all__ = [
     "ModelFileError",
     "ModelNotFoundError",
     "load_model",
+    "load_weights",
     "save_model",
 ]
 
 FORMAT = "relgraph-vision-model"
 FORMAT_VERSION = 1
+
+#: ModelConfig fields added after model files were first written, and the value an older file
+#: (one without the field) was built with.
+_ADDED_OPTIONS: dict[str, Any] = {"relation_norm": False}
 
 #: Where ``load_model()`` without a path looks; read at call time, so tests can monkeypatch it.
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "weights" / "default.pt"
@@ -259,8 +265,13 @@ def load_model(
     from relgraph_vision.config import ModelConfig, build_model
 
     try:
-        config = ModelConfig.model_validate_json(payload["config"])
-    except (ValidationError, TypeError) as err:
+        fields = json.loads(payload["config"])
+        if isinstance(fields, dict):
+            # options added since format version 1, with the value that older files mean
+            for name, before in _ADDED_OPTIONS.items():
+                fields.setdefault(name, before)
+        config = ModelConfig.model_validate(fields)
+    except (ValidationError, TypeError, ValueError) as err:
         raise ModelFileError(
             f"'{path}': its config does not fit this relgraph-vision's ModelConfig: "
             + " ".join(str(err).split())
@@ -279,3 +290,61 @@ def load_model(
     # load_state_dict copies into the network's own tensors, casting fp16 files back.
     model.load_state_dict(state, strict=True)
     return model.to(device).eval()
+
+
+def load_weights(
+    model: nn.Module, path: str | os.PathLike[str] | None = None, *, strict: bool = True
+) -> list[str]:
+    """Copy the weights of a model file into an existing network (to fine-tune it).
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        The network to fill, e.g. ``build_model(config)``; changed in place.
+    path : str or os.PathLike, optional
+        The model file; default the shipped default model.
+    strict : bool, default True
+        True: every weight must match by name and shape (else ``ModelFileError``, and
+        ``model`` is left unchanged). False: copy the weights that match and leave the rest
+        as they are, e.g. a box predictor for other classes; at least one must match.
+
+    Returns
+    -------
+    list of str
+        The names of ``model``'s weights the file did not provide (empty when strict).
+
+    Raises
+    ------
+    ModelNotFoundError, ModelFileError
+        As :func:`load_model`; also when nothing in the file fits ``model``.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> small = ModelConfig(backbone="resnet18", min_size=64, max_size=64)
+    >>> other = small.model_copy(update={"classes": ["cup", "pen"]})
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     path = save_model(build_model(small), os.path.join(tmp, "model.pt"))
+    ...     fresh = load_weights(build_model(other), path, strict=False)
+    >>> sorted({name.split(".")[0] for name in fresh})  # the class-specific layers
+    ['grasp_head', 'roi_heads']
+    """
+    if path is None:
+        path = Path(DEFAULT_MODEL_PATH)
+        if not path.exists():
+            raise ModelNotFoundError(
+                f"no default model is installed (looked for '{path}'); {_TRAIN_HINT}"
+            )
+    path = Path(path)
+    state = _read(path)["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
+    if strict:
+        _check_state(path, model, state)
+    expected = model.state_dict()
+    matching = {k: v for k, v in state.items() if k in expected and v.shape == expected[k].shape}
+    if not matching:
+        raise ModelFileError(f"'{path}': none of its weights fit this network (names or shapes)")
+    model.load_state_dict(matching, strict=False)
+    return [k for k in expected if k not in matching]

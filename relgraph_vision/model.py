@@ -329,7 +329,13 @@ class RelGraphNet(nn.Module):
 
     # -- forward -------------------------------------------------------------------------------
 
-    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+    def forward(
+        self,
+        images: list[Tensor],
+        targets: list[dict[str, Tensor]] | None = None,
+        *,
+        detector_only: bool = False,
+    ):
         """Losses (train mode, needs ``targets``) or detections (eval mode); see the class notes.
 
         Parameters
@@ -338,12 +344,17 @@ class RelGraphNet(nn.Module):
             float [3, H, W] RGB images in [0, 1], sizes may differ.
         targets : list of dict, optional
             One per image, required in training mode.
+        detector_only : bool, default False
+            Train mode: run and return only the detector's four losses, skipping the grasp
+            head, MSFA and relation head (stage 1 of the two-stage schedule does not train
+            them). Ignored in eval mode.
 
         Returns
         -------
         dict of Tensor or list of dict
-            Train mode: the ``LOSS_KEYS`` losses, already weighted (their sum is the total
-            loss). Eval mode: one result dict per image.
+            Train mode: the ``LOSS_KEYS`` losses (the first four with ``detector_only``),
+            already weighted (their sum is the total loss). Eval mode: one result dict per
+            image.
         """
         if self.training and targets is None:
             raise ValueError("targets are required in training mode")
@@ -362,6 +373,9 @@ class RelGraphNet(nn.Module):
         detections, det_losses = self.roi_heads(
             head_input, proposals, image_list.image_sizes, targets
         )
+        if self.training and detector_only:
+            losses = {**rpn_losses, **det_losses}
+            return {key: losses[key] for key in LOSS_KEYS[:4]}
         grasp_pred = self.grasp_head(detector_map)
         feature_size = tuple(detector_map.shape[-2:])
         stride = self._stride(detector_map, batch)

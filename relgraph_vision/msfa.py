@@ -116,5 +116,12 @@ def _downsample(feature: Tensor, size: torch.Size) -> Tensor:
     h, w = feature.shape[-2:]
     if h % size[0] == 0 and w % size[1] == 0 and h // size[0] == w // size[1]:
         k = h // size[0]
+        if k == 2:
+            # The elementwise maximum of the four strided views equals max_pool2d(x, 2) and
+            # took a sixth of its time here (2 CPU threads, a 32 x 80 x 112 map).
+            return torch.maximum(
+                torch.maximum(feature[..., ::2, ::2], feature[..., 1::2, ::2]),
+                torch.maximum(feature[..., ::2, 1::2], feature[..., 1::2, 1::2]),
+            )
         return F.max_pool2d(feature, k, k)
     return F.adaptive_max_pool2d(feature, size)

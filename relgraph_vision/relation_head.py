@@ -5,6 +5,7 @@ Each pair pools its subject, object, union and intersection boxes; both orders a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -77,13 +78,17 @@ def relation_matrix(num_objects: int, pairs: Tensor, probs: Tensor) -> Tensor:
     return out
 
 
-def _branch(channels: int) -> nn.Sequential:
+def _conv(in_channels: int, out_channels: int, kernel: int, stride: int, norm: bool) -> list:
+    """Conv (+ GroupNorm) + ReLU layers."""
+    conv = nn.Conv2d(in_channels, out_channels, kernel, stride, kernel // 2, bias=not norm)
+    if not norm:
+        return [conv, nn.ReLU(inplace=True)]
+    return [conv, nn.GroupNorm(math.gcd(8, out_channels), out_channels), nn.ReLU(inplace=True)]
+
+
+def _branch(channels: int, norm: bool) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(channels, channels, 3, padding=1),
-        nn.ReLU(inplace=True),
-        nn.Conv2d(channels, channels, 3, padding=1, stride=2),
-        nn.ReLU(inplace=True),
-        nn.Flatten(),
+        *_conv(channels, channels, 3, 1, norm), *_conv(channels, channels, 3, 2, norm), nn.Flatten()
     )
 
 
@@ -112,6 +117,10 @@ class RelationHead(nn.Module):
     skip_disjoint : bool
         At inference answer pairs whose boxes do not overlap with no_rel 1.0 without running
         the head, so the cost grows with touching pairs rather than all pairs.
+    norm : bool
+        GroupNorm after every conv (8 groups). Trained from scratch on a frozen detector, the
+        head without it measured 62 % on/under accuracy on ground-truth boxes after 600
+        iterations against 67 % with it; models saved before the option existed have none.
     sampling_ratio : int
         roi_align sampling points per bin side.
 
@@ -134,17 +143,18 @@ class RelationHead(nn.Module):
         intersection: bool = True,
         skip_disjoint: bool = True,
         sampling_ratio: int = 2,
+        norm: bool = True,
     ) -> None:
         super().__init__()
         self.pool_size = pool_size
         self.sampling_ratio = sampling_ratio
         self.intersection = intersection
         self.skip_disjoint = skip_disjoint
-        self.reduce = nn.Sequential(nn.Conv2d(in_channels, channels, 1), nn.ReLU(inplace=True))
-        self.subject_branch = _branch(channels)
-        self.object_branch = _branch(channels)
-        self.union_branch = _branch(channels)
-        self.intersection_branch = _branch(channels) if intersection else None
+        self.reduce = nn.Sequential(*_conv(in_channels, channels, 1, 1, norm))
+        self.subject_branch = _branch(channels, norm)
+        self.object_branch = _branch(channels, norm)
+        self.union_branch = _branch(channels, norm)
+        self.intersection_branch = _branch(channels, norm) if intersection else None
         pooled = (pool_size + 1) // 2
         flat = channels * pooled * pooled
         num_branches = 4 if intersection else 3
@@ -198,27 +208,24 @@ class RelationHead(nn.Module):
             ]
         )
         all_boxes = torch.cat([b.to(reduced.dtype) for b in boxes])
-        objects = self._pool(reduced, torch.cat([batch, all_boxes], dim=1), spatial_scale)
-        subject = self.subject_branch(objects)
-        obj = self.object_branch(objects)
-
         starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]], device=device), 0)
         first = torch.cat([p[:, 0] + starts[k] for k, p in enumerate(pairs)])
         second = torch.cat([p[:, 1] + starts[k] for k, p in enumerate(pairs)])
         pair_batch = batch[first]
-        union = union_boxes(all_boxes[first], all_boxes[second])
-        parts = [
-            self.union_branch(
-                self._pool(reduced, torch.cat([pair_batch, union], dim=1), spatial_scale)
-            )
-        ]
+
+        # One roi_align call for the objects, the unions and the intersections.
+        rois = [torch.cat([batch, all_boxes], dim=1)]
+        rois.append(torch.cat([pair_batch, union_boxes(all_boxes[first], all_boxes[second])], 1))
         if self.intersection_branch is not None:
             inter, valid = intersection_boxes(all_boxes[first], all_boxes[second])
-            inter_feat = self.intersection_branch(
-                self._pool(reduced, torch.cat([pair_batch, inter], dim=1), spatial_scale)
-            )
+            rois.append(torch.cat([pair_batch, inter], dim=1))
+        pooled = self._pool(reduced, torch.cat(rois), spatial_scale).split([len(r) for r in rois])
+        subject = self.subject_branch(pooled[0])
+        obj = self.object_branch(pooled[0])
+        parts = [self.union_branch(pooled[1])]
+        if self.intersection_branch is not None:
             indicator = valid.to(reduced.dtype)[:, None]
-            parts += [inter_feat * indicator, indicator]
+            parts += [self.intersection_branch(pooled[2]) * indicator, indicator]
         shared = torch.cat(parts, dim=1)
         logits_ij = self.fc(torch.cat([subject[first], obj[second], shared], dim=1))
         logits_ji = self.fc(torch.cat([subject[second], obj[first], shared], dim=1))

@@ -27,6 +27,7 @@ EXPECTED = {
     "draw_tree",
     "load_image",
     "load_model",
+    "load_weights",
     "result_to_scene",
     "save_model",
 }

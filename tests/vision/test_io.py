@@ -197,3 +197,48 @@ def test_docstring_examples_run():
         importlib.import_module("relgraph_vision.io"), optionflags=doctest.ELLIPSIS
     )
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_file_from_before_relation_norm_loads_without_it(model, tmp_path):
+    """A file whose config lacks relation_norm (written before it existed) means a head without."""
+    old = build_model(ModelConfig(**TINY, relation_norm=False)).eval()
+    path = save_model(old, tmp_path / "old.pt")
+
+    def drop(payload):
+        import json
+
+        fields = json.loads(payload["config"])
+        del fields["relation_norm"]
+        payload["config"] = json.dumps(fields)
+
+    loaded = load_model(_rewrite(path, tmp_path, drop))
+    assert loaded.config.relation_norm is False
+    assert torch.equal(
+        loaded.state_dict()["relation_head.fc.0.weight"],
+        old.state_dict()["relation_head.fc.0.weight"],
+    )
+
+
+def test_load_weights_strict_and_partial(model, saved, tmp_path):
+    """strict copies everything; partial keeps what fits and lists the rest; nothing fitting is refused."""
+    target = build_model(ModelConfig(**TINY))
+    assert vio.load_weights(target, saved) == []
+    reference = model.state_dict()
+    assert all(torch.equal(v, reference[k]) for k, v in target.state_dict().items())
+
+    other = build_model(ModelConfig(**{**TINY, "classes": ("box", "tape")}))
+    before = {k: v.clone() for k, v in other.state_dict().items()}
+    with pytest.raises(ModelFileError, match="shape mismatches"):
+        vio.load_weights(other, saved)
+    assert all(torch.equal(before[k], v) for k, v in other.state_dict().items())  # untouched
+    fresh = vio.load_weights(other, saved, strict=False)
+    assert fresh and {k.split(".")[0] for k in fresh} == {"roi_heads", "grasp_head"}
+    kept = [k for k in before if k not in fresh]
+    assert all(torch.equal(other.state_dict()[k], model.state_dict()[k]) for k in kept)
+    assert all(torch.equal(other.state_dict()[k], before[k]) for k in fresh)
+
+    def rename(payload):
+        payload["state_dict"] = {"other." + k: v for k, v in payload["state_dict"].items()}
+
+    with pytest.raises(ModelFileError, match="none of its weights"):
+        vio.load_weights(target, _rewrite(saved, tmp_path, rename), strict=False)

@@ -113,6 +113,24 @@ def test_train_losses_present_finite_and_weighted(model):
     )
 
 
+def test_detector_only_returns_the_detector_losses_unchanged(model):
+    """detector_only skips the heads and gives the same four losses as a full pass."""
+    model.train()
+    torch.manual_seed(3)
+    full = model([torch.rand(3, 90, 120)], [_target()])
+    torch.manual_seed(3)
+    only = model([torch.rand(3, 90, 120)], [_target()], detector_only=True)
+    assert list(only) == list(LOSS_KEYS[:4])
+    for key, value in only.items():
+        assert value.item() == pytest.approx(full[key].item(), rel=1e-5), key
+    sum(only.values()).backward()
+    assert all(p.grad is None for p in model.relation_head.parameters())
+    model.zero_grad()
+    model.eval()
+    with torch.no_grad():  # ignored in eval mode
+        assert "relations" in model([torch.rand(3, 64, 64)], detector_only=True)[0]
+
+
 def test_empty_targets_give_zero_regression_losses(model):
     """An image without objects: box, grasp-positive and relation losses are exactly zero."""
     model.train()

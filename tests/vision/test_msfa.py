@@ -40,3 +40,20 @@ def test_rounds_count_and_errors():
         MSFA((4, 8, 16), rounds=0)
     with pytest.raises(ValueError, match="got 2"):
         MSFA((4, 8, 16))(_maps()[:2])
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 8, 12), (1, 4, 6, 6)])
+def test_downsample_by_two_equals_max_pool(shape):
+    """The strided-maximum shortcut for factor 2 gives max_pool2d's values and gradient."""
+    from torch.nn import functional as F
+
+    from relgraph_vision.msfa import _downsample
+
+    x = torch.randn(*shape, requires_grad=True)
+    out = _downsample(x, torch.Size((shape[2] // 2, shape[3] // 2)))
+    ref_x = x.detach().clone().requires_grad_(True)
+    ref = F.max_pool2d(ref_x, 2, 2)
+    assert torch.equal(out, ref)
+    out.sum().backward()
+    ref.sum().backward()
+    assert torch.equal(x.grad, ref_x.grad)  # random floats have no ties

@@ -97,3 +97,17 @@ def test_no_or_single_box_gives_trivial_matrix(feature):
     with torch.no_grad():
         out = _head()(feature.repeat(2, 1, 1, 1), [BOXES[:0], BOXES[:1]], 1 / 8)
     assert out[0].shape == (0, 0, 3) and out[1].tolist() == [[[0.0, 0.0, 1.0]]]
+
+
+def test_norm_switch_adds_group_norm(feature):
+    """norm=True puts a GroupNorm after every conv; both variants keep the mirror property."""
+    from torch import nn
+
+    with_norm, without = _head(skip_disjoint=False), _head(norm=False, skip_disjoint=False)
+    count = lambda head: sum(isinstance(m, nn.GroupNorm) for m in head.modules())  # noqa: E731
+    convs = sum(isinstance(m, nn.Conv2d) for m in with_norm.modules())
+    assert count(with_norm) == convs and count(without) == 0
+    for head in (with_norm, without):
+        with torch.no_grad():
+            m = head(feature, [BOXES], 1 / 8)[0]
+        assert torch.allclose(m, m.transpose(0, 1)[..., [1, 0, 2]])
