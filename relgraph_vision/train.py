@@ -63,18 +63,24 @@ PRESETS: dict[str, dict[str, Any]] = {
         "stage1_iters": 6000,
         "stage2_iters": 3000,
         "lr_step": 4000,
+        "stage2_optimizer": "adamw",
+        "stage2_lr": 1e-3,
         "eval_every": 1000,
         "eval_max_images": 50,
         "checkpoint_every": 250,
         "log_every": 10,
         "num_workers": 0,
     },
-    # The paper's GPU settings: batch 8, SGD lr 1e-3 divided by 10 every lr_step iterations.
+    # The paper's GPU settings: batch 8, SGD lr 1e-3 divided by 10 every lr_step iterations;
+    # stage 2 uses AdamW instead (see TrainConfig.stage2_optimizer: with SGD the relation head
+    # of our CPU model stayed at the prior).
     "vgg16": {
         "batch_size": 8,
         "stage1_iters": 20000,
         "stage2_iters": 20000,
         "lr_step": 10000,
+        "stage2_optimizer": "adamw",
+        "stage2_lr": 1e-4,
         "eval_every": 2000,
         "eval_max_images": 450,
         "checkpoint_every": 1000,
@@ -85,6 +91,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "stage1_iters": 20000,
         "stage2_iters": 20000,
         "lr_step": 10000,
+        "stage2_optimizer": "adamw",
+        "stage2_lr": 1e-4,
         "eval_every": 2000,
         "eval_max_images": 450,
         "checkpoint_every": 1000,
@@ -106,8 +114,23 @@ class TrainConfig(BaseModel):
     batch_size : int, default 8
         Images per iteration over all processes (the paper's 8); under torchrun each of the
         ``WORLD_SIZE`` processes takes ``batch_size / WORLD_SIZE``.
+    optimizer : {"sgd", "adamw"}
+        Stage 1's optimizer (the paper: SGD with momentum).
     lr, momentum, weight_decay : float
-        SGD settings; ``lr`` starts again at its value in each stage.
+        Learning rate (it starts again at its value in each stage), SGD momentum (ignored by
+        AdamW) and weight decay.
+    stage2_optimizer : {"sgd", "adamw"} or None
+        Stage 2's optimizer; None: the same as stage 1. The ``cpu`` preset uses AdamW here:
+        with SGD at lr 0.01 the relation head of the CPU model stayed at the prior (on and
+        under equally likely for every touching pair), with AdamW at 1e-3 it learns.
+    stage2_lr : float or None
+        Stage 2's learning rate; None: ``lr``.
+    init : str or None
+        A model file (``save_model``'s format, e.g. a run's ``model.pt`` or the shipped default
+        model) whose weights start the run instead of a random initialisation: fine-tuning.
+        Weights are matched by name and shape, so a model with other classes keeps its
+        backbone and the rest; what did not match starts fresh and is listed in
+        ``metrics.jsonl``. The model file's config need not equal ``model``.
     stage1_iters, stage2_iters : int
         Iterations of stage 1 (backbone + detector) and stage 2 (MSFA, grasp and relation heads).
     lr_step : int or None
@@ -157,9 +180,13 @@ class TrainConfig(BaseModel):
     data: str
     model: ModelConfig | PresetName = "cpu"
     batch_size: Annotated[int, Field(gt=0)] = 8
+    optimizer: Literal["sgd", "adamw"] = "sgd"
     lr: Annotated[float, Field(gt=0)] = 1e-3
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
     weight_decay: Annotated[float, Field(ge=0)] = 1e-4
+    stage2_optimizer: Literal["sgd", "adamw"] | None = None
+    stage2_lr: Annotated[float, Field(gt=0)] | None = None
+    init: str | None = None
     stage1_iters: Annotated[int, Field(ge=0)] = 20000
     stage2_iters: Annotated[int, Field(ge=0)] = 20000
     lr_step: Annotated[int, Field(gt=0)] | None = 10000
@@ -177,7 +204,7 @@ class TrainConfig(BaseModel):
     amp: bool = False
     progress: bool = True
 
-    @field_validator("data", mode="before")
+    @field_validator("data", "init", mode="before")
     @classmethod
     def _path_to_str(cls, value: Any) -> Any:
         return os.fspath(value) if isinstance(value, os.PathLike) else value
@@ -262,6 +289,19 @@ def _set_stage(model: nn.Module, stage: int, trainable: dict[str, bool]) -> list
             f"{', '.join(_STAGE_MODULES[stage])}"
         )
     return params
+
+
+def _optimizer(params: list[nn.Parameter], stage: int, config: TrainConfig):
+    """The stage's optimizer: ``optimizer``/``lr``, or in stage 2 their ``stage2_`` overrides."""
+    kind, lr = config.optimizer, config.lr
+    if stage == 2:
+        kind = config.stage2_optimizer or kind
+        lr = config.stage2_lr or lr
+    if kind == "adamw":
+        return torch.optim.AdamW(params, lr=lr, weight_decay=config.weight_decay)
+    return torch.optim.SGD(
+        params, lr=lr, momentum=config.momentum, weight_decay=config.weight_decay
+    )
 
 
 def _train_mode(model: nn.Module, stage: int) -> None:
@@ -507,7 +547,7 @@ def train(
 def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     from relgraph_vision.config import build_model
     from relgraph_vision.datasets import VMRD, train_transforms
-    from relgraph_vision.io import save_model
+    from relgraph_vision.io import load_weights, save_model
 
     run = _Run(config, out, ctx)
     if ctx.is_main:
@@ -532,6 +572,15 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     # Same initial weights on every rank (DDP also broadcasts rank 0's); then a per-rank stream.
     tu.seed_everything(config.seed)
     model = build_model(run.model_config)
+    if config.init is not None and ckpt is None:
+        fresh = load_weights(model, config.init, strict=False)
+        run.log({"kind": "init", "iteration": 0, "from": config.init, "fresh": fresh})
+        if fresh and ctx.is_main:
+            print(
+                f"initialised from '{config.init}'; {len(fresh)} weights start fresh "
+                f"(listed in {run.metrics_path.name})",
+                file=sys.stderr,
+            )
     trainable = {name: p.requires_grad for name, p in model.named_parameters()}
     model.to(ctx.device)
     tu.seed_everything(config.seed + 1000 * ctx.rank)
@@ -603,9 +652,7 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
             if stage_iter >= total:
                 continue
             params = _set_stage(_unwrap(model), stage, trainable)
-            optimizer = torch.optim.SGD(
-                params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay
-            )
+            optimizer = _optimizer(params, stage, config)
             scheduler = torch.optim.lr_scheduler.StepLR(
                 optimizer, step_size=config.lr_step or 10**12, gamma=0.1
             )
@@ -628,7 +675,7 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
                 tic = time.perf_counter()
                 images, targets = _to_device(*next(data), ctx.device)
                 with torch.autocast(ctx.device.type, dtype=amp_dtype, enabled=config.amp):
-                    losses = model(images, targets)
+                    losses = model(images, targets, detector_only=stage == 1)
                 loss, parts = _stage_loss(losses, stage, iteration + 1)
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()
@@ -857,6 +904,10 @@ def format_ablation(rows: Sequence[dict[str, Any]]) -> str:
 _OVERRIDES = (
     ("--batch-size", "batch_size", int, "images per iteration over all processes"),
     ("--lr", "lr", float, "initial learning rate of each stage"),
+    ("--optimizer", "optimizer", str, "stage 1's optimizer: sgd or adamw"),
+    ("--stage2-optimizer", "stage2_optimizer", str, "stage 2's optimizer (default: --optimizer)"),
+    ("--stage2-lr", "stage2_lr", float, "stage 2's learning rate (default: --lr)"),
+    ("--init", "init", str, "start from this model file's weights (fine-tune; matched by name)"),
     ("--lr-step", "lr_step", int, "divide the learning rate by 10 every N iterations"),
     ("--stage1-iters", "stage1_iters", int, "iterations of stage 1 (backbone + detector)"),
     ("--stage2-iters", "stage2_iters", int, "iterations of stage 2 (MSFA, grasp, relation)"),

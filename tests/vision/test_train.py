@@ -163,6 +163,64 @@ def test_stages_train_only_their_modules(config: TrainConfig, chunked_run) -> No
     assert same(boundary, final, HEADS)  # stage 2 changed the heads
 
 
+def test_init_fine_tunes_from_a_model_file(full_run, config: TrainConfig, tmp_path: Path) -> None:
+    """init starts from a model file: stage 2 alone (AdamW) keeps its detector, changes heads."""
+    out, _ = full_run
+    start = _weights(out / "model.pt")
+    tuned = config.model_copy(
+        update={
+            "init": str(out / "model.pt"),
+            "stage1_iters": 0,
+            "stage2_iters": 2,
+            "stage2_optimizer": "adamw",
+            "stage2_lr": 1e-2,
+            "eval_every": 0,
+        }
+    )
+    result = train(tuned, tmp_path / "tuned")
+    final = _weights(tmp_path / "tuned" / "model.pt")
+    assert result["finished"] and result["iteration"] == 2
+    detector = [k for k in start if k.startswith(DETECTOR)]
+    assert all(torch.equal(start[k], final[k]) for k in detector)
+    assert any(not torch.equal(start[k], final[k]) for k in start if k.startswith(HEADS))
+    init = [r for r in tu.read_jsonl(tmp_path / "tuned" / "metrics.jsonl") if r["kind"] == "init"]
+    assert init == [{"kind": "init", "iteration": 0, "from": str(out / "model.pt"), "fresh": []}]
+
+    # a narrower relation FC layer: its weights start fresh and are listed
+    hidden = TINY_MODEL.relation_hidden // 2
+    other = tuned.model_copy(
+        update={
+            "model": TINY_MODEL.model_copy(update={"relation_hidden": hidden}),
+            "stage2_iters": 1,
+        }
+    )
+    train(other, tmp_path / "other")
+    (record,) = [
+        r for r in tu.read_jsonl(tmp_path / "other" / "metrics.jsonl") if r["kind"] == "init"
+    ]
+    assert set(record["fresh"]) == {
+        "relation_head.fc.0.weight",
+        "relation_head.fc.0.bias",
+        "relation_head.fc.2.weight",
+    }
+
+
+def test_stage_optimizers() -> None:
+    """Stage 2 may use another optimizer and learning rate; None falls back to stage 1's."""
+    params = [torch.nn.Parameter(torch.zeros(2))]
+    base = TrainConfig(data="d", lr=0.1)
+    assert isinstance(train_module._optimizer(params, 2, base), torch.optim.SGD)
+    mixed = base.model_copy(update={"stage2_optimizer": "adamw", "stage2_lr": 1e-3})
+    first, second = (
+        train_module._optimizer(params, 1, mixed),
+        train_module._optimizer(params, 2, mixed),
+    )
+    assert isinstance(first, torch.optim.SGD) and first.param_groups[0]["lr"] == 0.1
+    assert isinstance(second, torch.optim.AdamW) and second.param_groups[0]["lr"] == 1e-3
+    with pytest.raises(ValueError, match="optimizer"):
+        TrainConfig(data="d", optimizer="adam")
+
+
 def test_existing_run_is_not_overwritten(full_run, config: TrainConfig) -> None:
     """Training into a run directory without resume raises FileExistsError."""
     out, _ = full_run
