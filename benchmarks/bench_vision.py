@@ -1,7 +1,8 @@
 """Speed of the vision network: full RelGraphNet against a bare torchvision FasterRCNN, and the
 relation head's cost for 2 to 30 objects with and without skipping disjoint pairs.
 
-Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2]``.
+Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2]
+[--model relgraph_vision/weights/default.pt]``.
 Times are the best of ``--repeats`` runs; the ratio is the median over
 consecutive (full, bare) pairs. Both detectors share backbone, RPN and box-head weights, so they return the same detections;
 timings are interleaved (full, bare, full, ...) so a busy machine slows both alike. Prints
@@ -81,12 +82,19 @@ def _time(fn, device: torch.device) -> float:
     return (time.perf_counter() - start) * 1000.0
 
 
-def bench_detectors(model, device: torch.device, repeats: int, image_size=(480, 640)) -> dict:
-    """Median ms per image of the full model and the bare FasterRCNN, interleaved."""
+def bench_detectors(
+    model, device: torch.device, repeats: int, image_size=(480, 640), image=None
+) -> dict:
+    """Median ms per image of the full model and the bare FasterRCNN, interleaved.
+
+    ``image``: a float [3, H, W] image to time on (default: uniform noise of ``image_size``).
+    """
     bare = bare_faster_rcnn(model).to(device)
     model = model.to(device).eval()
     torch.manual_seed(0)
-    images = [torch.rand(3, *image_size, device=device)]
+    if image is None:
+        image = torch.rand(3, *image_size)
+    images = [image.to(device)]
     full_ms, bare_ms = [], []
     with torch.inference_mode():
         for _ in range(2):  # warm-up
@@ -103,6 +111,7 @@ def bench_detectors(model, device: torch.device, repeats: int, image_size=(480, 
         # Each full run is paired with the bare run right after it, so load drift cancels.
         "ratio": statistics.median(f / b for f, b in zip(full_ms, bare_ms, strict=True)),
         "objects": int(out["boxes"].shape[0]),
+        "grasps": int(out["grasps"].shape[0]),
         "same_boxes": bool(torch.allclose(out["boxes"], bare_out["boxes"])),
     }
 
@@ -154,6 +163,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--device", action="append", help="cpu and/or cuda (default: cpu, plus cuda if present)"
     )
+    parser.add_argument(
+        "--model",
+        metavar="PATH",
+        help="time this trained model file (e.g. the shipped relgraph_vision/weights/default.pt) "
+        "on a rendered 640x480 synthetic pile instead of the preset's random weights on noise",
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -162,8 +177,23 @@ def main(argv=None) -> int:
     # Grasp threshold 0: every image sends grasp_pre_nms_top_n candidates through rotated NMS,
     # as a trained network does, instead of the near-zero confidences of random weights.
     cfg = ModelConfig.preset(args.preset, grasp_score_thresh=0.0, **overrides)
+    image, what = (
+        None,
+        f"preset {args.preset} ({cfg.backbone}, min_size {cfg.min_size}), random weights",
+    )
+    if args.model is not None:
+        from relgraph_vision.datasets import render_scene
+        from relgraph_vision.io import load_model
+
+        cfg = load_model(args.model).config
+        pile, truth = render_scene(0, size=(480, 640), require_under="tape")
+        image = torch.from_numpy(pile).permute(2, 0, 1).float() / 255.0
+        what = (
+            f"model {args.model} ({cfg.backbone}, min_size {cfg.min_size}) on a synthetic pile "
+            f"of {len(truth.objects)} objects"
+        )
     print(
-        f"preset {args.preset} ({cfg.backbone}, min_size {cfg.min_size}), random weights, "
+        f"{what}, "
         f"best of {args.repeats}, torch {torch.__version__}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} CPU threads"
     )
@@ -171,14 +201,17 @@ def main(argv=None) -> int:
         device = torch.device(name)
         label = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
         torch.manual_seed(0)
-        model = build_model(cfg)
-        d = bench_detectors(model, device, args.repeats)
+        model = build_model(cfg) if args.model is None else load_model(args.model)
+        d = bench_detectors(model, device, args.repeats, image=image)
         print(f"\n### {label}: full model vs bare FasterRCNN, one 640x480 image\n")
         print("| model | ms / image (best) | ratio (median of paired runs) |")
         print("| --- | --- | --- |")
         print(f"| torchvision FasterRCNN (same backbone, RPN, box head) | {d['bare']:.1f} | 1.00 |")
         print(f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['ratio']:.2f} |")
-        print(f"\n{d['objects']} detections per image; identical boxes in both: {d['same_boxes']}")
+        print(
+            f"\n{d['objects']} detections and {d['grasps']} grasps per image; "
+            f"identical boxes in both: {d['same_boxes']}"
+        )
         rows, msfa_ms = bench_relations(model, device, args.repeats)
         print(f"\n### {label}: relation head (MSFA map computed once: {msfa_ms:.1f} ms)\n")
         print("| objects | pairs | touching pairs | ms, skip disjoint | ms, all pairs |")
