@@ -83,11 +83,17 @@ def _time(fn, device: torch.device) -> float:
 
 
 def bench_detectors(
-    model, device: torch.device, repeats: int, image_size=(480, 640), image=None
+    model,
+    device: torch.device,
+    repeats: int,
+    image_size=(480, 640),
+    image=None,
+    relation_min_score: float = 0.0,
 ) -> dict:
     """Median ms per image of the full model and the bare FasterRCNN, interleaved.
 
     ``image``: a float [3, H, W] image to time on (default: uniform noise of ``image_size``).
+    ``relation_min_score``: passed to the full model (``detect`` passes its score threshold).
     """
     bare = bare_faster_rcnn(model).to(device)
     model = model.to(device).eval()
@@ -101,7 +107,9 @@ def bench_detectors(
             model(images)
             bare(images)
         for _ in range(repeats):
-            full_ms.append(_time(lambda: model(images), device))
+            full_ms.append(
+                _time(lambda: model(images, relation_min_score=relation_min_score), device)
+            )
             bare_ms.append(_time(lambda: bare(images), device))
         out = model(images)[0]
         bare_out = bare(images)[0]
@@ -208,6 +216,13 @@ def main(argv=None) -> int:
         print("| --- | --- | --- |")
         print(f"| torchvision FasterRCNN (same backbone, RPN, box head) | {d['bare']:.1f} | 1.00 |")
         print(f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['ratio']:.2f} |")
+        if args.model is not None:
+            # what detect(image) runs: relations only among detections scoring >= 0.5
+            dd = bench_detectors(model, device, args.repeats, image=image, relation_min_score=0.5)
+            print(
+                f"| RelGraphNet as detect() runs it (relations among detections scoring ≥ 0.5) "
+                f"| {dd['full']:.1f} | {dd['ratio']:.2f} |"
+            )
         print(
             f"\n{d['objects']} detections and {d['grasps']} grasps per image; "
             f"identical boxes in both: {d['same_boxes']}"

@@ -366,17 +366,23 @@ def detect_batch(
             arrays.append(load_image(image))
         except (TypeError, ValueError, OSError) as err:
             raise type(err)(f"images[{index}]: {err}") from err
+    from relgraph_vision.model import RelGraphNet
+
     model = _resolve_model(model, device)
     target = _model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
     model.eval()
     scenes = []
+    # A RelGraphNet spends no time on relations of detections the Scene will not hold.
+    options = (
+        {"relation_min_score": float(score_threshold)} if isinstance(model, RelGraphNet) else {}
+    )
     try:
         with torch.inference_mode():
             for start in range(0, len(arrays), int(batch_size)):
                 batch = [_to_tensor(a).to(target) for a in arrays[start : start + int(batch_size)]]
-                for result in model(batch):
+                for result in model(batch, **options):
                     scenes.append(result_to_scene(result, classes, score_threshold))
     finally:
         model.train(was_training)

@@ -335,6 +335,7 @@ class RelGraphNet(nn.Module):
         targets: list[dict[str, Tensor]] | None = None,
         *,
         detector_only: bool = False,
+        relation_min_score: float = 0.0,
     ):
         """Losses (train mode, needs ``targets``) or detections (eval mode); see the class notes.
 
@@ -348,6 +349,10 @@ class RelGraphNet(nn.Module):
             Train mode: run and return only the detector's four losses, skipping the grasp
             head, MSFA and relation head (stage 1 of the two-stage schedule does not train
             them). Ignored in eval mode.
+        relation_min_score : float, default 0.0
+            Eval mode: run the relation head only on detections scoring at least this; pairs
+            with a lower-scoring detection get (0, 0, 1). ``detect`` passes its
+            ``score_threshold``, so no time goes to relations of detections it drops.
 
         Returns
         -------
@@ -413,9 +418,18 @@ class RelGraphNet(nn.Module):
 
         anchors = self.grasp_head.anchors(feature_size, stride, device=batch.device)
         grasps = self.grasp_head.postprocess(grasp_pred, anchors)
-        relations = self.relation_head(
-            relation_map, [d["boxes"] for d in detections], spatial_scale
-        )
+        if relation_min_score > 0.0:
+            kept = [d["scores"] >= relation_min_score for d in detections]
+            some = self.relation_head(
+                relation_map,
+                [d["boxes"][k] for d, k in zip(detections, kept, strict=True)],
+                spatial_scale,
+            )
+            relations = [_expand(rel, k) for rel, k in zip(some, kept, strict=True)]
+        else:
+            relations = self.relation_head(
+                relation_map, [d["boxes"] for d in detections], spatial_scale
+            )
         results = []
         for det, grasp, rel, resized, original in zip(
             detections, grasps, relations, image_list.image_sizes, original_sizes, strict=True
@@ -440,3 +454,13 @@ class RelGraphNet(nn.Module):
                 }
             )
         return results
+
+
+def _expand(relations: Tensor, kept: Tensor) -> Tensor:
+    """The [K, K, 3] matrix of all K detections from that of the ``kept`` ones; others (0, 0, 1)."""
+    k = kept.shape[0]
+    out = relations.new_zeros((k, k, 3))
+    out[..., 2] = 1.0
+    index = torch.nonzero(kept).squeeze(1)
+    out[index[:, None], index[None, :]] = relations
+    return out

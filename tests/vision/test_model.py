@@ -131,6 +131,26 @@ def test_detector_only_returns_the_detector_losses_unchanged(model):
         assert "relations" in model([torch.rand(3, 64, 64)], detector_only=True)[0]
 
 
+def test_relation_min_score_skips_low_scoring_detections(model):
+    """Relations among kept detections are unchanged; any pair with a dropped one is (0, 0, 1)."""
+    model.eval()
+    torch.manual_seed(4)
+    image = [torch.rand(3, 90, 120)]
+    with torch.no_grad():
+        full = model(image)[0]
+        scores = full["scores"]
+        assert scores.numel() >= 3
+        threshold = scores.sort(descending=True).values[2].item()  # keep the top three
+        part = model(image, relation_min_score=threshold)[0]
+    kept = scores >= threshold
+    assert torch.equal(part["boxes"], full["boxes"])
+    inner = full["relations"][kept][:, kept]
+    assert torch.allclose(part["relations"][kept][:, kept], inner, atol=1e-6)
+    dropped = part["relations"][~kept]
+    assert torch.equal(dropped, torch.tensor([0.0, 0.0, 1.0]).expand_as(dropped))
+    assert torch.equal(part["relations"][:, ~kept], part["relations"][~kept].transpose(0, 1))
+
+
 def test_empty_targets_give_zero_regression_losses(model):
     """An image without objects: box, grasp-positive and relation losses are exactly zero."""
     model.train()
