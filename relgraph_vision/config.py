@@ -189,7 +189,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "norm_layer": "group",
         "min_size": 320,
         "max_size": 544,
-        "msfa_channels": 32,
+        "msfa_channels": 16,
         "relation_channels": 32,
         "relation_hidden": 128,
         "grasp_head_channels": 64,

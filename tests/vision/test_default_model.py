@@ -17,10 +17,11 @@ from relgraph_vision.io import DEFAULT_MODEL_PATH, load_model
 #: model card's held-out set (seed 2).
 SEED, COUNT = 7, 24
 
-#: Measured on these 24 scenes when the model shipped: mAP 0.632, OR 0.181, OP 0.304, mAP_G
-#: 0.230 (docs/model-card.md); each floor leaves a wide margin below that, and an untrained
-#: or swapped network scores near 0 on every one.
-FLOORS = {"mAP": 0.50, "OR": 0.10, "OP": 0.15, "mAP_G": 0.10}
+#: Measured on these 24 scenes when the model shipped (v1): mAP 0.786, OR 0.471, OP 0.308,
+#: mAP_G 0.528 (docs/model-card.md); each floor leaves a wide margin below that. An untrained
+#: network scores near 0 on every one, and the previous v0 file (OR 0.181, mAP_G 0.230 here)
+#: fails the OR and mAP_G floors.
+FLOORS = {"mAP": 0.65, "OR": 0.30, "OP": 0.20, "mAP_G": 0.40}
 
 
 class _Rendered:
