@@ -189,11 +189,13 @@ def main(argv=None) -> int:
         None,
         f"preset {args.preset} ({cfg.backbone}, min_size {cfg.min_size}), random weights",
     )
+    trained = None
     if args.model is not None:
         from relgraph_vision.datasets import render_scene
         from relgraph_vision.io import load_model
 
-        cfg = load_model(args.model).config
+        trained = load_model(args.model)
+        cfg = trained.config
         pile, truth = render_scene(0, size=(480, 640), require_under="tape")
         image = torch.from_numpy(pile).permute(2, 0, 1).float() / 255.0
         what = (
@@ -209,7 +211,7 @@ def main(argv=None) -> int:
         device = torch.device(name)
         label = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
         torch.manual_seed(0)
-        model = build_model(cfg) if args.model is None else load_model(args.model)
+        model = build_model(cfg) if trained is None else trained
         d = bench_detectors(model, device, args.repeats, image=image)
         print(f"\n### {label}: full model vs bare FasterRCNN, one 640x480 image\n")
         print("| model | ms / image (best) | ratio (median of paired runs) |")

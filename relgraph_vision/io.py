@@ -180,7 +180,22 @@ def _read(path: Path) -> dict[str, Any]:
     missing = [k for k in ("config", "classes", "state_dict") if k not in payload]
     if missing:
         raise ModelFileError(f"'{path}' is an incomplete model file: no {', '.join(missing)}")
+    state = payload["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
     return payload
+
+
+def _resolve(path: str | os.PathLike[str] | None) -> Path:
+    """``path``, or the shipped default model's path when None (which must exist)."""
+    if path is not None:
+        return Path(path)
+    default = Path(DEFAULT_MODEL_PATH)
+    if not default.exists():
+        raise ModelNotFoundError(
+            f"no default model is installed (looked for '{default}'); {_TRAIN_HINT}"
+        )
+    return default
 
 
 def _check_state(path: Path, model: nn.Module, state: dict[str, torch.Tensor]) -> None:
@@ -250,14 +265,7 @@ def load_model(
     >>> loaded.training
     False
     """
-    if path is None:
-        default = Path(DEFAULT_MODEL_PATH)
-        if not default.exists():
-            raise ModelNotFoundError(
-                f"no default model is installed (looked for '{default}'); {_TRAIN_HINT}"
-            )
-        path = default
-    path = Path(path)
+    path = _resolve(path)
     payload = _read(path)
 
     from pydantic import ValidationError
@@ -283,8 +291,6 @@ def load_model(
             f"({len(config.classes)})"
         )
     state = payload["state_dict"]
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
     model = build_model(config)
     _check_state(path, model, state)
     # load_state_dict copies into the network's own tensors, casting fp16 files back.
@@ -330,16 +336,8 @@ def load_weights(
     >>> sorted({name.split(".")[0] for name in fresh})  # the class-specific layers
     ['grasp_head', 'roi_heads']
     """
-    if path is None:
-        path = Path(DEFAULT_MODEL_PATH)
-        if not path.exists():
-            raise ModelNotFoundError(
-                f"no default model is installed (looked for '{path}'); {_TRAIN_HINT}"
-            )
-    path = Path(path)
+    path = _resolve(path)
     state = _read(path)["state_dict"]
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
     if strict:
         _check_state(path, model, state)
     expected = model.state_dict()
