@@ -306,7 +306,7 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> None:
     keys = sorted({k for r in train for k in r.get("losses", {})})
     steps = [r["iteration"] for r in train]
     # The stages sum different losses, so each stage's total is its own line.
-    for stage, style in ((1, "-"), (2, "--")):
+    for stage, style in ((1, "-"), (2, "--"), (3, ":")):
         pts = [(r["iteration"], r["loss"]) for r in train if r.get("stage") == stage]
         if pts:
             ax_loss.plot(*zip(*pts, strict=True), "k" + style, lw=1.6, label=f"stage {stage} total")
@@ -333,8 +333,12 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> None:
     if evals:
         ax_eval.legend(fontsize=7)
 
-    stage1 = [r["iteration"] for r in train if r.get("stage") == 1]
-    boundary = [max(stage1)] if stage1 and any(r.get("stage") == 2 for r in train) else []
+    # a dotted line where each stage after the first begins
+    boundary = [
+        prev["iteration"]
+        for prev, rec in zip(train[:-1], train[1:], strict=True)
+        if rec.get("stage", 1) > prev.get("stage", 1)
+    ]
     for ax in (ax_loss, ax_lr, ax_eval):
         for x in boundary:
             ax.axvline(x, color="grey", ls=":", lw=0.8)

@@ -1,6 +1,7 @@
 """Two-stage training of the multi-task network (the paper's schedule), on one CPU or many GPUs.
 
-Stage 1 trains backbone + detector, stage 2 freezes them and trains MSFA, grasp and relation heads.
+Stage 1 trains backbone + detector, stage 2 freezes them and trains MSFA, grasp and relation heads;
+an optional joint stage 3 then trains everything on the whole loss.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ HEAD_LOSSES = (
     "loss_grasp_offset",
     "loss_relation",
 )
-_STAGE_LOSSES = {1: DETECTOR_LOSSES, 2: HEAD_LOSSES}
+_STAGE_LOSSES = {1: DETECTOR_LOSSES, 2: HEAD_LOSSES, 3: DETECTOR_LOSSES + HEAD_LOSSES}
 _STAGE_MODULES = {1: ("backbone", "rpn", "roi_heads"), 2: ("msfa", "grasp_head", "relation_head")}
+_STAGE_MODULES[3] = _STAGE_MODULES[1] + _STAGE_MODULES[2]
 _DETECTOR_PREFIXES = tuple(f"{name}." for name in _STAGE_MODULES[1])
 
 PresetName = Literal["cpu", "vgg16", "resnet101"]
@@ -125,6 +127,8 @@ class TrainConfig(BaseModel):
         under equally likely for every touching pair), with AdamW at 1e-3 it learns.
     stage2_lr : float or None
         Stage 2's learning rate; None: ``lr``.
+    stage3_lr : float or None
+        The joint stage's learning rate (its optimizer is stage 2's); None: stage 2's lr.
     init : str or None
         A model file (``save_model``'s format, e.g. a run's ``model.pt`` or the shipped default
         model) whose weights start the run instead of a random initialisation: fine-tuning.
@@ -133,6 +137,10 @@ class TrainConfig(BaseModel):
         ``metrics.jsonl``. The model file's config need not equal ``model``.
     stage1_iters, stage2_iters : int
         Iterations of stage 1 (backbone + detector) and stage 2 (MSFA, grasp and relation heads).
+    stage3_iters : int, default 0
+        Iterations of an optional third, joint stage after the paper's two: every part trains
+        on the paper's whole loss L_O + αL_G + βL_R, so the backbone learns what the relation
+        and grasp heads need as well (0: the paper's two-stage schedule only).
     lr_step : int or None
         Divide the learning rate by 10 every ``lr_step`` iterations of a stage (None: never).
     clip_grad_norm : float or None
@@ -186,9 +194,11 @@ class TrainConfig(BaseModel):
     weight_decay: Annotated[float, Field(ge=0)] = 1e-4
     stage2_optimizer: Literal["sgd", "adamw"] | None = None
     stage2_lr: Annotated[float, Field(gt=0)] | None = None
+    stage3_lr: Annotated[float, Field(gt=0)] | None = None
     init: str | None = None
     stage1_iters: Annotated[int, Field(ge=0)] = 20000
     stage2_iters: Annotated[int, Field(ge=0)] = 20000
+    stage3_iters: Annotated[int, Field(ge=0)] = 0
     lr_step: Annotated[int, Field(gt=0)] | None = 10000
     clip_grad_norm: Annotated[float, Field(gt=0)] | None = None
     eval_every: Annotated[int, Field(ge=0)] = 2000
@@ -292,11 +302,13 @@ def _set_stage(model: nn.Module, stage: int, trainable: dict[str, bool]) -> list
 
 
 def _optimizer(params: list[nn.Parameter], stage: int, config: TrainConfig):
-    """The stage's optimizer: ``optimizer``/``lr``, or in stage 2 their ``stage2_`` overrides."""
+    """The stage's optimizer: ``optimizer``/``lr``, in stages 2 and 3 their overrides."""
     kind, lr = config.optimizer, config.lr
-    if stage == 2:
+    if stage >= 2:
         kind = config.stage2_optimizer or kind
         lr = config.stage2_lr or lr
+    if stage == 3:
+        lr = config.stage3_lr or lr
     if kind == "adamw":
         return torch.optim.AdamW(params, lr=lr, weight_decay=config.weight_decay)
     return torch.optim.SGD(
@@ -469,8 +481,10 @@ def train(
 
     Stage 1 trains backbone, RPN and RoI heads on the detector losses; stage 2 freezes them
     (``requires_grad`` off, norms and dropout in eval mode) and trains MSFA, grasp and relation
-    heads on the grasp and relation losses. Each stage has its own SGD optimizer whose learning
-    rate is divided by 10 every ``lr_step`` iterations. Under ``torchrun`` the processes train
+    heads on the grasp and relation losses; an optional stage 3 (``stage3_iters``) trains every
+    part on all the losses together. Each stage has its own optimizer (``optimizer``, in stages
+    2 and 3 ``stage2_optimizer``) whose learning rate is divided by 10 every ``lr_step``
+    iterations. Under ``torchrun`` the processes train
     one model with DistributedDataParallel; only rank 0 writes files.
 
     ``out_dir`` receives ``config.json``, ``checkpoint.pt`` (model, optimizer, scheduler, stage,
@@ -605,12 +619,19 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
         last_metrics = ckpt.get("metrics", {})
         rng = ckpt["rng"]
         tu.set_rng_state(rng[ctx.rank] if ctx.rank < len(rng) else rng[0])
-    if stage == 1 and stage_iter >= config.stage1_iters:
-        stage, stage_iter = 2, 0  # stage 1 done: stage 2 starts with a fresh optimizer
+    totals = {1: config.stage1_iters, 2: config.stage2_iters, 3: config.stage3_iters}
+
+    def later(current: int) -> list[int]:
+        """The stages after ``current`` that have iterations to run."""
+        return [s for s, n in totals.items() if s > current and n > 0]
+
+    if stage_iter >= totals[stage] and later(stage):
+        # a stage done: the next starts with a fresh optimizer
+        stage, stage_iter = later(stage)[0], 0
 
     amp_dtype = torch.float16 if ctx.device.type == "cuda" else torch.bfloat16
     scaler = torch.amp.GradScaler(ctx.device.type, enabled=config.amp and ctx.device.type == "cuda")
-    timings: dict[int, list[float]] = {1: [], 2: []}
+    timings: dict[int, list[float]] = {1: [], 2: [], 3: []}
     started = time.monotonic()
     stopped = False
     data = stream(batches)
@@ -644,8 +665,8 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
         _train_mode(model, stage)
 
     try:
-        for this_stage, total in ((1, config.stage1_iters), (2, config.stage2_iters)):
-            if this_stage < stage or stopped:
+        for this_stage, total in totals.items():
+            if this_stage < stage or stopped or (this_stage > stage and total == 0):
                 continue
             if this_stage > stage:
                 stage, stage_iter = this_stage, 0
@@ -666,8 +687,8 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
                 model = nn.parallel.DistributedDataParallel(
                     model,
                     device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None,
-                    # a stage-2 batch may leave a head branch unused (no grasp, no pair)
-                    find_unused_parameters=stage == 2,
+                    # a head batch may leave a head branch unused (no grasp, no pair)
+                    find_unused_parameters=stage >= 2,
                 )
             _train_mode(model, stage)
             bar = _progress(config, ctx, stage, stage_iter, total)
@@ -720,10 +741,7 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     finally:
         data.close()
 
-    s1_done = stage == 2 or stage_iter >= config.stage1_iters
-    finished = s1_done and (
-        stage_iter >= config.stage2_iters if stage == 2 else config.stage2_iters == 0
-    )
+    finished = stage_iter >= totals[stage] and not later(stage)
     model_path = None
     if finished:
         if ctx.is_main:
@@ -828,7 +846,7 @@ def ablation(
     base = config.resolved_model().model_dump()
     shared = out / "stage1"
     if not (shared / "model.pt").exists():
-        detector = config.model_copy(update={"stage2_iters": 0})
+        detector = config.model_copy(update={"stage2_iters": 0, "stage3_iters": 0})
         resumable = resume and (shared / "checkpoint.pt").exists()
         if not train(detector, shared, resume=resumable)["finished"]:
             raise RuntimeError(f"the shared stage 1 in '{shared}' stopped before its end")
@@ -907,10 +925,12 @@ _OVERRIDES = (
     ("--optimizer", "optimizer", str, "stage 1's optimizer: sgd or adamw"),
     ("--stage2-optimizer", "stage2_optimizer", str, "stage 2's optimizer (default: --optimizer)"),
     ("--stage2-lr", "stage2_lr", float, "stage 2's learning rate (default: --lr)"),
+    ("--stage3-lr", "stage3_lr", float, "the joint stage's learning rate (default: stage 2's)"),
     ("--init", "init", str, "start from this model file's weights (fine-tune; matched by name)"),
     ("--lr-step", "lr_step", int, "divide the learning rate by 10 every N iterations"),
     ("--stage1-iters", "stage1_iters", int, "iterations of stage 1 (backbone + detector)"),
     ("--stage2-iters", "stage2_iters", int, "iterations of stage 2 (MSFA, grasp, relation)"),
+    ("--stage3-iters", "stage3_iters", int, "iterations of the joint stage 3 (everything)"),
     ("--eval-every", "eval_every", int, "evaluate every N iterations (0: at stage ends)"),
     ("--eval-max-images", "eval_max_images", int, "evaluate on at most N held-out images"),
     ("--checkpoint-every", "checkpoint_every", int, "write checkpoint.pt every N iterations"),

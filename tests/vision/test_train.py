@@ -205,6 +205,42 @@ def test_init_fine_tunes_from_a_model_file(full_run, config: TrainConfig, tmp_pa
     }
 
 
+def test_joint_stage_trains_everything_and_resumes_exactly(full_run, config, tmp_path) -> None:
+    """Stage 3 trains detector and heads on all losses; a run stopped at stage 2's end resumes."""
+    out, _ = full_run
+    joint = config.model_copy(
+        update={
+            "init": str(out / "model.pt"),
+            "stage1_iters": 0,
+            "stage2_iters": 1,
+            "stage3_iters": 2,
+            "stage3_lr": 1e-3,
+            "eval_every": 0,
+        }
+    )
+    whole = train(joint, tmp_path / "whole")
+    assert whole["finished"] and (whole["iteration"], whole["stage"]) == (3, 3)
+    assert set(whole["seconds_per_iter"]) == {2, 3}
+    records = [r for r in tu.read_jsonl(tmp_path / "whole" / "metrics.jsonl")]
+    train_records = [r for r in records if r["kind"] == "train"]
+    assert [r["stage"] for r in train_records] == [2, 3, 3]
+    assert set(train_records[-1]["losses"]) == set(train_module._STAGE_LOSSES[3])
+    assert train_records[-1]["lr"] == 1e-3
+    assert [r["stage"] for r in records if r["kind"] == "eval"] == [2, 3]
+
+    start, final = _weights(out / "model.pt"), _weights(tmp_path / "whole" / "model.pt")
+    for prefixes in (DETECTOR, HEADS):
+        assert any(not torch.equal(start[k], final[k]) for k in start if k.startswith(prefixes))
+
+    # stopped at the end of stage 2, the resumed run starts stage 3 and ends where one run does
+    first = train(joint, tmp_path / "chunked", until=1)
+    assert (first["finished"], first["stage"], first["model"]) == (False, 2, None)
+    second = train(joint, tmp_path / "chunked", resume=True)
+    assert second["finished"] and second["iteration"] == 3
+    chunked = _weights(tmp_path / "chunked" / "model.pt")
+    assert all(torch.equal(final[k], chunked[k]) for k in final)
+
+
 def test_stage_optimizers() -> None:
     """Stage 2 may use another optimizer and learning rate; None falls back to stage 1's."""
     params = [torch.nn.Parameter(torch.zeros(2))]
@@ -217,6 +253,12 @@ def test_stage_optimizers() -> None:
     )
     assert isinstance(first, torch.optim.SGD) and first.param_groups[0]["lr"] == 0.1
     assert isinstance(second, torch.optim.AdamW) and second.param_groups[0]["lr"] == 1e-3
+    # stage 3 takes stage 2's optimizer, and its own lr when given
+    joint = train_module._optimizer(params, 3, mixed)
+    assert isinstance(joint, torch.optim.AdamW) and joint.param_groups[0]["lr"] == 1e-3
+    own = train_module._optimizer(params, 3, mixed.model_copy(update={"stage3_lr": 1e-4}))
+    assert own.param_groups[0]["lr"] == 1e-4
+    assert train_module._optimizer(params, 3, base).param_groups[0]["lr"] == 0.1
     with pytest.raises(ValueError, match="optimizer"):
         TrainConfig(data="d", optimizer="adam")
 
