@@ -139,8 +139,9 @@ class TrainConfig(BaseModel):
         Iterations of stage 1 (backbone + detector) and stage 2 (MSFA, grasp and relation heads).
     stage3_iters : int, default 0
         Iterations of an optional third, joint stage after the paper's two: every part trains
-        on the paper's whole loss L_O + αL_G + βL_R, so the backbone learns what the relation
-        and grasp heads need as well (0: the paper's two-stage schedule only).
+        on the paper's whole loss L_O + αL_G + βL_R, so the backbone can learn what the
+        relation and grasp heads need as well (0: the paper's two-stage schedule only). Not a
+        proven gain: docs/training.md has our one trial.
     lr_step : int or None
         Divide the learning rate by 10 every ``lr_step`` iterations of a stage (None: never).
     clip_grad_norm : float or None
