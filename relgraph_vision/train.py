@@ -620,15 +620,8 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
         last_metrics = ckpt.get("metrics", {})
         rng = ckpt["rng"]
         tu.set_rng_state(rng[ctx.rank] if ctx.rank < len(rng) else rng[0])
+    # The loop below moves on past finished stages; each new stage gets a fresh optimizer.
     totals = {1: config.stage1_iters, 2: config.stage2_iters, 3: config.stage3_iters}
-
-    def later(current: int) -> list[int]:
-        """The stages after ``current`` that have iterations to run."""
-        return [s for s, n in totals.items() if s > current and n > 0]
-
-    if stage_iter >= totals[stage] and later(stage):
-        # a stage done: the next starts with a fresh optimizer
-        stage, stage_iter = later(stage)[0], 0
 
     amp_dtype = torch.float16 if ctx.device.type == "cuda" else torch.bfloat16
     scaler = torch.amp.GradScaler(ctx.device.type, enabled=config.amp and ctx.device.type == "cuda")
@@ -742,7 +735,7 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     finally:
         data.close()
 
-    finished = stage_iter >= totals[stage] and not later(stage)
+    finished = stage_iter >= totals[stage] and not any(totals[s] for s in totals if s > stage)
     model_path = None
     if finished:
         if ctx.is_main:

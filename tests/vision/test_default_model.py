@@ -7,7 +7,6 @@ not noise.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
@@ -82,4 +81,4 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     for config in configs[1:]:
         assert config.init is not None and config.init.startswith("runs/default")
     assert configs[-1].resolved_model() == model.config
-    assert all(json.loads((EXAMPLES / f).read_text())["data"].startswith("data/") for f in LINEAGE)
+    assert all(config.data.startswith("data/") for config in configs)
