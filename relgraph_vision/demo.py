@@ -97,7 +97,8 @@ def demo(
     relgraph.TargetNotFoundError
         If the model does not detect ``target`` in the scene (the message lists what it saw).
     """
-    from relgraph_vision.api import _write_rgb, detect
+    from relgraph_vision._image import _write_rgb
+    from relgraph_vision.api import detect
     from relgraph_vision.datasets import render_scene
     from relgraph_vision.draw import draw, draw_tree
     from relgraph_vision.io import load_model
