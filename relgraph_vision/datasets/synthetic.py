@@ -151,12 +151,20 @@ def _try_place(
     return obj, supports
 
 
-def _layout(rng: np.random.Generator, size: tuple[int, int], require_under: str | None):
-    """Choose classes and poses: returns placed objects, visible masks and on-pairs."""
+def _layout(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    require_under: str | None,
+    n: int | None = None,
+):
+    """Choose classes and poses: returns placed objects, visible masks and on-pairs.
+
+    ``n`` objects are tried (default: 2 to 5, drawn); one with no room is left out.
+    """
     height, width = size
     short = min(height, width)
     scale = (short / 320.0) ** 2
-    n = int(rng.integers(2, 6))
+    n = int(rng.integers(2, 6)) if n is None else int(n)
     labels = [str(c) for c in rng.choice(SYNTHETIC_CLASSES, size=n, replace=False)]
     if n > 2 and rng.random() < 0.15:  # VMRD scenes sometimes hold two of a kind
         labels[-1] = labels[0]
@@ -207,16 +215,29 @@ def _layout(rng: np.random.Generator, size: tuple[int, int], require_under: str 
     return placed, visible, on_pairs
 
 
-def _render(rng: np.random.Generator, placed: list[_Placed], size: tuple[int, int]) -> np.ndarray:
-    """Background, then each object bottom-up with its shadow, then sensor noise and blur."""
+def _render(
+    rng: np.random.Generator,
+    placed: list[_Placed],
+    size: tuple[int, int],
+    hidden: frozenset[int] = frozenset(),
+) -> np.ndarray:
+    """Background, then each object bottom-up with its shadow, then sensor noise and blur.
+
+    Objects whose index is in ``hidden`` are left out (picked ones, in the flat world); their
+    random draws are still made, so from the same ``rng`` state the table, the light and every
+    other object look exactly as they did with them.
+    """
     height, width = size
     image = _background(rng, height, width)
     t = rng.uniform(0, 2 * np.pi)
     light = np.array([np.cos(t), np.sin(t)], np.float32)
     strength = rng.uniform(0.25, 0.5)
     unit = min(height, width) / 320.0
-    for obj in placed:
+    for k, obj in enumerate(placed):
         h, w = obj.mask.shape
+        if k in hidden:
+            paint_shape(rng, obj.shape, obj.cx, obj.cy, obj.angle, obj.y0, obj.x0, (h, w), light)
+            continue
         # Shadow: the mask pushed away from the light, blurred; higher objects cast it further.
         offset = (2.0 + 3.0 * obj.level) * unit
         dx, dy = int(round(-light[0] * offset)), int(round(-light[1] * offset))
@@ -291,14 +312,18 @@ def _grasps_of(rng: np.random.Generator, vis: np.ndarray) -> list[list[float]]:
     return grasps
 
 
-def _scene(
-    rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
-) -> tuple[np.ndarray, ImageRecord]:
+def _check_class(require_under: str | None) -> None:
     if require_under is not None and require_under not in SHAPES:
         raise ValueError(
             f"require_under={require_under!r} is not a synthetic class; expected one of "
             + ", ".join(SYNTHETIC_CLASSES)
         )
+
+
+def _scene(
+    rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
+) -> tuple[np.ndarray, ImageRecord]:
+    _check_class(require_under)
     for _ in range(50):
         placed, visible, on_pairs = _layout(rng, size, require_under)
         if len(placed) >= 2 and (
@@ -306,6 +331,23 @@ def _scene(
         ):
             break
     image = _render(rng, placed, size)
+    return image, _record(rng, placed, visible, on_pairs, size, image_id)
+
+
+def _record(
+    rng: np.random.Generator,
+    placed: list[_Placed],
+    visible: list[np.ndarray],
+    on_pairs: list[tuple[int, int]],
+    size: tuple[int, int],
+    image_id: str,
+    indices: Sequence[int] | None = None,
+) -> ImageRecord:
+    """The ground truth of a layout: boxes of the visible masks, grasps, on-pairs.
+
+    ``indices`` (1-based, default ``1..N``) name the objects; the flat world passes the
+    original ones of the objects still on the table, so ids stay stable as objects go.
+    """
     boxes, grasps, owners = [], [], []
     for k, vis in enumerate(visible):
         rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
@@ -319,11 +361,11 @@ def _scene(
         -1, 8
     )
     g = corners_to_grasps(corners)
-    record = ImageRecord(
+    return ImageRecord(
         image_id=image_id,
         width=size[1],
         height=size[0],
-        indices=tuple(range(1, len(placed) + 1)),
+        indices=tuple(range(1, len(placed) + 1)) if indices is None else tuple(indices),
         names=tuple(o.label for o in placed),
         boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
         on_pairs=tuple(sorted(on_pairs)),
@@ -332,7 +374,6 @@ def _scene(
         grasp_corners=corners,
         difficult=(False,) * len(placed),
     )
-    return image, record
 
 
 def _size(size: int | Sequence[int]) -> tuple[int, int]:

@@ -6,5 +6,6 @@
 from __future__ import annotations
 
 from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES, PickResult, World
+from relgraph_vision.sim.flat import FlatWorld
 
-__all__ = ["DISTURB_DEGREES", "DISTURB_METRES", "PickResult", "World"]
+__all__ = ["DISTURB_DEGREES", "DISTURB_METRES", "FlatWorld", "PickResult", "World"]
