@@ -1,4 +1,4 @@
-"""The ``relgraph-vision`` command line: detect, synth, train, eval, demo and ablation.
+"""The ``relgraph-vision`` command line: detect, synth, train, eval, demo, ablation and task.
 
 Each subcommand lives in its owner's module; this file only dispatches to it, importing lazily.
 
@@ -34,6 +34,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("relgraph_vision.evaluate", "evaluate a model on a dataset"),
     "demo": ("relgraph_vision.demo", "detect and plan on a synthetic scene, write the pictures"),
     "ablation": ("relgraph_vision.train", "train and evaluate the paper's ablation table"),
+    "task": (
+        "relgraph_vision.sim.episodes",
+        "run task episodes in a simulated world: retrieve a covered target, count collapses",
+    ),
 }
 
 

@@ -1,0 +1,840 @@
+"""Closed-loop task episodes: a robot must pick a covered target from a pile without a collapse.
+
+Four policies (oracle, open, closed, naive) run in any World; ``relgraph-vision task`` reports them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+import relgraph
+from relgraph_vision.sim._world import PickResult, World
+
+__all__ = [
+    "OUTCOMES",
+    "POLICIES",
+    "WORLDS",
+    "ClosedLoopPolicy",
+    "Decision",
+    "Episode",
+    "NaivePolicy",
+    "OpenLoopPolicy",
+    "OraclePolicy",
+    "Policy",
+    "configure_task",
+    "episode_target",
+    "make_policy",
+    "run_episode",
+    "run_episodes",
+    "run_task",
+    "summary_table",
+]
+
+#: Policy names, as ``relgraph-vision task --policy`` takes them.
+POLICIES = ("oracle", "open", "closed", "naive")
+#: World names, as ``relgraph-vision task --world`` takes them.
+WORLDS = ("physics", "flat")
+#: How an episode ends: the target picked (a success unless the pick was a collapse), a
+#: collapse, two failed grasps in a row, the pick limit (2 x objects), or the policy has
+#: nothing left to pick (nothing detected, or an open-loop plan used up).
+OUTCOMES = ("target", "collapse", "failed_grasps", "pick_limit", "gave_up")
+#: Consecutive failed grasps that end an episode (VGN's clutter-removal rule).
+MAX_CONSECUTIVE_FAILURES = 2
+
+
+# -- decisions and policies ------------------------------------------------------------------
+@dataclass(frozen=True)
+class Decision:
+    """What a policy chose to pick, and what it saw when it chose.
+
+    Attributes
+    ----------
+    obj : relgraph.SceneObject or None
+        The object to pick (a detection, or a truth object for the oracle); None when the
+        policy has nothing to pick.
+    scene : relgraph.Scene
+        The scene it decided on (detected, or the truth).
+    plan : relgraph.Plan or None
+        The plan it followed, if any.
+    note : str
+        Why this object (or why nothing), for records and pictures.
+    image : numpy.ndarray or None
+        The picture it looked at (None for the oracle).
+    """
+
+    obj: relgraph.SceneObject | None
+    scene: relgraph.Scene
+    plan: relgraph.Plan | None = None
+    note: str = ""
+    image: np.ndarray | None = field(default=None, repr=False)
+
+
+class Policy(Protocol):
+    """Chooses the next pick in a world; ``reset`` starts a new episode for a target label."""
+
+    name: str
+    needs_model: bool
+
+    def reset(self, world: World, target: str) -> None:
+        """Forget the last episode; the robot must now pick the object labelled ``target``."""
+        ...
+
+    def decide(self, world: World) -> Decision:
+        """Look (or peek at the truth), plan, and say what to pick next."""
+        ...
+
+
+def _supports_min_success() -> bool:
+    return "min_success" in inspect.signature(relgraph.plan).parameters
+
+
+def _check_min_success(min_success: float | None) -> None:
+    """Refuse a bad success floor, or one this relgraph cannot plan with."""
+    if min_success is None:
+        return
+    if (
+        isinstance(min_success, bool)
+        or not isinstance(min_success, (int, float))
+        or not 0.0 <= float(min_success) <= 1.0
+    ):
+        raise ValueError(f"min_success must be None or a number in [0, 1]; got {min_success!r}")
+    if not _supports_min_success():
+        raise ValueError(
+            "min_success needs relgraph.plan(..., min_success=...), the success floor of "
+            "issue 11, which this relgraph does not have; leave min_success out"
+        )
+
+
+def _plan(scene: relgraph.Scene, target: str, min_success: float | None) -> relgraph.Plan:
+    """``relgraph.plan`` to the object id ``target``, with the success floor when one is set."""
+    if min_success is None:
+        return relgraph.plan(scene, target=target)
+    return relgraph.plan(scene, target=target, min_success=float(min_success))
+
+
+def _first_with_label(scene: relgraph.Scene, label: str) -> relgraph.SceneObject | None:
+    """The most confident object labelled ``label`` (the first listed among equals)."""
+    found = [o for o in scene.objects if o.label == label]
+    return max(found, key=lambda o: o.score) if found else None
+
+
+def _safest(scene: relgraph.Scene) -> relgraph.SceneObject | None:
+    """The object least likely to have something resting on it: lowest 1 - prod(1 - P(k on x)),
+    as ``relgraph.Step.risk`` with every object present; ties to the higher score."""
+    if not scene.objects:
+        return None
+    p_on = scene.to_matrix()[:, :, 0]  # [k, x] = P(k on x); the diagonal is 0
+    risk = 1.0 - np.prod(1.0 - p_on, axis=0)
+    best = min(range(len(scene.objects)), key=lambda x: (risk[x], -scene.objects[x].score, x))
+    return scene.objects[best]
+
+
+class OraclePolicy:
+    """Plans on the true scene before every pick and picks its first step (perfect perception).
+
+    Parameters
+    ----------
+    min_success : float, optional
+        Passed to ``relgraph.plan`` (the success floor) when set.
+    """
+
+    name = "oracle"
+    needs_model = False
+
+    def __init__(self, *, min_success: float | None = None) -> None:
+        _check_min_success(min_success)
+        self.min_success = min_success
+        self.target = ""
+
+    def reset(self, world: World, target: str) -> None:
+        self.target = target
+
+    def decide(self, world: World) -> Decision:
+        truth = world.truth()
+        goal = _first_with_label(truth, self.target)
+        if goal is None:
+            return Decision(None, truth, note=f"no {self.target} in the truth")
+        plan = _plan(truth, goal.id, self.min_success)
+        step = plan.steps[0]
+        return Decision(truth.get(step.object_id), truth, plan, f"plan step 1 of {len(plan.steps)}")
+
+
+class _Detecting:
+    """A policy that looks with the network: observe, then ``relgraph_vision.detect``."""
+
+    needs_model = True
+
+    def __init__(
+        self,
+        *,
+        model: Any = None,
+        min_success: float | None = None,
+        score_threshold: float = 0.5,
+    ) -> None:
+        _check_min_success(min_success)
+        if not 0.0 <= float(score_threshold) <= 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+        self.model = model
+        self.min_success = min_success
+        self.score_threshold = float(score_threshold)
+        self.target = ""
+
+    def reset(self, world: World, target: str) -> None:
+        self.target = target
+
+    def _look(self, world: World) -> tuple[np.ndarray, relgraph.Scene]:
+        from relgraph_vision.api import detect
+
+        image = world.observe()
+        return image, detect(image, self.model, score_threshold=self.score_threshold)
+
+
+class OpenLoopPolicy(_Detecting):
+    """Detects once, plans to the target and executes the whole plan without looking again.
+
+    When the target is not detected in that one look there is no plan, and it gives up.
+    ``model``, ``min_success``, ``score_threshold``: as :class:`ClosedLoopPolicy`.
+    """
+
+    name = "open"
+
+    def reset(self, world: World, target: str) -> None:
+        super().reset(world, target)
+        self._steps: list[relgraph.SceneObject] | None = None
+        self._seen: tuple[np.ndarray, relgraph.Scene, relgraph.Plan | None] | None = None
+        self._total = 0
+
+    def decide(self, world: World) -> Decision:
+        if self._steps is None:
+            image, scene = self._look(world)
+            goal = _first_with_label(scene, self.target)
+            plan = None if goal is None else _plan(scene, goal.id, self.min_success)
+            self._steps = [] if plan is None else [scene.get(s.object_id) for s in plan.steps]
+            self._seen = (image, scene, plan)
+            self._total = len(self._steps)
+            if plan is None:
+                return Decision(None, scene, None, f"no {self.target} seen", image)
+        image, scene, plan = self._seen  # type: ignore[misc]
+        if not self._steps:
+            return Decision(None, scene, plan, "plan used up", image)
+        number = self._total - len(self._steps) + 1
+        return Decision(
+            self._steps.pop(0), scene, plan, f"plan step {number} of {self._total}", image
+        )
+
+
+class ClosedLoopPolicy(_Detecting):
+    """Looks, detects and re-plans before every pick; picks the plan's first step.
+
+    When the target is not detected, it picks the safest detected object (the lowest risk of
+    something resting on it): clearing the pile uncovers the target.
+
+    Parameters
+    ----------
+    model : RelGraphNet, optional
+        The network; default the shipped model (loaded once, cached).
+    min_success : float, optional
+        Passed to ``relgraph.plan`` when set.
+    score_threshold : float, default 0.5
+        Minimum detection score.
+    """
+
+    name = "closed"
+
+    def decide(self, world: World) -> Decision:
+        image, scene = self._look(world)
+        goal = _first_with_label(scene, self.target)
+        if goal is not None:
+            plan = _plan(scene, goal.id, self.min_success)
+            obj = scene.get(plan.steps[0].object_id)
+            return Decision(obj, scene, plan, f"plan step 1 of {len(plan.steps)}", image)
+        obj = _safest(scene)
+        if obj is None:
+            return Decision(None, scene, None, "nothing detected", image)
+        return Decision(obj, scene, None, f"no {self.target} seen: safest", image)
+
+
+class NaivePolicy(_Detecting):
+    """Looks before every pick; picks the target when detected, else the most confident object.
+
+    No relations, no plan: the baseline that shows what the relations are for.
+    ``model``, ``min_success`` (unused), ``score_threshold``: as :class:`ClosedLoopPolicy`.
+    """
+
+    name = "naive"
+
+    def decide(self, world: World) -> Decision:
+        image, scene = self._look(world)
+        goal = _first_with_label(scene, self.target)
+        if goal is not None:
+            return Decision(goal, scene, None, f"{self.target} seen: pick it", image)
+        if not scene.objects:
+            return Decision(None, scene, None, "nothing detected", image)
+        obj = max(scene.objects, key=lambda o: o.score)
+        return Decision(obj, scene, None, f"no {self.target} seen: most confident", image)
+
+
+_POLICY_CLASSES: dict[str, type] = {
+    "oracle": OraclePolicy,
+    "open": OpenLoopPolicy,
+    "closed": ClosedLoopPolicy,
+    "naive": NaivePolicy,
+}
+
+
+def make_policy(
+    name: str,
+    *,
+    model: Any = None,
+    min_success: float | None = None,
+    score_threshold: float = 0.5,
+) -> Policy:
+    """The policy called ``name`` (one of :data:`POLICIES`).
+
+    Examples
+    --------
+    >>> make_policy("oracle").needs_model
+    False
+    >>> make_policy("greedy")
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown policy 'greedy'; policies are oracle, open, closed, naive
+    """
+    if name not in _POLICY_CLASSES:
+        raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
+    if name == "oracle":
+        return OraclePolicy(min_success=min_success)
+    return _POLICY_CLASSES[name](
+        model=model, min_success=min_success, score_threshold=score_threshold
+    )
+
+
+# -- one episode ------------------------------------------------------------------------------
+@dataclass
+class Episode:
+    """What happened in one episode.
+
+    Attributes
+    ----------
+    target : str
+        The target's label; ``target_id`` its truth id.
+    objects : int
+        Objects in the pile at the start.
+    outcome : str
+        One of :data:`OUTCOMES`.
+    success : bool
+        The target was picked and that pick disturbed nothing (no pick before it did either:
+        a collapse ends the episode).
+    collapse : bool
+        A pick disturbed another object.
+    picks, failed_grasps : int
+        Pick attempts, and those that grasped nothing.
+    steps : list of dict
+        Per pick: ``chosen`` (id in the policy's scene), ``label``, ``picked`` (truth id or
+        None), ``picked_label``, ``disturbed``, ``note``, ``ms`` (decision time) and, after a
+        plan, ``plan_success`` (its success probability).
+    decision_ms : list of float
+        Wall time of every decision (observe + detect + plan), the last one included when it
+        chose nothing.
+    frames : list
+        With ``run_episode(..., frames=True)``: (image, Decision, PickResult or None) per
+        decision and the pile at the end; not part of :meth:`to_dict`.
+    """
+
+    target: str
+    target_id: str
+    objects: int
+    outcome: str = "gave_up"
+    success: bool = False
+    collapse: bool = False
+    picks: int = 0
+    failed_grasps: int = 0
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    decision_ms: list[float] = field(default_factory=list)
+    frames: list[tuple[Any, ...]] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as plain JSON-ready values (no frames)."""
+        record = asdict(self)
+        del record["frames"]
+        return record
+
+
+def _start(world: World, target: str | None) -> tuple[str, relgraph.SceneObject, dict[str, str]]:
+    label = target if target is not None else getattr(world, "under", None)
+    if not label:
+        raise ValueError("no target: pass target=LABEL or a world built with under=LABEL")
+    truth = world.truth()
+    found = [o for o in truth.objects if o.label == label]
+    if len(found) != 1:
+        raise ValueError(
+            f"the pile holds {len(found)} objects labelled {label!r}; an episode needs exactly one"
+        )
+    return label, found[0], {o.id: o.label for o in truth.objects}
+
+
+def run_episode(
+    world: World,
+    policy: str | Policy,
+    *,
+    target: str | None = None,
+    model: Any = None,
+    min_success: float | None = None,
+    score_threshold: float = 0.5,
+    frames: bool = False,
+) -> Episode:
+    """Run one episode: the policy picks until the target is out or the episode must stop.
+
+    It stops when the target is picked, after a collapse (a pick that disturbed anything),
+    after 2 x (objects at the start) picks, after 2 failed grasps in a row, or when the policy
+    has nothing to pick.
+
+    Parameters
+    ----------
+    world : World
+        A fresh pile (it is changed: picked objects leave it).
+    policy : str or Policy
+        One of :data:`POLICIES`, or a policy object.
+    target : str, optional
+        The label to retrieve; default the world's ``under``. It must be unique in the pile.
+    model, min_success, score_threshold
+        For a policy given by name: see :class:`ClosedLoopPolicy`.
+    frames : bool
+        Keep the pictures and decisions (for :func:`episode_strip`).
+
+    Returns
+    -------
+    Episode
+
+    Raises
+    ------
+    ValueError
+        If there is no target label, it is not unique in the pile, or a policy argument is bad.
+
+    Examples
+    --------
+    >>> from relgraph_vision.sim import FlatWorld
+    >>> episode = run_episode(FlatWorld(3, under="tape", size=96), "oracle")
+    >>> episode.outcome, episode.success, episode.picks
+    ('target', True, 4)
+    """
+    if isinstance(policy, str):
+        policy = make_policy(
+            policy, model=model, min_success=min_success, score_threshold=score_threshold
+        )
+    label, goal, labels = _start(world, target)  # truth ids are stable: label them once
+    n_objects = len(labels)
+    episode = Episode(target=label, target_id=goal.id, objects=n_objects)
+    policy.reset(world, label)
+    failures = 0
+    while True:
+        if episode.picks >= 2 * n_objects:
+            episode.outcome = "pick_limit"
+            break
+        start = time.perf_counter()
+        decision = policy.decide(world)
+        ms = (time.perf_counter() - start) * 1000.0
+        episode.decision_ms.append(ms)
+        if frames:
+            image = decision.image if decision.image is not None else world.observe()
+        if decision.obj is None:
+            episode.outcome = "gave_up"
+            if frames:
+                episode.frames.append((image, decision, None))
+            break
+        result: PickResult = world.pick(decision.obj)
+        if frames:
+            episode.frames.append((image, decision, result))
+        episode.picks += 1
+        step: dict[str, Any] = {
+            "chosen": decision.obj.id,
+            "label": decision.obj.label,
+            "picked": result.picked,
+            "picked_label": labels.get(result.picked) if result.picked is not None else None,
+            "disturbed": list(result.disturbed),
+            "note": decision.note,
+            "ms": round(ms, 3),
+        }
+        if decision.plan is not None:
+            step["plan_success"] = round(float(decision.plan.success_probability), 6)
+        episode.steps.append(step)
+        if result.failed:
+            episode.failed_grasps += 1
+            failures += 1
+            if failures >= MAX_CONSECUTIVE_FAILURES:
+                episode.outcome = "failed_grasps"
+                break
+            continue
+        failures = 0
+        if result.collapse:
+            episode.collapse = True
+            episode.outcome = "collapse"
+            break
+        if result.picked == goal.id:
+            episode.outcome = "target"
+            episode.success = True
+            break
+    if frames:
+        episode.frames.append((world.observe(), None, None))
+    return episode
+
+
+# -- many episodes ----------------------------------------------------------------------------
+def _world_factory(world: str | Callable[..., World]) -> tuple[str, Callable[..., World]]:
+    """(name, constructor) of a world given by name or as a constructor."""
+    if callable(world):
+        return getattr(world, "__name__", type(world).__name__), world
+    if world == "flat":
+        from relgraph_vision.sim.flat import FlatWorld
+
+        return "flat", FlatWorld
+    if world == "physics":
+        import importlib.util
+
+        if importlib.util.find_spec("pybullet") is None:
+            raise ImportError(
+                "the physics world needs pybullet, which is not installed: "
+                "pip install 'relgraph[sim]' (the sim extra)"
+            )
+        try:
+            from relgraph_vision.sim.physics import PhysicsWorld
+        except ImportError as err:
+            raise ImportError(f"the physics world is not available: {err}") from err
+        return "physics", PhysicsWorld
+    raise ValueError(f"unknown world {world!r}; worlds are {', '.join(WORLDS)}")
+
+
+def episode_target(seed: int, index: int) -> str:
+    """The target label of episode ``index`` of ``seed`` when none is given: a synthetic class
+    drawn from its own stream (``numpy.random.default_rng([seed, index, 1])``).
+
+    Examples
+    --------
+    >>> episode_target(0, 0) == episode_target(0, 0)
+    True
+    """
+    from relgraph_vision.datasets.synthetic import SYNTHETIC_CLASSES
+
+    rng = np.random.default_rng([int(seed), int(index), 1])
+    return str(SYNTHETIC_CLASSES[int(rng.integers(len(SYNTHETIC_CLASSES)))])
+
+
+def _mean(values: Sequence[float]) -> float:
+    return float(np.mean(values)) if len(values) else math.nan
+
+
+def _load(model: Any) -> Any:
+    """A network from a path (None: the shipped default), or ``model`` itself."""
+    if model is None or isinstance(model, (str, Path)):
+        from relgraph_vision.io import load_model
+
+        return load_model(model)
+    return model
+
+
+def run_episodes(
+    world: str | Callable[..., World] = "flat",
+    policy: str = "closed",
+    episodes: int = 100,
+    seed: int = 0,
+    *,
+    target: str | None = None,
+    model: Any = None,
+    min_success: float | None = None,
+    size: int | tuple[int, int] = 320,
+    n_objects: int | None = None,
+    score_threshold: float = 0.5,
+    progress: bool = True,
+    on_episode: Callable[[int, Episode], None] | None = None,
+) -> dict[str, Any]:
+    """Run ``episodes`` task episodes of ``policy`` and summarise them.
+
+    Episode ``i`` is a fresh pile ``world(seed, index=i, mode="stack", under=label, ...)``,
+    where the label is ``target`` or, when None, :func:`episode_target` ``(seed, i)``; the
+    oracle also runs on the same pile (a fresh copy) for ``mean_picks_oracle``.
+
+    Parameters
+    ----------
+    world : {"flat", "physics"} or callable
+        The world, by name or as a constructor with PhysicsWorld's signature.
+    policy : str
+        One of :data:`POLICIES`.
+    episodes : int
+        At least 1.
+    seed : int
+        Non-negative; the same arguments give the same piles and, on one machine, results.
+    target : str, optional
+        A synthetic class retrieved in every episode.
+    model : RelGraphNet or str or pathlib.Path, optional
+        The network or a model file; default the shipped model. Loaded once, not for the
+        oracle.
+    min_success : float, optional
+        The success floor passed to ``relgraph.plan`` (when relgraph has it).
+    size : int or (int, int)
+        Image side (or height, width) of the worlds' camera.
+    n_objects : int, optional
+        Objects per pile (the world's default when None).
+    score_threshold : float
+        Minimum detection score.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    on_episode : callable, optional
+        Called with (index, Episode) after each episode (e.g. to keep pictures).
+
+    Returns
+    -------
+    dict
+        ``world``, ``policy``, ``episodes``, ``seed``, ``target``, ``size``, ``min_success``,
+        ``success_rate`` (target picked, no collapse), ``collapse_rate``, ``failed_grasp_rate``
+        (failed grasps / attempted picks), ``mean_picks``, ``mean_picks_oracle`` (the oracle on
+        the same piles), ``ms_per_decision`` (mean wall time of a decision: observe, detect,
+        plan; an open-loop plan decides once, its later picks cost nothing), ``outcomes``
+        (episodes per outcome) and ``records`` (one :meth:`Episode.to_dict` per episode, with
+        ``index`` and ``oracle_picks``).
+
+    Raises
+    ------
+    ValueError
+        On a bad argument (the message names it).
+    ImportError
+        If the physics world is asked for without pybullet (the ``sim`` extra).
+
+    Examples
+    --------
+    >>> summary = run_episodes("flat", "oracle", 2, seed=1, size=96, progress=False)
+    >>> summary["success_rate"], summary["collapse_rate"], len(summary["records"])
+    (1.0, 0.0, 2)
+    """
+    from tqdm import tqdm
+
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
+    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
+    if target is not None:
+        from relgraph_vision.datasets.synthetic import _check_class
+
+        _check_class(target)
+    _check_min_success(min_success)
+    world_name, make_world = _world_factory(world)
+    net = _load(model) if policy != "oracle" else None
+    chosen = make_policy(
+        policy, model=net, min_success=min_success, score_threshold=score_threshold
+    )
+    oracle = OraclePolicy(min_success=min_success)
+    options: dict[str, Any] = {"mode": "stack", "size": size, "n_objects": n_objects}
+
+    records: list[dict[str, Any]] = []
+    decision_ms: list[float] = []
+    bar = tqdm(
+        total=int(episodes), desc=f"{world_name} {policy}", unit="episode", disable=not progress
+    )
+    try:
+        for i in range(int(episodes)):
+            label = target if target is not None else episode_target(seed, i)
+            episode = run_episode(
+                make_world(int(seed), i, under=label, **options), chosen, target=label
+            )
+            if policy == "oracle":
+                oracle_picks = episode.picks
+            else:
+                oracle_picks = run_episode(
+                    make_world(int(seed), i, under=label, **options), oracle, target=label
+                ).picks
+            record = {"index": i, **episode.to_dict(), "oracle_picks": oracle_picks}
+            records.append(record)
+            decision_ms.extend(episode.decision_ms)
+            if on_episode is not None:
+                on_episode(i, episode)
+            bar.update()
+            bar.set_postfix(success=f"{np.mean([r['success'] for r in records]):.0%}")
+    finally:
+        bar.close()
+    picks = sum(r["picks"] for r in records)
+    return {
+        "world": world_name,
+        "policy": policy,
+        "episodes": len(records),
+        "seed": int(seed),
+        "target": target,
+        "size": size if isinstance(size, int) else list(size),
+        "min_success": min_success,
+        "success_rate": _mean([r["success"] for r in records]),
+        "collapse_rate": _mean([r["collapse"] for r in records]),
+        "failed_grasp_rate": sum(r["failed_grasps"] for r in records) / picks if picks else 0.0,
+        "mean_picks": _mean([r["picks"] for r in records]),
+        "mean_picks_oracle": _mean([r["oracle_picks"] for r in records]),
+        "ms_per_decision": _mean(decision_ms),
+        "outcomes": {o: sum(r["outcome"] == o for r in records) for o in OUTCOMES},
+        "records": records,
+    }
+
+
+_COLUMNS = (
+    ("world", "world", "{}"),
+    ("policy", "policy", "{}"),
+    ("episodes", "episodes", "{}"),
+    ("success", "success_rate", "{:.1%}"),
+    ("collapse", "collapse_rate", "{:.1%}"),
+    ("failed grasps", "failed_grasp_rate", "{:.1%}"),
+    ("picks", "mean_picks", "{:.2f}"),
+    ("oracle picks", "mean_picks_oracle", "{:.2f}"),
+    ("ms/decision", "ms_per_decision", "{:.1f}"),
+)
+
+
+def summary_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of one or more :func:`run_episodes` summaries, a row each.
+
+    Examples
+    --------
+    >>> row = {"world": "flat", "policy": "oracle", "episodes": 2, "success_rate": 1.0,
+    ...        "collapse_rate": 0.0, "failed_grasp_rate": 0.0, "mean_picks": 2.5,
+    ...        "mean_picks_oracle": 2.5, "ms_per_decision": 3.25}
+    >>> print(summary_table([row]))
+    world  policy  episodes  success  collapse  failed grasps  picks  oracle picks  ms/decision
+    flat   oracle         2   100.0%      0.0%           0.0%   2.50          2.50          3.2
+    """
+    cells = [[fmt.format(s[key]) for _, key, fmt in _COLUMNS] for s in summaries]
+    widths = [
+        max([len(head)] + [len(row[c]) for row in cells]) for c, (head, _, _) in enumerate(_COLUMNS)
+    ]
+    lines = [
+        "  ".join(head.ljust(w) for (head, _, _), w in zip(_COLUMNS, widths, strict=True)).rstrip()
+    ]
+    for row in cells:
+        lines.append(
+            "  ".join(
+                cell.ljust(w) if c < 2 else cell.rjust(w)
+                for c, (cell, w) in enumerate(zip(row, widths, strict=True))
+            ).rstrip()
+        )
+    return "\n".join(lines)
+
+
+# -- `relgraph-vision task` -------------------------------------------------------------------
+def configure_task(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``relgraph-vision task`` to ``parser``.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> configure_task(parser)
+    >>> args = parser.parse_args(["--world", "flat", "--policy", "oracle", "--episodes", "3"])
+    >>> args.world, args.policy, args.episodes, args.seed
+    ('flat', 'oracle', 3, 0)
+    """
+    parser.add_argument(
+        "--world", choices=WORLDS, default="physics", help="where to run (default physics)"
+    )
+    parser.add_argument(
+        "--policy", choices=POLICIES, default="closed", help="who picks (default closed)"
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=100, metavar="N", help="number of piles (default 100)"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the piles (default 0)"
+    )
+    parser.add_argument(
+        "--target",
+        metavar="LABEL",
+        help="class to retrieve in every pile (default: drawn per episode from the seed)",
+    )
+    parser.add_argument("--json", metavar="PATH", help="write the summary and episodes here")
+    parser.add_argument(
+        "--min-success",
+        type=float,
+        metavar="P",
+        help="success floor for the plans, in [0, 1] (needs relgraph.plan's min_success)",
+    )
+    parser.add_argument(
+        "--size", type=int, default=320, metavar="PX", help="camera image side (default 320)"
+    )
+    parser.add_argument(
+        "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
+    )
+    from relgraph_vision.api import _add_model_options
+
+    _add_model_options(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad arguments before anything slow starts; the message names the option."""
+    from relgraph_vision.cli import UsageError
+    from relgraph_vision.datasets.synthetic import SYNTHETIC_CLASSES
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes {args.episodes}: must be at least 1")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be non-negative")
+    if args.target is not None and args.target not in SYNTHETIC_CLASSES:
+        raise UsageError(
+            f"--target {args.target!r}: not a synthetic class; choose one of "
+            + ", ".join(SYNTHETIC_CLASSES)
+        )
+    if args.size < 64:
+        raise UsageError(f"--size {args.size}: must be at least 64")
+    if args.objects is not None and not 2 <= args.objects <= 15:
+        raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
+    if args.min_success is not None:
+        if not 0.0 <= args.min_success <= 1.0:
+            raise UsageError(f"--min-success {args.min_success}: must be in [0, 1]")
+        if not _supports_min_success():
+            raise UsageError(
+                "--min-success: this relgraph.plan has no success floor (min_success, issue 11)"
+            )
+    if args.json is not None:
+        path = Path(args.json)
+        if path.is_dir():
+            raise UsageError(f"--json {args.json}: is a folder, not a file")
+        if not path.resolve().parent.is_dir():
+            raise UsageError(f"--json {args.json}: folder '{path.parent}' does not exist")
+    if args.model is not None and not Path(args.model).is_file():
+        raise UsageError(f"--model {args.model}: no such file")
+
+
+def run_task(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision task`` with parsed ``args``: episodes, a table on stdout, ``--json``."""
+    from relgraph_vision.cli import UsageError
+
+    _check_args(args)
+    try:
+        _world_factory(args.world)
+    except ImportError as err:
+        raise UsageError(f"--world {args.world}: {err}") from err
+    summary = run_episodes(
+        args.world,
+        args.policy,
+        args.episodes,
+        args.seed,
+        target=args.target,
+        model=args.model,
+        min_success=args.min_success,
+        size=args.size,
+        n_objects=args.objects,
+        score_threshold=args.score_threshold,
+        progress=not args.no_progress,
+    )
+    summary["model"] = args.model if args.policy != "oracle" else None
+    print(summary_table([summary]))
+    outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items())
+    print(f"outcomes: {outcomes}")
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

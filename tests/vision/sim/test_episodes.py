@@ -1,0 +1,361 @@
+"""Tests of relgraph_vision.sim.episodes: the episode runner, its stop rules, policies and CLI."""
+
+from __future__ import annotations
+
+import doctest
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+import relgraph
+import relgraph_vision.api
+from relgraph_vision.cli import main
+from relgraph_vision.datasets import SYNTHETIC_CLASSES
+from relgraph_vision.sim import (
+    Decision,
+    FlatWorld,
+    PickResult,
+    episode_strip,
+    make_policy,
+    run_episode,
+    run_episodes,
+)
+from relgraph_vision.sim import episodes as episodes_module
+from relgraph_vision.sim import strip as strip_module
+
+SUMMARY_KEYS = {
+    "world",
+    "policy",
+    "episodes",
+    "success_rate",
+    "collapse_rate",
+    "failed_grasp_rate",
+    "mean_picks",
+    "mean_picks_oracle",
+    "ms_per_decision",
+    "outcomes",
+    "records",
+}
+
+
+# --- a scripted world and policy --------------------------------------------------------------
+def _pile() -> relgraph.Scene:
+    """A box on a tape (the target), and a cup beside them."""
+    return relgraph.Scene(
+        objects=[
+            {"id": "1", "label": "tape", "bbox": (0, 0, 10, 10)},
+            {"id": "2", "label": "box", "bbox": (2, 2, 8, 8)},
+            {"id": "3", "label": "cup", "bbox": (20, 20, 30, 30)},
+        ],
+        relations=[{"subject": "2", "object": "1", "kind": "on"}],
+    )
+
+
+class ScriptedWorld:
+    """A world whose picks return the given results in order; the pile never changes."""
+
+    def __init__(self, results, scene=None):
+        self.results = list(results)
+        self.scene = scene if scene is not None else _pile()
+        self.picked = []
+
+    def observe(self):
+        return np.zeros((32, 32, 3), np.uint8)
+
+    def truth(self):
+        return self.scene
+
+    def pick(self, obj):
+        self.picked.append(obj.id)
+        return self.results.pop(0) if len(self.results) > 1 else self.results[0]
+
+
+class Always:
+    """A policy that always picks the object with id ``which`` (None: nothing)."""
+
+    name = "always"
+    needs_model = False
+
+    def __init__(self, which):
+        self.which = which
+
+    def reset(self, world, target):
+        self.target = target
+
+    def decide(self, world):
+        scene = world.truth()
+        obj = None if self.which is None else scene.get(self.which)
+        return Decision(obj, scene, note="scripted")
+
+
+MISS = PickResult(picked=None)
+
+
+@pytest.mark.parametrize(
+    ("results", "outcome", "picks", "failed"),
+    [
+        ([MISS], "failed_grasps", 2, 2),
+        ([MISS, PickResult("3"), MISS, PickResult("3"), MISS, MISS], "failed_grasps", 6, 4),
+        ([PickResult("3")], "pick_limit", 6, 0),
+        ([PickResult("3"), MISS, PickResult("3")], "pick_limit", 6, 1),
+    ],
+)
+def test_stop_rules_consecutive_failures_and_pick_cap(results, outcome, picks, failed):
+    """Two failed grasps in a row end an episode (a success in between resets the count);
+    otherwise it stops after 2 x objects picks."""
+    episode = run_episode(ScriptedWorld(results), Always("3"), target="tape")
+    assert (episode.outcome, episode.picks, episode.failed_grasps) == (outcome, picks, failed)
+    assert not episode.success and not episode.collapse
+    assert len(episode.steps) == picks and len(episode.decision_ms) == picks
+
+
+def test_a_collapse_ends_the_episode_even_when_the_target_is_picked():
+    """A pick that disturbs anything ends the episode as a collapse, not a success."""
+    for picked in ("3", "1"):
+        world = ScriptedWorld([PickResult(picked, disturbed=("2",)), PickResult("1")])
+        episode = run_episode(world, Always(picked), target="tape")
+        assert (episode.outcome, episode.success, episode.collapse) == ("collapse", False, True)
+        assert episode.picks == 1 and episode.steps[0]["disturbed"] == ["2"]
+
+
+def test_picking_the_target_cleanly_is_a_success():
+    """The target picked with nothing disturbed ends the episode with success."""
+    world = ScriptedWorld([PickResult("3"), PickResult("1")])
+    episode = run_episode(world, Always("1"), target="tape")
+    assert (episode.outcome, episode.success, episode.picks) == ("target", True, 2)
+    assert episode.target_id == "1" and episode.steps[-1]["picked_label"] == "tape"
+
+
+def test_a_policy_with_nothing_to_pick_gives_up():
+    """When the policy chooses nothing the episode ends at once, with no pick."""
+    episode = run_episode(ScriptedWorld([MISS]), Always(None), target="tape")
+    assert (episode.outcome, episode.picks, len(episode.decision_ms)) == ("gave_up", 0, 1)
+
+
+def test_the_target_must_be_named_and_unique():
+    """No target label, or a label that is absent or repeated in the pile, is refused."""
+    with pytest.raises(ValueError, match="no target"):
+        run_episode(ScriptedWorld([MISS]), Always("3"))
+    with pytest.raises(ValueError, match="0 objects labelled 'pen'"):
+        run_episode(ScriptedWorld([MISS]), Always("3"), target="pen")
+    twice = relgraph.Scene(objects=[{"id": "1", "label": "cup"}, {"id": "2", "label": "cup"}])
+    with pytest.raises(ValueError, match="2 objects labelled 'cup'"):
+        run_episode(ScriptedWorld([MISS], twice), Always("1"), target="cup")
+
+
+# --- the oracle on flat piles -----------------------------------------------------------------
+def test_oracle_retrieves_every_target_in_flat_piles():
+    """On flat piles the oracle never collapses and always gets the target out."""
+    summary = run_episodes("flat", "oracle", 8, seed=3, size=96, progress=False)
+    assert summary["success_rate"] == 1.0 and summary["collapse_rate"] == 0.0
+    assert summary["failed_grasp_rate"] == 0.0
+    assert summary["mean_picks"] == summary["mean_picks_oracle"] >= 2
+    assert all(r["outcome"] == "target" and r["picks"] >= 2 for r in summary["records"])
+
+
+def test_oracle_episode_is_the_truth_plan():
+    """The oracle's picks are exactly relgraph.plan's order to the target on the first truth."""
+    world = FlatWorld(5, 2, under="box", size=96)
+    order = relgraph.plan(world.truth(), target=world.target).order
+    episode = run_episode(world, "oracle")
+    assert tuple(s["picked"] for s in episode.steps) == order
+
+
+def test_summary_keys_and_json():
+    """The summary has the agreed keys, one record per episode, and is plain JSON."""
+    summary = run_episodes("flat", "oracle", 2, seed=0, size=96, target="cup", progress=False)
+    assert SUMMARY_KEYS <= set(summary)
+    assert (summary["world"], summary["policy"], summary["episodes"]) == ("flat", "oracle", 2)
+    assert [r["index"] for r in summary["records"]] == [0, 1]
+    assert all(r["target"] == "cup" for r in summary["records"])
+    assert json.loads(json.dumps(summary)) == summary
+    assert sum(summary["outcomes"].values()) == 2
+
+
+def test_episode_targets_are_drawn_per_episode_from_the_seed():
+    """Without a target, each episode's label is a synthetic class fixed by (seed, index)."""
+    labels = [episodes_module.episode_target(4, i) for i in range(12)]
+    assert labels == [episodes_module.episode_target(4, i) for i in range(12)]
+    assert set(labels) <= set(SYNTHETIC_CLASSES) and len(set(labels)) > 3
+    summary = run_episodes("flat", "oracle", 3, seed=4, size=96, progress=False)
+    assert [r["target"] for r in summary["records"]] == labels[:3]
+
+
+# --- the policies that look -------------------------------------------------------------------
+def _detected(scores=(0.9, 0.8)) -> relgraph.Scene:
+    """A detection: the box probably rests on the cup; no tape seen."""
+    m = np.zeros((2, 2, 3))
+    m[:, :, 2] = 1
+    m[0, 1] = (0.9, 0.05, 0.05)
+    m[1, 0] = (0.05, 0.9, 0.05)
+    return relgraph.Scene.from_matrix(
+        ["box", "cup"], m, ids=["box-0", "cup-0"], scores=scores, boxes=[(2, 2, 8, 8)] * 2
+    )
+
+
+@pytest.fixture
+def fake_detect(monkeypatch):
+    """Replace detect() with one returning ``scenes[0]``; returns (calls, scenes)."""
+    calls, scenes = [], [_detected()]
+
+    def detect(image, model=None, **kwargs):
+        calls.append(image.shape)
+        return scenes[0]
+
+    monkeypatch.setattr(relgraph_vision.api, "detect", detect)
+    return calls, scenes
+
+
+def _decide(name, target):
+    policy = make_policy(name)
+    policy.reset(ScriptedWorld([MISS]), target)
+    return policy.decide(ScriptedWorld([MISS]))
+
+
+def test_closed_picks_the_safest_and_naive_the_most_confident(fake_detect):
+    """Target unseen: closed picks what least likely has something on it, naive the top score."""
+    fake_detect[1][0] = _detected(scores=(0.7, 0.95))  # the cup, under the box, scores highest
+    assert _decide("closed", "tape").obj.id == "box-0"
+    assert _decide("naive", "tape").obj.id == "cup-0"
+
+
+def test_closed_plans_to_a_detected_target(fake_detect):
+    """With the target detected, closed picks the first step of relgraph.plan to it."""
+    decision = _decide("closed", "cup")
+    assert decision.plan.order == ("box-0", "cup-0") and decision.obj.id == "box-0"
+
+
+def test_open_loop_detects_once_and_gives_up_after_its_plan(fake_detect):
+    """open detects once, executes its plan step by step, then has nothing more to pick."""
+    calls, _ = fake_detect
+    world = ScriptedWorld([PickResult("2"), MISS])  # gets the box, then misses the cup
+    episode = run_episode(world, "open", target="cup", model=object())
+    assert len(calls) == 1
+    assert [s["chosen"] for s in episode.steps] == ["box-0", "cup-0"]
+    assert episode.outcome == "gave_up"
+
+
+def test_open_loop_without_the_target_gives_up_at_once(fake_detect):
+    """open with the target undetected has no plan: the episode ends without a pick."""
+    episode = run_episode(ScriptedWorld([MISS]), "open", target="tape", model=object())
+    assert (episode.outcome, episode.picks) == ("gave_up", 0)
+
+
+def test_naive_picks_a_detected_target_first(fake_detect):
+    """naive grabs the target whenever it sees it, whatever rests on it."""
+    assert _decide("naive", "cup").obj.id == "cup-0"
+
+
+# --- min_success ------------------------------------------------------------------------------
+def test_min_success_is_passed_only_when_set(monkeypatch):
+    """relgraph.plan gets min_success only when one is given, and then the value given."""
+    seen = []
+    real = relgraph.plan
+
+    def plan(scene, target=None, *, min_success=None):
+        seen.append(min_success)
+        return real(scene, target=target)
+
+    monkeypatch.setattr(relgraph, "plan", plan)
+    world = ScriptedWorld([PickResult("2"), PickResult("1")])
+    run_episode(world, "oracle", target="tape")
+    run_episode(world, "oracle", target="tape", min_success=0.9)
+    assert seen[0] is None and seen[-1] == 0.9
+
+
+def test_min_success_without_support_or_out_of_range_is_refused(monkeypatch):
+    """A floor outside [0, 1], or one that relgraph.plan cannot take, is a clear ValueError."""
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        make_policy("oracle", min_success=1.5)
+    monkeypatch.setattr(relgraph, "plan", lambda scene, target=None: None)
+    with pytest.raises(ValueError, match="issue 11"):
+        make_policy("closed", min_success=0.9)
+
+
+# --- the strip --------------------------------------------------------------------------------
+def test_episode_strip_has_a_panel_per_decision_and_the_end():
+    """The strip is one panel per pick plus the final pile; without frames it is refused."""
+    episode = run_episode(FlatWorld(3, under="tape", size=96), "oracle", frames=True)
+    strip = episode_strip(episode, height=64, gap=4)
+    panels = episode.picks + 1
+    assert strip.dtype == np.uint8 and strip.shape[0] > 64
+    assert strip.shape[1] == panels * 64 + (panels - 1) * 4
+    with pytest.raises(ValueError, match="frames=True"):
+        episode_strip(run_episode(FlatWorld(3, under="tape", size=96), "oracle"))
+
+
+def test_docstring_examples_run():
+    """The Examples in relgraph_vision.sim.episodes and .strip pass as doctests."""
+    for module in (episodes_module, strip_module):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+# --- relgraph-vision task ---------------------------------------------------------------------
+def _one_line(capsys, *words):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    for word in words:
+        assert word in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["--world", "mars"], ["--world", "mars"]),
+        (["--policy", "greedy"], ["--policy", "greedy"]),
+        (["--episodes", "0"], ["--episodes"]),
+        (["--episodes", "many"], ["--episodes", "many"]),
+        (["--seed", "-1"], ["--seed"]),
+        (["--target", "sofa"], ["--target", "sofa"]),
+        (["--json", "/no/such/folder/out.json"], ["--json", "does not exist"]),
+        (["--min-success", "1.5"], ["--min-success"]),
+        (["--size", "16"], ["--size"]),
+        (["--objects", "1"], ["--objects"]),
+        (["--score-threshold", "2"], ["--score-threshold"]),
+        (["--model", "/no/such/model.pt"], ["--model"]),
+        (["--bogus"], ["--bogus"]),
+    ],
+)
+def test_task_bad_arguments_exit_2_with_one_line(argv, words, capsys):
+    """Every bad argument of `relgraph-vision task` is one line on stderr and exit status 2."""
+    assert main(["task", "--world", "flat", *argv]) == 2
+    _one_line(capsys, *words)
+
+
+def test_task_json_is_a_folder(tmp_path, capsys):
+    """--json naming a folder is refused before any episode runs."""
+    assert main(["task", "--world", "flat", "--json", str(tmp_path)]) == 2
+    _one_line(capsys, "is a folder")
+
+
+def test_task_physics_without_pybullet_names_the_sim_extra(monkeypatch, capsys):
+    """--world physics without pybullet exits 2 with one line naming the sim extra."""
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "pybullet" else real(name, *a)
+    )
+    assert main(["task", "--world", "physics", "--policy", "oracle", "--episodes", "1"]) == 2
+    _one_line(capsys, "pybullet", "relgraph[sim]")
+
+
+def test_task_json_round_trip(tmp_path, capsys):
+    """`task --json` prints the table and writes the same summary run_episodes returns."""
+    path = tmp_path / "task.json"
+    argv = ["task", "--world", "flat", "--policy", "oracle", "--episodes", "2", "--seed", "1"]
+    assert main([*argv, "--size", "96", "--json", str(path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split()[:3] == ["world", "policy", "episodes"]
+    assert "flat" in out.splitlines()[1] and "100.0%" in out.splitlines()[1]
+    written = json.loads(path.read_text())
+    expected = run_episodes("flat", "oracle", 2, seed=1, size=96, progress=False)
+    assert written.pop("model") is None
+    for record in written["records"] + expected["records"]:
+        for step in record["steps"]:
+            del step["ms"]  # wall time differs run to run
+        record["decision_ms"] = []
+    written.pop("ms_per_decision")
+    expected.pop("ms_per_decision")
+    assert written == expected
