@@ -81,7 +81,11 @@ def main() -> int:
         i = args.strip_episode
         label = episode_target(args.seed, i)
         world = make_world(args.seed, i, mode="stack", under=label, size=args.size)
-        episode = run_episode(world, args.strip_policy, target=label, model=model, frames=True)
+        try:
+            episode = run_episode(world, args.strip_policy, target=label, model=model, frames=True)
+        finally:
+            if hasattr(world, "close"):
+                world.close()
         _write_rgb(args.strip, episode_strip(episode, height=args.strip_height), str(args.strip))
         print(
             f"\nwrote {args.strip}: {args.strip_policy}, episode {i} ({label}), "

@@ -529,6 +529,16 @@ def episode_target(seed: int, index: int) -> str:
     return str(SYNTHETIC_CLASSES[int(rng.integers(len(SYNTHETIC_CLASSES)))])
 
 
+def _run_closing(world: World, policy: Policy, label: str) -> Episode:
+    """One episode, then the world's ``close()`` if it has one (a physics world's connection)."""
+    try:
+        return run_episode(world, policy, target=label)
+    finally:
+        close = getattr(world, "close", None)
+        if callable(close):
+            close()
+
+
 def _mean(values: Sequence[float]) -> float:
     return float(np.mean(values)) if len(values) else math.nan
 
@@ -643,15 +653,12 @@ def run_episodes(
     try:
         for i in range(int(episodes)):
             label = target if target is not None else episode_target(seed, i)
-            episode = run_episode(
-                make_world(int(seed), i, under=label, **options), chosen, target=label
-            )
+            episode = _run_closing(make_world(int(seed), i, under=label, **options), chosen, label)
             if policy == "oracle":
                 oracle_picks = episode.picks
             else:
-                oracle_picks = run_episode(
-                    make_world(int(seed), i, under=label, **options), oracle, target=label
-                ).picks
+                again = make_world(int(seed), i, under=label, **options)
+                oracle_picks = _run_closing(again, oracle, label).picks
             record = {"index": i, **episode.to_dict(), "oracle_picks": oracle_picks}
             records.append(record)
             decision_ms.extend(episode.decision_ms)

@@ -174,6 +174,25 @@ def test_summary_keys_and_json():
     assert sum(summary["outcomes"].values()) == 2
 
 
+def test_run_episodes_takes_a_world_constructor_and_closes_each_world():
+    """A constructor with PhysicsWorld's signature works as ``world``; every world is closed."""
+    made = []
+
+    class Closing(ScriptedWorld):
+        def __init__(self, seed, index=0, *, n_objects=None, mode="stack", under=None, size=320):
+            super().__init__([PickResult("2"), PickResult("1")])
+            self.args, self.closed = (seed, index, mode, under, size), False
+            made.append(self)
+
+        def close(self):
+            self.closed = True
+
+    summary = run_episodes(Closing, "oracle", 2, seed=7, target="tape", size=64, progress=False)
+    assert summary["world"] == "Closing" and summary["success_rate"] == 1.0
+    assert [w.args for w in made] == [(7, 0, "stack", "tape", 64), (7, 1, "stack", "tape", 64)]
+    assert all(w.closed for w in made)
+
+
 def test_episode_targets_are_drawn_per_episode_from_the_seed():
     """Without a target, each episode's label is a synthetic class fixed by (seed, index)."""
     labels = [episodes_module.episode_target(4, i) for i in range(12)]
@@ -241,6 +260,21 @@ def test_open_loop_without_the_target_gives_up_at_once(fake_detect):
     """open with the target undetected has no plan: the episode ends without a pick."""
     episode = run_episode(ScriptedWorld([MISS]), "open", target="tape", model=object())
     assert (episode.outcome, episode.picks) == ("gave_up", 0)
+
+
+def test_other_policies_are_compared_with_the_oracle_on_a_fresh_copy(fake_detect):
+    """For a policy that looks, each pile is built twice: once for it, once for the oracle."""
+    made = []
+
+    def world(seed, index=0, **kwargs):
+        made.append((seed, index))
+        results = [MISS] if len(made) % 2 else [PickResult("2"), PickResult("1")]
+        return ScriptedWorld(results)
+
+    summary = run_episodes(world, "naive", 2, seed=1, target="tape", model=object(), progress=False)
+    assert made == [(1, 0), (1, 0), (1, 1), (1, 1)]
+    assert summary["mean_picks"] == 2 and summary["mean_picks_oracle"] == 2
+    assert summary["failed_grasp_rate"] == 1.0 and summary["outcomes"]["failed_grasps"] == 2
 
 
 def test_naive_picks_a_detected_target_first(fake_detect):
