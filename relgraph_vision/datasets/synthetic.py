@@ -291,6 +291,16 @@ def _grasps_of(rng: np.random.Generator, vis: np.ndarray) -> list[list[float]]:
     return grasps
 
 
+def _exact_grasps(grasps: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Grasps ``x, y, w, h, theta`` as a reader decodes them from the grasp file's two-decimal
+    corners: (decoded float32 [G, 5], corners float64 [G, 8]). Truth then survives a file trip."""
+    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
+    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
+        -1, 8
+    )
+    return corners_to_grasps(corners), corners
+
+
 def _scene(
     rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
 ) -> tuple[np.ndarray, ImageRecord]:
@@ -313,12 +323,7 @@ def _scene(
         for g in _grasps_of(rng, vis):
             grasps.append(g)
             owners.append(k)
-    # Hold exactly what a reader decodes from the grasp file's two-decimal corners.
-    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
-    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
-        -1, 8
-    )
-    g = corners_to_grasps(corners)
+    g, corners = _exact_grasps(grasps)
     record = ImageRecord(
         image_id=image_id,
         width=size[1],

@@ -1,0 +1,201 @@
+"""Tests of relgraph_vision.sim.physics: hand-built stacks, truth, picks, determinism, export."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+import relgraph  # noqa: E402
+from relgraph_vision.sim import PhysicsWorld, PickResult, Placement, World  # noqa: E402
+from relgraph_vision.sim._bodies import BODIES, SIZE_RANGES, make_body  # noqa: E402
+from relgraph_vision.sim.physics import _grasp_target  # noqa: E402
+
+SIZE = 96
+
+
+def _stack(**kw) -> PhysicsWorld:
+    """A small box lying on a large one."""
+    return PhysicsWorld.from_placements(
+        [Placement("box", size=1.0), Placement("box", size=0.0)], size=SIZE, **kw
+    )
+
+
+def _by_id(scene: relgraph.Scene, oid: str) -> relgraph.SceneObject:
+    return next(o for o in scene.objects if o.id == oid)
+
+
+def test_box_on_box_has_exactly_one_on():
+    """Two boxes stacked by hand give exactly one relation: the top box on the bottom one."""
+    with _stack() as world:
+        scene = world.truth()
+        assert [(r.subject, r.object, r.kind) for r in scene.relations] == [("2", "1", "on")]
+        assert [o.label for o in scene.objects] == ["box", "box"]
+        assert all(o.bbox is not None and o.grasps for o in scene.objects)
+
+
+def test_side_by_side_boxes_have_no_relation():
+    """Two boxes apart on the table are not on each other."""
+    with PhysicsWorld.from_placements(
+        [Placement("box", x=-0.1), Placement("box", x=0.1)], size=SIZE
+    ) as world:
+        assert world.truth().relations == ()
+
+
+def test_removing_the_bottom_disturbs_the_top():
+    """Picking the lower box makes the upper one fall: it is disturbed (a collapse)."""
+    with _stack() as world:
+        result = world.pick(_by_id(world.truth(), "1"))
+        assert result.picked == "1"
+        assert result.disturbed == ("2",) and result.collapse
+        assert result.moved["2"][0] > 0.01
+        assert [o.id for o in world.truth().objects] == ["2"]
+
+
+def test_removing_the_top_disturbs_nothing():
+    """Picking the upper box leaves the lower one where it was."""
+    with _stack() as world:
+        result = world.pick(_by_id(world.truth(), "2"))
+        assert result == PickResult(picked="2", disturbed=(), moved=result.moved)
+        assert set(result.moved) == {"1"} and result.moved["1"][0] < 0.001
+        assert world.truth().relations == ()
+
+
+def test_pick_on_background_fails():
+    """A detection whose grasp lies over the table takes nothing and moves nothing."""
+    with _stack() as world:
+        before = world.observe()
+        corner = relgraph.SceneObject(
+            id="d0",
+            label="box",
+            bbox=(0, 0, 3, 3),
+            grasps=(relgraph.Grasp(x=1, y=1, w=3, h=2, theta=0),),
+        )
+        result = world.pick(corner)
+        assert result.failed and not result.collapse
+        assert result.moved == {"1": (0.0, 0.0), "2": (0.0, 0.0)}
+        assert np.array_equal(world.observe(), before)
+        nothing = relgraph.SceneObject(id="d1", label="box")
+        assert world.pick(nothing).failed
+
+
+def test_pick_by_box_takes_the_best_covering_body():
+    """A detection without grasps takes the body whose visible mask fills most of its box."""
+    with _stack() as world:
+        top = _by_id(world.truth(), "2")
+        result = world.pick(relgraph.SceneObject(id="d", label="box", bbox=top.bbox))
+        assert result.picked == "2"
+
+
+def test_grasp_through_a_hole_takes_the_ring():
+    """A grasp centred on a hole takes the body met on both sides along the closing line."""
+    seg = np.full((9, 9), -1)
+    seg[4, 1] = seg[4, 7] = 5
+    assert _grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5})) == 5
+    seg[4, 7] = 6
+    assert _grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5, 6})) is None
+
+
+def test_world_protocol_and_shapes():
+    """PhysicsWorld is a World; observe gives uint8 (H, W, 3) at a (height, width) size."""
+    with PhysicsWorld(1, n_objects=2, size=(64, 96)) as world:
+        assert isinstance(world, World)
+        image = world.observe()
+        assert image.dtype == np.uint8 and image.shape == (64, 96, 3)
+        scene = world.truth()
+        for o in scene.objects:
+            x1, y1, x2, y2 = o.bbox
+            assert 0 <= x1 < x2 <= 95 and 0 <= y1 < y2 <= 63
+        assert world.labels == {o.id: o.label for o in scene.objects}
+
+
+def test_same_seed_same_world():
+    """The same seed and index give the same truth and an identical image, also after a pick."""
+    a, b = PhysicsWorld(3, 1, size=SIZE), PhysicsWorld(3, 1, size=SIZE)
+    with a, b:
+        assert np.array_equal(a.observe(), b.observe())
+        assert a.truth() == b.truth()
+        ra, rb = a.pick(a.truth().objects[-1]), b.pick(b.truth().objects[-1])
+        assert ra == rb
+        assert np.array_equal(a.observe(), b.observe()) and a.truth() == b.truth()
+        c = PhysicsWorld(3, 2, size=SIZE)
+        with c:
+            assert not np.array_equal(a.observe(), c.observe())
+
+
+@pytest.mark.parametrize("mode", ["stack", "pile"])
+def test_under_holds_by_truth(mode):
+    """With ``under``, that class is unique and the truth has something on it."""
+    for index in range(2):
+        with PhysicsWorld(7, index, mode=mode, under="tape", size=SIZE) as world:
+            scene = world.truth()
+            tapes = [o.id for o in scene.objects if o.label == "tape"]
+            assert len(tapes) == 1
+            assert any(r.object == tapes[0] and r.kind == "on" for r in scene.relations)
+
+
+def test_generated_objects_are_visible():
+    """No object of a generated pile is hidden beyond MAX_OCCLUSION; all have boxes and grasps."""
+    from relgraph_vision.datasets.synthetic import MAX_OCCLUSION
+
+    with PhysicsWorld(11, n_objects=5, mode="pile", size=SIZE) as world:
+        scene = world.truth()
+        assert 2 <= len(scene.objects) <= 5
+        assert all(o.bbox is not None and o.grasps for o in scene.objects)
+        assert all(occ <= MAX_OCCLUSION for occ, _ in world._occlusion.values())
+
+
+def test_bad_arguments_name_the_argument():
+    """Bad constructor arguments raise ValueError naming what was wrong."""
+    for kwargs, word in (
+        ({"n_objects": 1}, "n_objects"),
+        ({"n_objects": 16}, "n_objects"),
+        ({"mode": "heap"}, "mode"),
+        ({"under": "tpae"}, "tpae"),
+        ({"size": 10}, "size"),
+    ):
+        with pytest.raises(ValueError, match=word):
+            PhysicsWorld(0, **kwargs)
+    with pytest.raises(ValueError, match="seed"):
+        PhysicsWorld(-1)
+    with pytest.raises(ValueError, match="unknown class"):
+        PhysicsWorld.from_placements([Placement("sofa")])
+
+
+def test_every_class_builds_within_its_size_range():
+    """Each of the 15 classes builds a body whose extent lies within its class range."""
+    from relgraph_vision.datasets.synthetic import SYNTHETIC_CLASSES
+    from relgraph_vision.sim._bodies import body_mesh
+
+    assert BODIES == SYNTHETIC_CLASSES
+    rng = np.random.default_rng(0)
+    for label in BODIES:
+        for t in (0.0, 1.0):
+            verts = body_mesh(make_body(rng, label, t))[0]
+            extent = np.ptp(verts, axis=0)
+            small, large = SIZE_RANGES[label]
+            # Handles and caps may stick out a little beyond the nominal length and width.
+            assert max(extent) <= max(large) * 1.35 + 0.01, (label, extent)
+            assert max(extent) >= max(small) * 0.9, (label, extent)
+
+
+@pytest.mark.slow
+def test_importing_sim_does_not_import_pybullet():
+    """``import relgraph_vision.sim`` leaves pybullet unloaded until a world is built."""
+    code = "import sys, relgraph_vision.sim; assert 'pybullet' not in sys.modules"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_docstring_examples():
+    """The examples in the physics world's docstrings run."""
+    import doctest
+
+    from relgraph_vision.sim import _bodies, _camera, physics
+
+    for module in (physics, _bodies, _camera):
+        assert doctest.testmod(module).failed == 0, module.__name__
