@@ -312,6 +312,16 @@ def _grasps_of(rng: np.random.Generator, vis: np.ndarray) -> list[list[float]]:
     return grasps
 
 
+def _exact_grasps(grasps: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Grasps ``x, y, w, h, theta`` as a reader decodes them from the grasp file's two-decimal
+    corners: (decoded float32 [G, 5], corners float64 [G, 8]). Truth then survives a file trip."""
+    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
+    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
+        -1, 8
+    )
+    return corners_to_grasps(corners), corners
+
+
 def _check_class(require_under: str | None) -> None:
     if require_under is not None and require_under not in SHAPES:
         raise ValueError(
@@ -355,12 +365,7 @@ def _record(
         for g in _grasps_of(rng, vis):
             grasps.append(g)
             owners.append(k)
-    # Hold exactly what a reader decodes from the grasp file's two-decimal corners.
-    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
-    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
-        -1, 8
-    )
-    g = corners_to_grasps(corners)
+    g, corners = _exact_grasps(grasps)
     return ImageRecord(
         image_id=image_id,
         width=size[1],
