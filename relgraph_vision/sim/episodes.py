@@ -330,6 +330,9 @@ class Episode:
         The target's label; ``target_id`` its truth id.
     objects : int
         Objects in the pile at the start.
+    covered : bool
+        Whether the truth had something resting on the target at the start (the worlds'
+        ``under`` piles guarantee it).
     outcome : str
         One of :data:`OUTCOMES`.
     success : bool
@@ -354,6 +357,7 @@ class Episode:
     target: str
     target_id: str
     objects: int
+    covered: bool = True
     outcome: str = "gave_up"
     success: bool = False
     collapse: bool = False
@@ -370,7 +374,7 @@ class Episode:
         return record
 
 
-def _start(world: World, target: str | None) -> tuple[str, relgraph.SceneObject, dict[str, str]]:
+def _start(world: World, target: str | None) -> tuple[str, relgraph.SceneObject, relgraph.Scene]:
     label = target if target is not None else getattr(world, "under", None)
     if not label:
         raise ValueError("no target: pass target=LABEL or a world built with under=LABEL")
@@ -380,7 +384,7 @@ def _start(world: World, target: str | None) -> tuple[str, relgraph.SceneObject,
         raise ValueError(
             f"the pile holds {len(found)} objects labelled {label!r}; an episode needs exactly one"
         )
-    return label, found[0], {o.id: o.label for o in truth.objects}
+    return label, found[0], truth
 
 
 def run_episode(
@@ -432,9 +436,13 @@ def run_episode(
         policy = make_policy(
             policy, model=model, min_success=min_success, score_threshold=score_threshold
         )
-    label, goal, labels = _start(world, target)  # truth ids are stable: label them once
+    label, goal, truth = _start(world, target)
+    labels = {o.id: o.label for o in truth.objects}  # truth ids are stable: label them once
     n_objects = len(labels)
-    episode = Episode(target=label, target_id=goal.id, objects=n_objects)
+    on_goal = truth.to_matrix()[:, truth.ids.index(goal.id), 0]  # P(k on the target)
+    episode = Episode(
+        target=label, target_id=goal.id, objects=n_objects, covered=bool((on_goal > 0.5).any())
+    )
     policy.reset(world, label)
     failures = 0
     while True:

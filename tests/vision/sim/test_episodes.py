@@ -126,6 +126,9 @@ def test_picking_the_target_cleanly_is_a_success():
     episode = run_episode(world, Always("1"), target="tape")
     assert (episode.outcome, episode.success, episode.picks) == ("target", True, 2)
     assert episode.target_id == "1" and episode.steps[-1]["picked_label"] == "tape"
+    assert episode.covered  # the box rests on the tape
+    cup = run_episode(ScriptedWorld([PickResult("3")]), Always("3"), target="cup")
+    assert not cup.covered and cup.success
 
 
 def test_a_policy_with_nothing_to_pick_gives_up():
