@@ -23,6 +23,7 @@ __all__ = [
     "GENERATOR_VERSION",
     "MAX_OCCLUSION",
     "SYNTHETIC_CLASSES",
+    "WORLDS",
     "configure_synth",
     "generate_scene",
     "generate_synthetic",
@@ -421,9 +422,19 @@ def _image_id(index: int, n: int) -> str:
     return f"{index:0{max(6, len(str(n - 1)))}d}"
 
 
-def _write_one(job: tuple[str, int, int, int, tuple[int, int]]) -> dict:
-    out, seed, index, n, size = job
-    image, record = _scene(_scene_rng(seed, index), size, None, _image_id(index, n))
+#: The worlds ``generate_synthetic`` draws scenes from: the flat drawings of this module, or the
+#: PyBullet piles of :mod:`relgraph_vision.sim.physics` (the ``sim`` extra).
+WORLDS = ("flat", "physics")
+
+
+def _write_one(job: tuple[str, int, int, int, tuple[int, int], str]) -> dict:
+    out, seed, index, n, size, world = job
+    if world == "physics":
+        from relgraph_vision.sim.physics import physics_scene
+
+        image, record = physics_scene(seed, index, size, _image_id(index, n))
+    else:
+        image, record = _scene(_scene_rng(seed, index), size, None, _image_id(index, n))
     write_record(Path(out), record, image)
     return {"objects": len(record.indices), "relations": len(record.on_pairs)}
 
@@ -437,11 +448,13 @@ def generate_synthetic(
     test_fraction: float = 0.1,
     jobs: int = 1,
     progress: bool = True,
+    world: str = "flat",
 ) -> Path:
     """Write ``n`` synthetic scenes under ``out`` in the VMRD layout.
 
     Scene ``i`` is drawn from a generator seeded with ``(seed, i)``, so the same arguments give
-    byte-identical files whatever ``jobs`` is. The last ``round(n * test_fraction)`` images form
+    byte-identical files whatever ``jobs`` is (for ``world="physics"``: on one machine, as
+    PyBullet is deterministic there). The last ``round(n * test_fraction)`` images form
     the ``test`` split (at least one when ``test_fraction > 0`` and ``n > 1``), the others
     ``trainval``. ``synthetic.json`` records the generator
     version, arguments and counts.
@@ -462,6 +475,10 @@ def generate_synthetic(
         Worker processes (1 = this process).
     progress : bool
         Show a tqdm progress bar.
+    world : {"flat", "physics"}
+        ``flat``: this module's drawings. ``physics``: PyBullet piles
+        (:class:`relgraph_vision.sim.PhysicsWorld`, even scenes in ``stack`` mode, odd ones in
+        ``pile`` mode; needs the ``sim`` extra).
 
     Returns
     -------
@@ -485,10 +502,16 @@ def generate_synthetic(
         raise ValueError(f"test_fraction must be in [0, 1); got {test_fraction!r}")
     if int(jobs) < 1:
         raise ValueError(f"jobs must be at least 1; got {jobs!r}")
+    if world not in WORLDS:
+        raise ValueError(f"world must be one of {', '.join(WORLDS)}; got {world!r}")
+    if world == "physics":
+        from relgraph_vision.sim.physics import _pybullet
+
+        _pybullet()  # a missing extra fails here, with its name, not inside a worker
     n, seed, hw = int(n), int(seed), _size(size)
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    work = [(str(root), seed, i, n, hw) for i in range(n)]
+    work = [(str(root), seed, i, n, hw, world) for i in range(n)]
     bar = tqdm(total=n, desc="synth", unit="scene", disable=not progress)
     stats: list[dict] = []
     if jobs == 1:
@@ -511,9 +534,21 @@ def generate_synthetic(
         n_test = 1  # a requested test split is never silently empty
     write_image_sets(root, {"trainval": ids[: n - n_test], "test": ids[n - n_test :]})
     objects = [s["objects"] for s in stats]
+    if world == "physics":
+        from relgraph_vision.sim.physics import PHYSICS_VERSION
+
+        generator = {
+            "generator": "relgraph_vision.sim.physics",
+            "generator_version": PHYSICS_VERSION,
+            "world": "physics",
+        }
+    else:
+        generator = {
+            "generator": "relgraph_vision.datasets.synthetic",
+            "generator_version": GENERATOR_VERSION,
+        }
     meta = {
-        "generator": "relgraph_vision.datasets.synthetic",
-        "generator_version": GENERATOR_VERSION,
+        **generator,
         "seed": seed,
         "n": n,
         "size": list(hw),
@@ -541,6 +576,12 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         help="share of scenes in the test split (default 0.1)",
     )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="flat",
+        help="flat drawings (default) or PyBullet piles (needs the 'sim' extra)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -554,6 +595,7 @@ def run_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         jobs=args.jobs,
         progress=not args.no_progress,
+        world=getattr(args, "world", "flat"),
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")

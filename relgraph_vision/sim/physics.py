@@ -6,6 +6,7 @@ Each world owns one DIRECT-mode PyBullet client and renders with the CPU TinyRen
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import tempfile
 from collections.abc import Sequence
@@ -41,12 +42,17 @@ from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES, PickResu
 __all__ = [
     "FILL",
     "MODES",
+    "PHYSICS_VERSION",
     "REMOVAL_METRES",
     "REMOVAL_SECONDS",
     "PhysicsWorld",
     "PileError",
     "Placement",
+    "physics_scene",
 ]
+
+#: Bumped whenever the same seed would build a different pile; in ``synthetic.json``.
+PHYSICS_VERSION = "1.0"
 
 #: Pile modes: ``pile`` drops objects from above into a small area (as VGN's pile scenes);
 #: ``stack`` lays them down flat, most onto an earlier object, the ``under`` class first.
@@ -77,13 +83,38 @@ class PileError(RelGraphError, RuntimeError):
 
 
 def _pybullet():
+    """Import PyBullet (lazily, so that ``relgraph_vision.sim`` imports without it), keeping its
+    C-level build banner off stderr, where a CLI's one-line errors go."""
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
     try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no real stderr (e.g. captured): import plainly
+        saved = None
+    try:
+        if saved is not None:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
         import pybullet
     except ImportError as err:
         raise ImportError(
             "relgraph_vision.sim.PhysicsWorld needs PyBullet, which is not installed; "
             "install the 'sim' extra: pip install 'relgraph[sim]'"
         ) from err
+    finally:
+        if saved is not None:
+            try:  # the banner sits in C's stdio buffer: flush it into /dev/null first
+                import ctypes
+
+                ctypes.CDLL(None).fflush(None)
+            except (OSError, AttributeError):  # pragma: no cover - no C library to flush
+                pass
+            os.dup2(saved, 2)
+            os.close(saved)
     return pybullet
 
 
@@ -901,3 +932,28 @@ def _grasp_target(seg: np.ndarray, grasp, uids: frozenset[int]) -> int | None:
                 break
         met.append(hit)
     return met[0] if met[0] is not None and met[0] == met[1] else None
+
+
+def physics_scene(
+    seed: int, index: int, size: int | tuple[int, int] = 320, image_id: str = "000000"
+) -> tuple[np.ndarray, ImageRecord]:
+    """Scene ``index`` of dataset ``seed`` as ``synth --world physics`` writes it.
+
+    Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects.
+
+    Returns
+    -------
+    image : numpy.ndarray
+        uint8 [H, W, 3], RGB.
+    record : ImageRecord
+        Its VMRD annotations (ids = VMRD indices, the truth ids).
+
+    Examples
+    --------
+    >>> image, record = physics_scene(0, 1, 64)
+    >>> image.shape, len(record.names) == len(record.boxes) >= 2
+    ((64, 64, 3), True)
+    """
+    mode = "stack" if index % 2 == 0 else "pile"
+    with PhysicsWorld(seed, index, mode=mode, size=size) as world:
+        return world.observe(), world.record(image_id)

@@ -199,3 +199,65 @@ def test_docstring_examples():
 
     for module in (physics, _bodies, _camera):
         assert doctest.testmod(module).failed == 0, module.__name__
+
+
+@pytest.fixture(scope="module")
+def physics_dataset(tmp_path_factory):
+    """Four physics scenes written by ``relgraph-vision synth --world physics``."""
+    from relgraph_vision.cli import main
+
+    root = tmp_path_factory.mktemp("physics") / "d"
+    argv = ["synth", "--world", "physics", "--out", str(root), "--n", "4", "--seed", "2"]
+    assert main([*argv, "--size", str(SIZE), "--no-progress"]) == 0
+    return root
+
+
+def test_vmrd_round_trip_of_physics_scenes(physics_dataset):
+    """What synth --world physics writes, VMRD reads back as the world's truth, noise-free."""
+    import json
+
+    from relgraph_vision.datasets import VMRD
+    from relgraph_vision.sim.physics import PHYSICS_VERSION, physics_scene
+
+    data = VMRD(physics_dataset, split="all")
+    assert len(data) == 4 and not any(v for k, v in data.noise.items() if k != "images")
+    for i in range(4):
+        _, record = physics_scene(2, i, SIZE)
+        assert data.scene(i) == record.to_scene()
+    with PhysicsWorld(2, 0, mode="stack", size=SIZE) as world:
+        assert data.scene(0) == world.truth()
+    meta = json.loads((physics_dataset / "synthetic.json").read_text())
+    assert meta["world"] == "physics" and meta["generator_version"] == PHYSICS_VERSION
+    assert meta["trainval"] + meta["test"] == 4
+
+
+@pytest.mark.slow
+def test_physics_export_same_files_with_workers(physics_dataset, tmp_path):
+    """Two worker processes write byte-identical files to one process."""
+    from relgraph_vision.datasets import generate_synthetic
+
+    root = generate_synthetic(
+        tmp_path / "d", 4, 2, size=SIZE, jobs=2, progress=False, world="physics"
+    )
+    for sub in ("JPEGImages", "Annotations", "Grasps"):
+        for path in sorted((physics_dataset / sub).iterdir()):
+            assert (root / sub / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+@pytest.mark.parametrize(
+    "argv, word",
+    [
+        (["--world", "bogus"], "--world"),
+        (["--world", "physics", "--n", "0"], "n must"),
+        (["--world", "physics", "--jobs", "0"], "jobs must"),
+        (["--world", "physics", "--size", "8"], "size"),
+        (["--world", "physics", "--n", "two"], "--n"),
+    ],
+)
+def test_synth_bad_arguments_exit_2_with_one_line(argv, word, tmp_path, capsys):
+    """Bad synth arguments exit with 2 and one line on stderr naming the problem."""
+    from relgraph_vision.cli import main
+
+    assert main(["synth", "--out", str(tmp_path / "d"), *argv, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and word in err, err
