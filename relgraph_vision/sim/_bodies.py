@@ -272,7 +272,22 @@ def _tape_body(rng, t):
         ("loop", _circle_xy(r_in + thick * k / 4), _jitter(rng, colour, 6), 1) for k in range(1, 4)
     ]
     decals.append(("loop", _circle_xy(r_in * 1.04), core, 2))
-    return parts, _round(rng, D, H / 2), decals
+    # Across the whole roll, and across its wall at three places (for when the hole shows
+    # something else).
+    grasps = _round(rng, D, H / 2)
+    opening = thick * 1.15 + 0.004
+    for k in range(3):
+        a = math.radians(k * 120.0 + rng.uniform(-10, 10))
+        rc = (r_in + r_out) / 2
+        grasps.append(
+            GraspSpec(
+                (rc * math.cos(a), rc * math.sin(a), H / 2),
+                (math.cos(a), math.sin(a), 0.0),
+                opening,
+                min(0.012, 0.45 * H + 0.004),
+            )
+        )
+    return parts, grasps, decals
 
 
 def _apple_body(rng, t):

@@ -74,6 +74,7 @@ _TRIES = 40  # whole piles tried before giving up
 _PLACE_TRIES = 8  # poses tried per object before leaving it out
 _STACK_OBJECT = 0.7  # in stack mode, chance that an object is put onto an earlier one
 _FAR = (0.0, 0.0, -50.0)
+_UNLOAD_STEPS = 120  # 0.5 s of physics after lifting a load off (the generation check)
 #: The settled pile spans this share of the image (its widest side), drawn per pile.
 FILL = (0.6, 0.85)  # where a removed body waits during a removal test
 
@@ -672,7 +673,54 @@ class PhysicsWorld:
             ids = [b.id for b in self._bodies if b.spec.label == under]
             if len(ids) != 1 or not any(r.object == ids[0] for r in self._scene.relations):
                 return False
-        return True
+        return self._unloads_cleanly()
+
+    def _unloads_cleanly(self) -> bool:
+        """True when lifting any object that rests on another disturbs nothing else.
+
+        A support held in place only by its load (a screwdriver on a pen, pinned by a box on
+        top; a mouse rocked onto its edge by a leaning box) springs back when the load goes:
+        no pick order is then safe and the on/under truth cannot say so, so such piles are
+        drawn again.
+        """
+        pb, c = self._pb, self._client
+        loaded = sorted({r.subject for r in self._scene.relations}, key=int)
+        if not loaded:
+            return True
+        state = pb.saveState(physicsClientId=c)
+        try:
+            for oid in loaded:
+                pb.restoreState(state, physicsClientId=c)
+                body = next(b for b in self._bodies if b.id == oid)
+                before = {
+                    b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
+                    for b in self._bodies
+                }
+                pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
+                pb.resetBasePositionAndOrientation(body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c)
+                for _ in range(_UNLOAD_STEPS):
+                    pb.stepSimulation(physicsClientId=c)
+                pb.changeDynamics(
+                    body.uid,
+                    -1,
+                    mass=body.mass,
+                    localInertiaDiagonal=list(body.inertia),
+                    physicsClientId=c,
+                )
+                for b in self._bodies:
+                    if b is body:
+                        continue
+                    pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
+                    p0, q0 = before[b.id]
+                    if (
+                        np.linalg.norm(np.subtract(pos, p0)) > DISTURB_METRES / 2
+                        or _angle(q0, orn) > DISTURB_DEGREES / 2
+                    ):
+                        return False
+            return True
+        finally:
+            pb.restoreState(state, physicsClientId=c)
+            pb.removeState(state)
 
     # --- seeing -----------------------------------------------------------------------------
 
@@ -732,6 +780,7 @@ class PhysicsWorld:
             self._occlusion[b.id] = (1.0 - visible / max(full, 1), visible)
         on_pairs = self._support()
         rng = np.random.default_rng([*self._seed, self._picks, 7])
+        uids = self._uids
         boxes, grasps, owners, shown = [], [], [], []
         for k, b in enumerate(self._bodies):
             vis = seg == b.uid
@@ -740,7 +789,9 @@ class PhysicsWorld:
             shown.append(k)
             rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
             boxes.append([cols[0], rows[0], max(cols[-1], cols[0] + 1), max(rows[-1], rows[0] + 1)])
-            own = self._grasps(b, seg) or _grasps_of(rng, vis)
+            own = self._grasps(b, seg) or [
+                g for g in _grasps_of(rng, vis) if _grasp_target(seg, g, uids) == b.uid
+            ]
             grasps += own
             owners += [len(shown) - 1] * len(own)
         g, corners = _exact_grasps(grasps)
