@@ -6,6 +6,7 @@ Each world owns one DIRECT-mode PyBullet client and renders with the CPU TinyRen
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import tempfile
 from collections.abc import Sequence
@@ -41,12 +42,17 @@ from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES, PickResu
 __all__ = [
     "FILL",
     "MODES",
+    "PHYSICS_VERSION",
     "REMOVAL_METRES",
     "REMOVAL_SECONDS",
     "PhysicsWorld",
     "PileError",
     "Placement",
+    "physics_scene",
 ]
+
+#: Bumped whenever the same seed would build a different pile; in ``synthetic.json``.
+PHYSICS_VERSION = "1.0"
 
 #: Pile modes: ``pile`` drops objects from above into a small area (as VGN's pile scenes);
 #: ``stack`` lays them down flat, most onto an earlier object, the ``under`` class first.
@@ -68,6 +74,7 @@ _TRIES = 40  # whole piles tried before giving up
 _PLACE_TRIES = 8  # poses tried per object before leaving it out
 _STACK_OBJECT = 0.7  # in stack mode, chance that an object is put onto an earlier one
 _FAR = (0.0, 0.0, -50.0)
+_UNLOAD_STEPS = 120  # 0.5 s of physics after lifting a load off (the generation check)
 #: The settled pile spans this share of the image (its widest side), drawn per pile.
 FILL = (0.6, 0.85)  # where a removed body waits during a removal test
 
@@ -77,13 +84,38 @@ class PileError(RelGraphError, RuntimeError):
 
 
 def _pybullet():
+    """Import PyBullet (lazily, so that ``relgraph_vision.sim`` imports without it), keeping its
+    C-level build banner off stderr, where a CLI's one-line errors go."""
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
     try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no real stderr (e.g. captured): import plainly
+        saved = None
+    try:
+        if saved is not None:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
         import pybullet
     except ImportError as err:
         raise ImportError(
             "relgraph_vision.sim.PhysicsWorld needs PyBullet, which is not installed; "
             "install the 'sim' extra: pip install 'relgraph[sim]'"
         ) from err
+    finally:
+        if saved is not None:
+            try:  # the banner sits in C's stdio buffer: flush it into /dev/null first
+                import ctypes
+
+                ctypes.CDLL(None).fflush(None)
+            except (OSError, AttributeError):  # pragma: no cover - no C library to flush
+                pass
+            os.dup2(saved, 2)
+            os.close(saved)
     return pybullet
 
 
@@ -641,7 +673,54 @@ class PhysicsWorld:
             ids = [b.id for b in self._bodies if b.spec.label == under]
             if len(ids) != 1 or not any(r.object == ids[0] for r in self._scene.relations):
                 return False
-        return True
+        return self._unloads_cleanly()
+
+    def _unloads_cleanly(self) -> bool:
+        """True when lifting any object that rests on another disturbs nothing else.
+
+        A support held in place only by its load (a screwdriver on a pen, pinned by a box on
+        top; a mouse rocked onto its edge by a leaning box) springs back when the load goes:
+        no pick order is then safe and the on/under truth cannot say so, so such piles are
+        drawn again.
+        """
+        pb, c = self._pb, self._client
+        loaded = sorted({r.subject for r in self._scene.relations}, key=int)
+        if not loaded:
+            return True
+        state = pb.saveState(physicsClientId=c)
+        try:
+            for oid in loaded:
+                pb.restoreState(state, physicsClientId=c)
+                body = next(b for b in self._bodies if b.id == oid)
+                before = {
+                    b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
+                    for b in self._bodies
+                }
+                pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
+                pb.resetBasePositionAndOrientation(body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c)
+                for _ in range(_UNLOAD_STEPS):
+                    pb.stepSimulation(physicsClientId=c)
+                pb.changeDynamics(
+                    body.uid,
+                    -1,
+                    mass=body.mass,
+                    localInertiaDiagonal=list(body.inertia),
+                    physicsClientId=c,
+                )
+                for b in self._bodies:
+                    if b is body:
+                        continue
+                    pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
+                    p0, q0 = before[b.id]
+                    if (
+                        np.linalg.norm(np.subtract(pos, p0)) > DISTURB_METRES / 2
+                        or _angle(q0, orn) > DISTURB_DEGREES / 2
+                    ):
+                        return False
+            return True
+        finally:
+            pb.restoreState(state, physicsClientId=c)
+            pb.removeState(state)
 
     # --- seeing -----------------------------------------------------------------------------
 
@@ -701,6 +780,7 @@ class PhysicsWorld:
             self._occlusion[b.id] = (1.0 - visible / max(full, 1), visible)
         on_pairs = self._support()
         rng = np.random.default_rng([*self._seed, self._picks, 7])
+        uids = self._uids
         boxes, grasps, owners, shown = [], [], [], []
         for k, b in enumerate(self._bodies):
             vis = seg == b.uid
@@ -709,7 +789,9 @@ class PhysicsWorld:
             shown.append(k)
             rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
             boxes.append([cols[0], rows[0], max(cols[-1], cols[0] + 1), max(rows[-1], rows[0] + 1)])
-            own = self._grasps(b, seg) or _grasps_of(rng, vis)
+            own = self._grasps(b, seg) or [
+                g for g in _grasps_of(rng, vis) if _grasp_target(seg, g, uids) == b.uid
+            ]
             grasps += own
             owners += [len(shown) - 1] * len(own)
         g, corners = _exact_grasps(grasps)
@@ -901,3 +983,28 @@ def _grasp_target(seg: np.ndarray, grasp, uids: frozenset[int]) -> int | None:
                 break
         met.append(hit)
     return met[0] if met[0] is not None and met[0] == met[1] else None
+
+
+def physics_scene(
+    seed: int, index: int, size: int | tuple[int, int] = 320, image_id: str = "000000"
+) -> tuple[np.ndarray, ImageRecord]:
+    """Scene ``index`` of dataset ``seed`` as ``synth --world physics`` writes it.
+
+    Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects.
+
+    Returns
+    -------
+    image : numpy.ndarray
+        uint8 [H, W, 3], RGB.
+    record : ImageRecord
+        Its VMRD annotations (ids = VMRD indices, the truth ids).
+
+    Examples
+    --------
+    >>> image, record = physics_scene(0, 1, 64)
+    >>> image.shape, len(record.names) == len(record.boxes) >= 2
+    ((64, 64, 3), True)
+    """
+    mode = "stack" if index % 2 == 0 else "pile"
+    with PhysicsWorld(seed, index, mode=mode, size=size) as world:
+        return world.observe(), world.record(image_id)
