@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from relgraph_vision._protocol import PROTOCOLS, resolve_protocol
 from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
 
 __all__ = ["configure_eval", "evaluate", "format_table", "run_eval"]
@@ -43,6 +44,7 @@ def evaluate(
     map_score_threshold: float = 0.05,
     device: Any = None,
     progress: bool = True,
+    protocol: str = "default",
 ) -> dict[str, Any]:
     """Detect on every image of a dataset and score it with the VMRN protocol.
 
@@ -51,6 +53,10 @@ def evaluate(
     metrics (mAP, mAP-G), as in VOC evaluation, and those scoring at least ``score_threshold``
     enter the relation metrics (OR, OP, IA). ``ms_per_image`` is the mean wall time of the
     ``detect`` call (image decoding excluded) after one untimed warm-up call on the first image.
+    ``protocol="vmrn"`` scores as the VMRN reference code does (see
+    :mod:`relgraph_vision.metrics`): thresholds keep scores strictly above them, and the
+    ``difficult`` flags of ``dataset.record(i)`` (a :class:`~relgraph_vision.datasets.VMRD`
+    has them) are skipped in mAP.
 
     Parameters
     ----------
@@ -68,6 +74,8 @@ def evaluate(
         Where to run the model (default: where it is).
     progress : bool, default True
         Show a progress bar on stderr.
+    protocol : {"default", "vmrn"}
+        The evaluation protocol (docs/evaluation.md lists the differences).
 
     Returns
     -------
@@ -75,12 +83,12 @@ def evaluate(
         ``mAP``, ``OR``, ``OP``, ``IA``, ``mAP_G``, ``grasp_accuracy`` (fractions in [0, 1]),
         ``IA_by_count`` and ``images_by_count`` ({ground-truth objects: value}),
         ``ms_per_image``, the per-class ``AP`` and ``AP_G``, the counts ``tp``, ``fp``,
-        ``gt_pairs``, ``images``, and ``score_threshold``.
+        ``gt_pairs``, ``images``, ``score_threshold`` and ``protocol``.
 
     Raises
     ------
     ValueError
-        If the dataset is empty or a threshold is outside [0, 1].
+        If the dataset is empty, a threshold is outside [0, 1] or the protocol is unknown.
 
     Examples
     --------
@@ -99,6 +107,7 @@ def evaluate(
     """
     from relgraph_vision.api import detect
 
+    proto = resolve_protocol(protocol)
     for name, value in (
         ("score_threshold", score_threshold),
         ("map_score_threshold", map_score_threshold),
@@ -120,15 +129,22 @@ def evaluate(
 
         indices = tqdm(indices, desc="eval", unit="image")
     predictions, truths, seconds = [], [], 0.0
+    with_flags = proto.skip_difficult and hasattr(dataset, "record")
+    difficult = [] if with_flags else None
     for i in indices:
         image = _image(dataset, i)
         start = time.perf_counter()
         predictions.append(detect(image, model, score_threshold=floor, device=device))
         seconds += time.perf_counter() - start
         truths.append(dataset.scene(i))
-    rel = relation_metrics(predictions, truths, score_threshold=score_threshold)
-    det = detection_map(predictions, truths)
-    grasp = grasp_metrics(predictions, truths)
+        if with_flags:
+            difficult.append(dataset.record(i).difficult)
+    # detect() kept scores >= floor; the protocol's own comparison is applied once more
+    rel = relation_metrics(predictions, truths, score_threshold=score_threshold, protocol=proto)
+    det = detection_map(
+        predictions, truths, score_threshold=floor, difficult=difficult, protocol=proto
+    )
+    grasp = grasp_metrics(predictions, truths, score_threshold=floor, protocol=proto)
     return {
         "mAP": det["mAP"],
         "OR": rel["OR"],
@@ -146,6 +162,7 @@ def evaluate(
         "gt_pairs": rel["gt_pairs"],
         "images": rel["images"],
         "score_threshold": float(score_threshold),
+        "protocol": proto.name,
     }
 
 
@@ -181,7 +198,8 @@ def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str
     results : mapping
         The dict :func:`evaluate` returns (or its JSON, read back).
     title : str, optional
-        A first line, e.g. the dataset and model.
+        A first line, e.g. the dataset and model. A protocol other than the default is
+        named on the line after it.
 
     Returns
     -------
@@ -226,14 +244,24 @@ def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str
             ["IA", *(_percent(ia.get(c)) for c in counts)],
         ],
     )
-    lines = ([title, ""] if title else []) + table2 + [""] + table3
+    protocol = results.get("protocol", "default")
+    heading = [title] if title else []
+    if protocol != "default":
+        heading.append(f"(protocol {protocol})")
+    lines = (heading + [""] if heading else []) + table2 + [""] + table3
     return "\n".join(lines)
 
 
 def _jsonable(results: Mapping[str, Any]) -> dict[str, Any]:
-    # JSON object keys are strings: {2: 0.9} is written {"2": 0.9}
+    # JSON object keys are strings: {2: 0.9} is written {"2": 0.9}; NaN (an AP-G with no
+    # positive, protocol vmrn) is not JSON and is written null
+    def plain(v: Any) -> Any:
+        return None if isinstance(v, float) and math.isnan(v) else v
+
     return {
-        key: {str(k): v for k, v in value.items()} if isinstance(value, Mapping) else value
+        key: {str(k): plain(v) for k, v in value.items()}
+        if isinstance(value, Mapping)
+        else plain(value)
         for key, value in results.items()
     }
 
@@ -250,8 +278,8 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
     >>> parser = argparse.ArgumentParser()
     >>> configure_eval(parser)
     >>> args = parser.parse_args(["--data", "vmrd", "--json", "out.json"])
-    >>> args.split, args.model, args.json
-    ('test', None, 'out.json')
+    >>> args.split, args.model, args.json, args.protocol
+    ('test', None, 'out.json', 'default')
     """
     parser.add_argument("--data", required=True, metavar="DIR", help="dataset in the VMRD layout")
     parser.add_argument(
@@ -272,6 +300,12 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", help="torch device, e.g. cuda (default: cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--protocol",
+        choices=tuple(PROTOCOLS),
+        default="default",
+        help="scoring conventions: the project's (default) or the VMRN reference code's (vmrn)",
+    )
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -294,6 +328,7 @@ def run_eval(args: argparse.Namespace) -> int:
         score_threshold=args.score_threshold,
         device=device,
         progress=not args.no_progress,
+        protocol=args.protocol,
     )
     model_name = args.model or "default model"
     print(

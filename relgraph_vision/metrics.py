@@ -365,14 +365,12 @@ def voc07_ap(recall: Any, precision: Any, *, protocol: str | Protocol = "default
     rec = np.asarray(recall, dtype=np.float64).reshape(-1)
     prec = np.asarray(precision, dtype=np.float64).reshape(-1)
     if proto.exact_ap_levels:
-        ap = 0.0
-        for t in np.arange(0.0, 1.1, 0.1):
-            reached = prec[rec >= t]
-            ap += (reached.max() if reached.size else 0.0) / 11.0
-        return float(ap)
+        levels, tolerance = np.arange(0.0, 1.1, 0.1), 0.0
+    else:  # tolerate 0.30000000000000004-style levels
+        levels, tolerance = np.linspace(0.0, 1.0, 11), 1e-12
     total = 0.0
-    for t in np.linspace(0.0, 1.0, 11):
-        reached = prec[rec >= t - 1e-12]  # tolerate 0.30000000000000004-style levels
+    for t in levels:
+        reached = prec[rec >= t - tolerance]
         total += reached.max() if reached.size else 0.0
     return float(total / 11.0)  # one division, so a perfect detector gets exactly 1.0
 

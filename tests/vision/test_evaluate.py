@@ -49,16 +49,21 @@ class _Scenes:
 class _Oracle(nn.Module):
     """A stand-in network that answers each image with its ground truth (optionally spoiled)."""
 
-    def __init__(self, dataset: _Scenes, flip_first_relation: bool = False) -> None:
+    def __init__(
+        self, dataset: _Scenes, flip_first_relation: bool = False, drop_last: bool = False
+    ) -> None:
         super().__init__()
         self.config = SimpleNamespace(classes=CLASSES)
         self.dataset = dataset
         self.flip = flip_first_relation
+        self.drop_last = drop_last
 
     def forward(self, images, targets=None):
         results = []
         for image in images:
             gt = self.dataset.scene(round(float(image[0, 0, 0]) * 255))
+            if self.drop_last:  # the network misses each image's last object
+                gt = Scene(objects=gt.objects[:-1], relations=())
             k = len(gt.objects)
             rel = gt.to_matrix()
             if self.flip:
@@ -198,3 +203,77 @@ def test_docstring_examples_run():
 
     result = doctest.testmod(relgraph_vision.evaluate)
     assert result.attempted > 0 and result.failed == 0
+
+
+class _Flagged(_Scenes):
+    """_Scenes whose last object in each image is marked difficult, as VMRD.record gives it."""
+
+    def record(self, i: int) -> SimpleNamespace:
+        n = len(self.scenes[i].objects)
+        return SimpleNamespace(difficult=(False,) * (n - 1) + (True,))
+
+
+def test_vmrn_protocol_oracle_scores_perfectly():
+    """Under protocol 'vmrn' the ground truth still scores 1 everywhere, and says its protocol."""
+    data = _Scenes()
+    results = evaluate(_Oracle(data), data, progress=False, protocol="vmrn")
+    assert [results[k] for k in ("mAP", "OR", "OP", "IA", "mAP_G")] == [1.0] * 5
+    assert results["protocol"] == "vmrn"
+    assert evaluate(_Oracle(data), data, progress=False)["protocol"] == "default"
+    with pytest.raises(ValueError, match="unknown evaluation protocol 'voc'"):
+        evaluate(_Oracle(data), data, progress=False, protocol="voc")
+
+
+def test_vmrn_protocol_skips_the_datasets_difficult_objects():
+    """Missing the (difficult) last object: box AP 6/11 by default, 1 when VMRN skips it."""
+    # image 0 holds tape, box (difficult); image 1 tape, box, notebook (difficult)
+    data = _Flagged(counts=(2, 3))
+    default = evaluate(_Oracle(data, drop_last=True), data, progress=False)
+    assert default["AP"] == {"box": pytest.approx(6 / 11), "notebook": 0.0, "tape": 1.0}
+    vmrn = evaluate(_Oracle(data, drop_last=True), data, progress=False, protocol="vmrn")
+    # notebook: its only object is difficult, no positive left, AP 0 as in the VOC code
+    assert vmrn["AP"] == {"box": 1.0, "notebook": 0.0, "tape": 1.0}
+    # relations count difficult objects under both protocols: 1 + 3 pairs, the one predicted
+    # pair (tape, box of image 1, relations dropped) is wrong
+    counts = [(r["tp"], r["fp"], r["gt_pairs"]) for r in (default, vmrn)]
+    assert counts == [(0, 1, 4), (0, 1, 4)]
+
+
+def test_format_table_names_a_non_default_protocol():
+    """The tables say '(protocol vmrn)' under the title, and nothing for the default."""
+    results = {"mAP": 0.5, "OR": 0.25, "OP": 1.0, "IA": 0.0, "mAP_G": 0.1}
+    assert format_table({**results, "protocol": "vmrn"}, title="t").splitlines()[:3] == [
+        "t",
+        "(protocol vmrn)",
+        "",
+    ]
+    assert "protocol" not in format_table({**results, "protocol": "default"}, title="t")
+
+
+def test_eval_cli_takes_protocol(tmp_path, monkeypatch, capsys):
+    """--protocol vmrn reaches evaluate and the JSON; an unknown protocol exits 2, one line."""
+    from relgraph_vision.cli import main
+
+    data = _Scenes(counts=(2,))
+    import relgraph_vision.datasets
+    import relgraph_vision.io
+
+    monkeypatch.setattr(relgraph_vision.datasets, "VMRD", lambda root, split: data)
+    monkeypatch.setattr(relgraph_vision.io, "load_model", lambda path, device: _Oracle(data))
+    out = tmp_path / "r.json"
+    argv = ["eval", "--data", str(tmp_path), "--json", str(out), "--no-progress"]
+    assert main([*argv, "--protocol", "vmrn"]) == 0
+    assert json.loads(out.read_text())["protocol"] == "vmrn"
+    assert "(protocol vmrn)" in capsys.readouterr().out
+    assert main([*argv, "--protocol", "voc"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "'voc'" in err
+
+
+def test_json_writes_nan_as_null(tmp_path, monkeypatch):
+    """A NaN AP-G (protocol vmrn, a class without positives) is written as JSON null."""
+    from relgraph_vision.evaluate import _jsonable
+
+    text = json.dumps(_jsonable({"AP_G": {"pen": float("nan"), "cup": 1.0}, "mAP_G": 1.0}))
+    assert json.loads(text) == {"AP_G": {"pen": None, "cup": 1.0}, "mAP_G": 1.0}
+    assert "NaN" not in text

@@ -9,6 +9,8 @@ import pytest
 
 from relgraph import Grasp, Relation, RelationProbs, Scene, SceneObject
 from relgraph_vision.metrics import (
+    PROTOCOLS,
+    all_point_ap,
     angle_difference,
     box_iou,
     detection_map,
@@ -338,3 +340,208 @@ def test_docstring_examples_run():
 
     result = doctest.testmod(relgraph_vision.metrics)
     assert result.attempted > 0 and result.failed == 0
+
+
+# --------------------------------------------------------------------------- protocol="vmrn"
+# Each test pins one difference between the default protocol and the VMRN reference code.
+
+
+def _cups(boxes, scores=None) -> Scene:
+    """Relation-free scene of cups at ``boxes`` (scores given for a prediction)."""
+    return _scene(labels=["cup"] * len(boxes), boxes=boxes, rels={}, scores=scores)
+
+
+def test_vmrn_iou_counts_pixels_inclusively():
+    """+1 convention: a 5x3-pixel box in a 5x5 one has IoU 15/25 = 0.6, not 8/16 = 0.5."""
+    assert box_iou([[0, 0, 4, 2]], [[0, 0, 4, 4]])[0, 0] == 0.5
+    args = ([[0, 0, 4, 2]], ["cup"], [1.0], [[0, 0, 4, 4]], ["cup"])
+    assert match_detections(*args).tolist() == [-1]
+    assert match_detections(*args, protocol="vmrn").tolist() == [0]
+    # the same box decides mAP: a miss by default, a hit under VMRN
+    pred, truth = _cups([[0, 0, 4, 2]], scores=[0.9]), _cups([[0, 0, 4, 4]])
+    assert detection_map([pred], [truth])["mAP"] == 0.0
+    assert detection_map([pred], [truth], protocol="vmrn")["mAP"] == 1.0
+
+
+def test_vmrn_relations_use_inclusive_iou():
+    """A box at IoU 0.5 (continuous) / 0.6 (inclusive) loses both its pairs only by default."""
+    boxes = [[0, 0, 4, 4], [10, 0, 14, 4], [20, 0, 24, 4]]
+    truth = _scene(boxes=boxes)
+    pred = _pred(boxes=[[0, 0, 4, 2], *boxes[1:]])
+    default = relation_metrics([pred], [truth])
+    vmrn = relation_metrics([pred], [truth], protocol="vmrn")
+    assert (default["tp"], default["fp"]) == (1, 2)
+    assert (vmrn["tp"], vmrn["fp"], vmrn["IA"]) == (3, 0, 1.0)
+
+
+def test_vmrn_score_threshold_is_strict():
+    """A detection scoring exactly the threshold is kept by default and dropped under VMRN."""
+    m = relation_metrics([_pred(scores=[0.9, 0.8, 0.5])], [_truth()])
+    assert (m["tp"], m["fp"]) == (3, 0)
+    v = relation_metrics([_pred(scores=[0.9, 0.8, 0.5])], [_truth()], protocol="vmrn")
+    assert (v["tp"], v["fp"]) == (1, 0)
+    pred, truth = _cups([[0, 0, 10, 10]], scores=[0.5]), _cups([[0, 0, 10, 10]])
+    kept = detection_map([pred], [truth], score_threshold=0.5)
+    assert (kept["mAP"], kept["detections"]) == (1.0, 1)
+    dropped = detection_map([pred], [truth], score_threshold=0.5, protocol="vmrn")
+    assert (dropped["mAP"], dropped["detections"]) == (0.0, 0)
+    assert grasp_metrics([pred], [truth], score_threshold=0.5, protocol="vmrn")["AP_G"] == {
+        "cup": 0.0
+    }
+
+
+def test_vmrn_map_skips_difficult_objects():
+    """Difficult cup: not a positive, its detection ignored; TP,FP,TP of 2 vs FP,TP of 1."""
+    truth = _cups([[0, 0, 10, 10], [50, 0, 60, 10]])  # the second cup is difficult
+    pred = _cups([[50, 0, 60, 10], [100, 0, 110, 10], [0, 0, 10, 10]], scores=[0.9, 0.8, 0.7])
+    default = detection_map([pred], [truth])
+    # recall 1/2, 1/2, 1 at precision 1, 1/2, 2/3: levels 0-0.5 reach 1, 0.6-1 reach 2/3
+    assert default["AP"]["cup"] == pytest.approx((6 + 5 * 2 / 3) / 11)
+    vmrn = detection_map([pred], [truth], difficult=[[False, True]], protocol="vmrn")
+    # the first detection is ignored: FP then TP of one positive, precision 1/2 at recall 1
+    assert vmrn["AP"]["cup"] == pytest.approx(0.5)
+    assert vmrn["gt_objects"] == {"cup": 1} and default["gt_objects"] == {"cup": 2}
+    # without flags VMRN counts the cup like the default (only the +1 IoU differs, not here)
+    assert detection_map([pred], [truth], protocol="vmrn")["AP"] == default["AP"]
+    # a class whose every object is difficult has no positive: AP 0, as VOC's NaN recall gives
+    only = detection_map([pred], [truth], difficult=[[True, True]], protocol="vmrn")
+    assert only["AP"] == {"cup": 0.0}
+
+
+def test_difficult_flags_are_checked():
+    """Difficult flags need protocol 'vmrn' and one flag per ground-truth object."""
+    pred, truth = _cups([[0, 0, 10, 10]], scores=[0.9]), _cups([[0, 0, 10, 10]])
+    with pytest.raises(ValueError, match="counts every object"):
+        detection_map([pred], [truth], difficult=[[True]])
+    with pytest.raises(ValueError, match="image 0: 2 difficult flags for 1"):
+        detection_map([pred], [truth], difficult=[[True, False]], protocol="vmrn")
+    with pytest.raises(ValueError, match="2 lists of difficult flags for 1 images"):
+        detection_map([pred], [truth], difficult=[[True], [True]], protocol="vmrn")
+    assert detection_map([pred], [truth], difficult=[()], protocol="vmrn")["mAP"] == 1.0
+
+
+def test_vmrn_voc07_levels_are_compared_exactly():
+    """3 hits of 10 cups: recall 0.3 reaches the level 0.3 by default (4/11), not in VMRN's (3/11)."""
+    boxes = [[20 * i, 0, 20 * i + 10, 10] for i in range(10)]
+    pred, truth = _cups(boxes[:3], scores=[0.9, 0.8, 0.7]), _cups(boxes)
+    assert detection_map([pred], [truth])["mAP"] == pytest.approx(4 / 11)
+    assert detection_map([pred], [truth], protocol="vmrn")["mAP"] == pytest.approx(3 / 11)
+    # 6 and 7 of 10 miss their level too; 5 of 10 does not (0.5 is exact in binary)
+    for hits, levels in ((5, 6), (6, 6), (7, 7)):
+        rec = np.arange(1, hits + 1) / 10
+        assert voc07_ap(rec, np.ones(hits), protocol="vmrn") == pytest.approx(levels / 11)
+        assert voc07_ap(rec, np.ones(hits)) == pytest.approx((hits + 1) / 11)
+
+
+def test_vmrn_equal_iou_ties_go_to_the_last_box():
+    """Two identical free boxes: the default takes the first, VMRN's sort the last."""
+    args = ([[0, 0, 10, 10]], ["cup"], [1.0], [[0, 0, 10, 10], [0, 0, 10, 10]], ["cup", "cup"])
+    assert match_detections(*args).tolist() == [0]
+    assert match_detections(*args, protocol="vmrn").tolist() == [1]
+
+
+def test_vmrn_precision_without_predicted_pairs_is_zero():
+    """One object, one detection: no pair either way; OP is 1.0 by default and 0.0 in VMRN."""
+    truth, pred = _cups([[0, 0, 10, 10]]), _cups([[0, 0, 10, 10]], scores=[0.9])
+    default = relation_metrics([pred], [truth])
+    vmrn = relation_metrics([pred], [truth], protocol="vmrn")
+    assert (default["OR"], default["OP"], default["IA"]) == (1.0, 1.0, 1.0)
+    assert (vmrn["OR"], vmrn["OP"], vmrn["IA"]) == (1.0, 0.0, 1.0)
+
+
+def _pens(boxes, grasps, scores=None) -> Scene:
+    return Scene.from_matrix(
+        ["pen"] * len(boxes), _probs(len(boxes), {}), boxes=boxes, grasps=grasps, scores=scores
+    )
+
+
+def test_vmrn_grasp_map_takes_the_object_for_a_correct_grasp():
+    """A wrong-grasp detection does not use the pen up: the next detection's right grasp counts."""
+    good, turned = Grasp(x=5, y=5, w=8, h=3, theta=0), Grasp(x=5, y=5, w=8, h=3, theta=90)
+    truth = _pens([[0, 0, 10, 10]], [[good]])
+    pred = _pens([[0, 0, 10, 10], [0, 0, 10, 9]], [[turned], [good]], scores=[0.9, 0.8])
+    # default: the first claims the pen with a wrong grasp, the second is a duplicate
+    assert grasp_metrics([pred], [truth])["AP_G"] == {"pen": 0.0}
+    # VMRN: hits F, T of one positive; all-point AP = (1 - 0) * 1/2
+    vmrn = grasp_metrics([pred], [truth], protocol="vmrn")
+    assert vmrn["AP_G"] == {"pen": pytest.approx(0.5)}
+    # the diagnostic counts stay those of the mAP claim in both protocols
+    assert (vmrn["matched"], vmrn["grasp_correct"]) == (1, 0)
+
+
+def test_vmrn_grasp_map_is_all_point():
+    """Hit then miss of two pens: 11-point AP 6/11 by default, all-point AP 1/2 in VMRN."""
+    good = Grasp(x=5, y=5, w=8, h=3, theta=0)
+    gt2 = Grasp(x=25, y=5, w=8, h=3, theta=0)
+    turned = Grasp(x=25, y=5, w=8, h=3, theta=90)
+    boxes = [[0, 0, 10, 10], [20, 0, 30, 10]]
+    truth = _pens(boxes, [[good], [gt2]])
+    pred = _pens(boxes, [[good], [turned]], scores=[0.9, 0.8])
+    assert grasp_metrics([pred], [truth])["AP_G"]["pen"] == pytest.approx(6 / 11)
+    assert grasp_metrics([pred], [truth], protocol="vmrn")["AP_G"]["pen"] == pytest.approx(0.5)
+    assert all_point_ap([0.5, 0.5], [1.0, 0.5]) == pytest.approx(0.5)
+
+
+def test_vmrn_grasp_map_counts_objects_only_where_their_class_was_detected():
+    """A pen in an image without pen detections is no positive (VMRN), a miss by default."""
+    good = Grasp(x=5, y=5, w=8, h=3, theta=0)
+    truth = [_pens([[0, 0, 10, 10]], [[good]]), _pens([[0, 0, 10, 10]], [[good]])]
+    pred = [_pens([[0, 0, 10, 10]], [[good]], scores=[0.9]), Scene(objects=(), relations=())]
+    assert grasp_metrics(pred, truth)["AP_G"]["pen"] == pytest.approx(6 / 11)
+    assert grasp_metrics(pred, truth, protocol="vmrn")["AP_G"]["pen"] == 1.0
+
+
+def test_vmrn_grasp_map_leaves_out_classes_without_positives():
+    """Pens detected only where there is none: AP-G NaN, left out of VMRN's mean; 0 by default."""
+    good = Grasp(x=5, y=5, w=8, h=3, theta=0)
+    cup = Scene.from_matrix(["cup"], _probs(1, {}), boxes=[[0, 0, 10, 10]], grasps=[[good]])
+    found = Scene.from_matrix(
+        ["cup"], _probs(1, {}), boxes=[[0, 0, 10, 10]], grasps=[[good]], scores=[0.9]
+    )
+    truth = [cup, _pens([[0, 0, 10, 10]], [[good]])]
+    pred = [
+        Scene.from_matrix(
+            ["cup", "pen"],
+            _probs(2, {}),
+            boxes=[[0, 0, 10, 10], [40, 0, 50, 10]],
+            grasps=[[good], [good]],
+            scores=[0.9, 0.8],
+        ),
+        Scene(objects=(), relations=()),
+    ]
+    assert grasp_metrics([found, pred[1]], truth)["AP_G"] == {"cup": 1.0, "pen": 0.0}
+    default = grasp_metrics(pred, truth)
+    assert default["AP_G"] == {"cup": 1.0, "pen": 0.0} and default["mAP_G"] == 0.5
+    vmrn = grasp_metrics(pred, truth, protocol="vmrn")
+    assert vmrn["AP_G"]["cup"] == 1.0 and math.isnan(vmrn["AP_G"]["pen"])
+    assert vmrn["mAP_G"] == 1.0
+    # no pen detected anywhere: AP 0 (not NaN) in VMRN too
+    assert grasp_metrics([found, pred[1]], truth, protocol="vmrn")["AP_G"] == {
+        "cup": 1.0,
+        "pen": 0.0,
+    }
+
+
+def test_unknown_protocol_is_named():
+    """An unknown protocol is a ValueError (and RelGraphError) listing the known ones."""
+    from relgraph import RelGraphError
+
+    for call in (
+        lambda: relation_metrics([_pred()], [_truth()], protocol="voc"),
+        lambda: detection_map([_pred()], [_truth()], protocol="voc"),
+        lambda: grasp_metrics([_pred()], [_truth()], protocol="voc"),
+        lambda: voc07_ap([1.0], [1.0], protocol="voc"),
+    ):
+        with pytest.raises(ValueError, match="'voc'; known: default, vmrn") as info:
+            call()
+        assert isinstance(info.value, RelGraphError)
+    assert sorted(PROTOCOLS) == ["default", "vmrn"]
+
+
+def test_vmrn_agrees_with_default_away_from_the_boundaries():
+    """Well-separated boxes, scores off the threshold, no ties: both protocols give the same."""
+    pred = _pred(rels={**RELS, (0, 2): "on"}, scores=[0.95, 0.85, 0.75])
+    assert relation_metrics([pred], [_truth()], protocol="vmrn") == relation_metrics(
+        [pred], [_truth()]
+    )
+    assert detection_map([pred], [_truth()], protocol="vmrn") == detection_map([pred], [_truth()])
