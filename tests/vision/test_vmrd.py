@@ -210,6 +210,23 @@ def test_conflicting_pair_keeps_the_mirrored_direction(tmp_path: Path) -> None:
     assert data.record(0).on_pairs == ((0, 1),)
 
 
+def test_difficult_flags_are_kept(tmp_path: Path) -> None:
+    """<difficult>1</difficult> reads True; 0 or no element reads False (evaluate's vmrn mAP)."""
+    plain = _obj("cup", (2, 2, 8, 8), 2)
+    _write(
+        tmp_path,
+        "x",
+        [
+            _obj("box", (1, 1, 9, 9), 1).replace("<difficult>0<", "<difficult>1<"),
+            plain,
+            _obj("pen", (20, 2, 30, 8), 3).replace("<difficult>0</difficult>", ""),
+        ],
+        [],
+    )
+    (tmp_path / "ImageSets/Main/trainval.txt").write_text("x\n")
+    assert VMRD(tmp_path).record(0).difficult == (True, False, False)
+
+
 def test_collate_fn_makes_lists(root: Path) -> None:
     """collate_fn turns a batch into a list of images and a list of targets."""
     data = _quiet(root, split="all")
