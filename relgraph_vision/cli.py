@@ -34,6 +34,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("relgraph_vision.evaluate", "evaluate a model on a dataset"),
     "demo": ("relgraph_vision.demo", "detect and plan on a synthetic scene, write the pictures"),
     "ablation": ("relgraph_vision.train", "train and evaluate the paper's ablation table"),
+    "calibrate": (
+        "relgraph_vision.calibration",
+        "fit the relation temperature on held-out ground truth; report ECE and accuracy",
+    ),
 }
 
 

@@ -6,7 +6,12 @@ A model file is a ``torch.save``-d dict::
 
     {"format": "relgraph-vision-model", "format_version": 1,
      "config": "<ModelConfig as JSON>", "classes": ["box", ...],
-     "half": False, "state_dict": {name: tensor, ...}}
+     "half": False, "state_dict": {name: tensor, ...},
+     "relation_temperature": 1.0}
+
+``relation_temperature`` (the relation head's softmax temperature, fitted by
+``relgraph-vision calibrate``) was added within format version 1: a file without it loads with
+1.0, the raw softmax, exactly as before.
 
 Only plain containers, strings, numbers and tensors are stored, so ``torch.load`` reads it with
 ``weights_only=True`` and loading a file never runs code from it.
@@ -130,6 +135,9 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
         "classes": list(config.classes),
         "half": bool(half),
         "state_dict": state,
+        "relation_temperature": float(
+            getattr(getattr(model, "relation_head", None), "temperature", 1.0)
+        ),
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -241,7 +249,8 @@ def load_model(
     Returns
     -------
     RelGraphNet
-        The network with its ``config``, in eval mode.
+        The network with its ``config``, in eval mode; its relation head's ``temperature``
+        is the file's ``relation_temperature`` (1.0 for a file without one).
 
     Raises
     ------
@@ -250,7 +259,8 @@ def load_model(
         (the message says how to train one). Never falls back to random weights.
     ModelFileError
         If the file is corrupt, not a relgraph-vision model file, from a newer format version,
-        or its weights do not fit its config (missing or unexpected names, wrong shapes).
+        or its weights do not fit its config (missing or unexpected names, wrong shapes), or
+        its ``relation_temperature`` is not a finite number above 0.
 
     Examples
     --------
@@ -295,6 +305,14 @@ def load_model(
     _check_state(path, model, state)
     # load_state_dict copies into the network's own tensors, casting fp16 files back.
     model.load_state_dict(state, strict=True)
+    from relgraph_vision.relation_head import check_temperature
+
+    try:
+        model.relation_head.temperature = check_temperature(
+            payload.get("relation_temperature", 1.0)
+        )
+    except ValueError as err:
+        raise ModelFileError(f"'{path}': {err}") from err
     return model.to(device).eval()
 
 

@@ -327,6 +327,82 @@ class RelGraphNet(nn.Module):
             labels_ji.append(relations[owner[j], owner[i]])
         return boxes_out, pairs_out, labels_ij, labels_ji
 
+    def box_relation_logits(
+        self, images: list[Tensor], boxes: Sequence[Tensor]
+    ) -> list[dict[str, Tensor | float]]:
+        """Run the relation head alone on given boxes (e.g. the ground truth), skipping detection.
+
+        The images go through the transform, the backbone and MSFA as in ``forward``; the
+        boxes are resized with the images. The pairs scored are those the head scores at
+        inference (``RelationHead.candidate_pairs``: every pair, or only overlapping ones with
+        ``skip_disjoint``); every other pair's output is (0, 0, 1). The head's ``temperature``
+        is not applied: these are logits (:func:`~relgraph_vision.relation_head.pair_probabilities`
+        turns them into the output's probabilities).
+
+        Parameters
+        ----------
+        images : list of Tensor
+            float [3, H, W] RGB images in [0, 1].
+        boxes : sequence of Tensor
+            Per image float [K, 4] boxes (x1, y1, x2, y2) in that image's pixels.
+
+        Returns
+        -------
+        list of dict
+            Per image: ``pairs`` int64 [M, 2] (i < j), ``logits_ij`` and ``logits_ji`` float32
+            [M, 3] (on, under, no_rel) of "i ... j" and of "j ... i", and ``cells_per_pixel``
+            (float): relation-map cells per pixel of this image, for sizes on the map.
+
+        Raises
+        ------
+        ValueError
+            If the numbers of images and box tensors differ, or a box tensor is not [K, 4].
+
+        Examples
+        --------
+        >>> from relgraph_vision import ModelConfig, build_model
+        >>> net = build_model(ModelConfig.preset("cpu", min_size=64, max_size=64)).eval()
+        >>> boxes = torch.tensor([[0.0, 0, 30, 30], [20, 20, 50, 60], [55, 0, 60, 10]])
+        >>> with torch.no_grad():
+        ...     out = net.box_relation_logits([torch.rand(3, 64, 64)], [boxes])[0]
+        >>> out["pairs"].tolist(), tuple(out["logits_ij"].shape), out["cells_per_pixel"]
+        ([[0, 1]], (1, 3), 0.125)
+        """
+        if len(images) != len(boxes):
+            raise ValueError(f"got {len(images)} images but {len(boxes)} box tensors")
+        for k, b in enumerate(boxes):
+            if b.ndim != 2 or b.shape[-1] != 4:
+                raise ValueError(f"boxes[{k}] has shape {tuple(b.shape)}, expected [K, 4]")
+        original_sizes = [tuple(img.shape[-2:]) for img in images]
+        image_list, _ = self.transform(images)
+        batch = image_list.tensors
+        relation_map = self._relation_map(self.backbone(batch))
+        spatial_scale = relation_map.shape[-1] / batch.shape[-1]
+        resized = [
+            resize_boxes(b.to(batch.device, torch.float32), old, new)
+            for b, old, new in zip(boxes, original_sizes, image_list.image_sizes, strict=True)
+        ]
+        pairs = [self.relation_head.candidate_pairs(b) for b in resized]
+        counts = [p.shape[0] for p in pairs]
+        if sum(counts):
+            logits_ij, logits_ji = self.relation_head.pair_logits(
+                relation_map, resized, pairs, spatial_scale
+            )
+        else:
+            logits_ij = logits_ji = batch.new_zeros((0, 3))
+        out = []
+        for p, l_ij, l_ji, old, new in zip(
+            pairs,
+            logits_ij.float().split(counts),
+            logits_ji.float().split(counts),
+            original_sizes,
+            image_list.image_sizes,
+            strict=True,
+        ):
+            scale = math.sqrt(new[0] / old[0] * new[1] / old[1]) * spatial_scale
+            out.append({"pairs": p, "logits_ij": l_ij, "logits_ji": l_ji, "cells_per_pixel": scale})
+        return out
+
     # -- forward -------------------------------------------------------------------------------
 
     def forward(

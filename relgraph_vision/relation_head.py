@@ -6,6 +6,7 @@ Each pair pools its subject, object, union and intersection boxes; both orders a
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -14,7 +15,13 @@ from torchvision.ops import roi_align
 
 from ._boxes import intersection_boxes, union_boxes
 
-__all__ = ["RelationHead", "average_orders", "relation_matrix"]
+__all__ = [
+    "RelationHead",
+    "average_orders",
+    "check_temperature",
+    "pair_probabilities",
+    "relation_matrix",
+]
 
 
 def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
@@ -43,6 +50,69 @@ def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
     under = (probs_ij[:, 1] + probs_ji[:, 0]) / 2
     none = (probs_ij[:, 2] + probs_ji[:, 2]) / 2
     return torch.stack([on, under, none], dim=1)
+
+
+def check_temperature(value: object) -> float:
+    """``value`` as a softmax temperature: a finite number above zero.
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not a real number, not finite, or not positive (a bool is no number).
+
+    Examples
+    --------
+    >>> check_temperature(1.5)
+    1.5
+    >>> check_temperature(0)
+    Traceback (most recent call last):
+    ...
+    ValueError: relation temperature must be a finite number above 0; got 0
+    """
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"relation temperature must be a finite number above 0; got {value!r}")
+    return float(value)
+
+
+def pair_probabilities(
+    logits_ij: Tensor, logits_ji: Tensor, temperature: float | Tensor = 1.0
+) -> Tensor:
+    """The head's output for some pairs: both orders' softmax at ``temperature``, averaged.
+
+    Temperature scaling divides the logits by T before the softmax: T > 1 flattens the
+    probabilities, T < 1 sharpens them, the argmax of each order stays. Inference
+    (``RelationHead.forward``) and calibration (:mod:`relgraph_vision.calibration`) both use
+    this function, so the fitted T is the one applied.
+
+    Parameters
+    ----------
+    logits_ij, logits_ji : Tensor
+        float [M, 3] (on, under, no_rel) logits of "i ... j" and of "j ... i".
+    temperature : float or Tensor, default 1.0
+        T > 0 (a 0-d tensor when fitting it by gradient). At 1.0 the logits are used as they
+        are.
+
+    Returns
+    -------
+    Tensor
+        float32 [M, 3] (float64 for float64 logits) (on, under, no_rel) of "i ... j",
+        mirror-consistent (:func:`average_orders`).
+
+    Examples
+    --------
+    >>> l_ij, l_ji = torch.tensor([[2.0, 0.0, 0.0]]), torch.tensor([[0.0, 2.0, 0.0]])
+    >>> [round(p, 3) for p in pair_probabilities(l_ij, l_ji)[0].tolist()]
+    [0.787, 0.107, 0.107]
+    >>> [round(p, 3) for p in pair_probabilities(l_ij, l_ji, temperature=2.0)[0].tolist()]
+    [0.576, 0.212, 0.212]
+    """
+    # float16 / bfloat16 (autocast) go to float32; float64 (calibration's fitting) stays
+    dtype = torch.promote_types(logits_ij.dtype, torch.float32)
+    logits_ij, logits_ji = logits_ij.to(dtype), logits_ji.to(dtype)
+    if isinstance(temperature, Tensor) or temperature != 1.0:  # a tensor may carry a gradient
+        logits_ij, logits_ji = logits_ij / temperature, logits_ji / temperature
+    return average_orders(logits_ij.softmax(dim=1), logits_ji.softmax(dim=1))
 
 
 def relation_matrix(num_objects: int, pairs: Tensor, probs: Tensor) -> Tensor:
@@ -123,6 +193,11 @@ class RelationHead(nn.Module):
         iterations against 67 % with it; models saved before the option existed have none.
     sampling_ratio : int
         roi_align sampling points per bin side.
+    temperature : float
+        Softmax temperature of the inference probabilities (:func:`pair_probabilities`);
+        not a weight: a model file stores it beside the weights (``relation_temperature``,
+        fitted by ``relgraph-vision calibrate``), and the attribute can be set after
+        construction. Training uses the raw logits.
 
     Examples
     --------
@@ -144,8 +219,10 @@ class RelationHead(nn.Module):
         skip_disjoint: bool = True,
         sampling_ratio: int = 2,
         norm: bool = True,
+        temperature: float = 1.0,
     ) -> None:
         super().__init__()
+        self.temperature = check_temperature(temperature)
         self.pool_size = pool_size
         self.sampling_ratio = sampling_ratio
         self.intersection = intersection
@@ -261,7 +338,8 @@ class RelationHead(nn.Module):
         -------
         list of Tensor
             Per image float [K_b, K_b, 3] (on, under, no_rel) of ordered pair (i, j), both orders
-            averaged so [i, j] and [j, i] are mirrors; diagonal and skipped pairs (0, 0, 1).
+            averaged so [i, j] and [j, i] are mirrors, at ``temperature``; diagonal and skipped
+            pairs (0, 0, 1).
         """
         pairs = [self.candidate_pairs(b) for b in boxes]
         if sum(p.shape[0] for p in pairs) == 0:
@@ -270,7 +348,7 @@ class RelationHead(nn.Module):
                 for b, p in zip(boxes, pairs, strict=True)
             ]
         logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale)
-        probs = average_orders(logits_ij.float().softmax(dim=1), logits_ji.float().softmax(dim=1))
+        probs = pair_probabilities(logits_ij, logits_ji, self.temperature)
         out, start = [], 0
         for b, p in zip(boxes, pairs, strict=True):
             out.append(relation_matrix(len(b), p, probs[start : start + len(p)]))
