@@ -620,9 +620,9 @@ def write_reliability_diagram(
 ) -> Path:
     """Draw reliability diagrams (one panel per entry) to a PNG file, headless.
 
-    Each panel shows the accuracy of each confidence bin against its range (bars), the
-    diagonal of perfect calibration, the gap to each bin's mean confidence, the share of
-    predictions per bin below, and the ECE.
+    Each panel shows the accuracy of each confidence bin (bars), the bin's mean confidence
+    (red tick, joined to the bar by the gap), the diagonal of perfect calibration, the ECE,
+    and below, the share of predictions per bin.
 
     Parameters
     ----------
@@ -681,18 +681,17 @@ def write_reliability_diagram(
             lw=0.5,
             label="accuracy",
         )
-        gap = np.where(count > 0, confidence - accuracy, 0.0)
-        top.bar(
-            lower,
-            gap,
-            width,
-            bottom=accuracy,
-            align="edge",
+        full = count > 0
+        centre = (lower + upper) / 2
+        top.vlines(centre[full], accuracy[full], confidence[full], color="tab:red", lw=1.5)
+        top.plot(
+            centre[full],
+            confidence[full],
+            "_",
             color="tab:red",
-            alpha=0.35,
-            edgecolor="tab:red",
-            lw=0.5,
-            label="gap to confidence",
+            ms=12,
+            mew=2,
+            label="mean confidence",
         )
         top.plot([0, 1], [0, 1], "k--", lw=1)
         top.set(xlim=(0, 1), ylim=(0, 1), ylabel="accuracy", title=name)
