@@ -6,27 +6,29 @@ These are the embedding edges of relgraph: other stacks consume a scene as a gra
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import networkx as nx
+from pydantic import ValidationError
 
 from relgraph._errors import SceneError
-from relgraph._plan import Plan, plan
-from relgraph._scene import Relation, Scene, SceneObject
+from relgraph._plan import Plan, _as_scene, plan
+from relgraph._scene import Relation, Scene, SceneObject, _scene_error
 
 __all__ = ["from_networkx", "to_dot", "to_networkx", "to_pddl"]
 
 _NODE_FIELDS = ("label", "score", "bbox", "grasps")
 
 
-def to_networkx(scene: Scene) -> nx.DiGraph:
+def to_networkx(scene: Scene | Mapping[str, Any]) -> nx.DiGraph:
     """Return the scene as a directed graph with one edge per ordered pair that has records.
 
     Parameters
     ----------
-    scene : Scene
-        The scene to export. It is not resolved: contradictions stay as they are.
+    scene : Scene or mapping
+        The scene to export (a mapping is validated as one). It is not resolved:
+        contradictions stay as they are.
 
     Returns
     -------
@@ -40,6 +42,12 @@ def to_networkx(scene: Scene) -> nx.DiGraph:
         their indices in ``scene.relations`` as ``positions``, so that :func:`from_networkx`
         gives the same scene back. Records of ``(b, a)`` become the edge
         ``(b, a)``; they are not folded into ``(a, b)``.
+
+    Raises
+    ------
+    SceneError
+        If ``scene`` is neither a Scene nor a mapping that validates as one (a :class:`Plan`
+        included: use ``Plan.to_networkx`` for its resolved graph).
 
     See Also
     --------
@@ -57,6 +65,12 @@ def to_networkx(scene: Scene) -> nx.DiGraph:
     >>> G.nodes["box"]["label"], round(G.edges["box", "tape"]["on"], 2)
     ('box', 0.8)
     """
+    if isinstance(scene, Plan):
+        raise SceneError(
+            "to_networkx takes a Scene; for a Plan use plan.to_networkx() (the resolved graph) "
+            "or to_networkx(plan.scene)"
+        )
+    scene = _as_scene(scene)
     graph = nx.DiGraph()
     for obj in scene.objects:
         graph.add_node(obj.id, **{field: getattr(obj, field) for field in _NODE_FIELDS})
@@ -82,8 +96,19 @@ def to_networkx(scene: Scene) -> nx.DiGraph:
 def _edge_relations(u: Any, v: Any, data: Mapping[str, Any]) -> list[dict[str, Any] | Relation]:
     """Relation records of one edge: its ``relations``, else its kind or its probabilities."""
     if "relations" in data:
-        records = list(data["relations"])
+        try:
+            records = list(data["relations"])
+        except TypeError as err:
+            raise SceneError(
+                f"edge ({u!r}, {v!r}): 'relations' must be a sequence of relation records, "
+                f"got {type(data['relations']).__name__}"
+            ) from err
         for record in records:
+            if not isinstance(record, (Relation, Mapping)):
+                raise SceneError(
+                    f"edge ({u!r}, {v!r}): relation record {record!r} is not a Relation or a "
+                    "mapping"
+                )
             pair = (
                 (record.subject, record.object)
                 if isinstance(record, Relation)
@@ -111,50 +136,64 @@ def _edge_relations(u: Any, v: Any, data: Mapping[str, Any]) -> list[dict[str, A
 def from_networkx(graph: nx.DiGraph) -> Scene:
     """Build a scene from a directed graph laid out as :func:`to_networkx` lays it out.
 
-    Parameters
-    ----------
-    graph : networkx.DiGraph
-        Nodes are object ids (``str``); node attributes ``label`` (default: the id), ``score``,
-        ``bbox`` and ``grasps`` are optional. Each edge ``(subject, object)`` gives its records by
-        the first of: ``relations`` (records of that ordered pair, with optional ``positions``,
-        their indices in the scene's relation list), ``kind`` (with an optional
-        ``confidence``), or the three probabilities ``on``, ``under``, ``no_rel`` read in the
-        edge's direction. Other attributes are ignored.
+        Parameters
+        ----------
+        graph : networkx.DiGraph
+            Nodes are object ids (``str``); node attributes ``label`` (default: the id), ``score``,
+            ``bbox`` and ``grasps`` are optional. Each edge ``(subject, object)`` gives its records by
+            the first of: ``relations`` (records of that ordered pair, with optional ``positions``,
+            their indices in the scene's relation list), ``kind`` (with an optional
+            ``confidence``), or the three probabilities ``on``, ``under``, ``no_rel`` read in the
+            edge's direction. Other attributes are ignored.
 
-    Returns
-    -------
-    Scene
-        ``from_networkx(to_networkx(scene)) == scene``. Records are ordered by the edges'
-        ``positions`` where present; the others follow in edge order.
+        Returns
+        -------
+        Scene
+            ``from_networkx(to_networkx(scene)) == scene``. Records are ordered by the edges'
+            ``positions`` where present; the others follow in edge order.
 
-    Raises
-    ------
-    SceneError
-        An edge carries none of the relation attributes, or a node id is not a string.
-    pydantic.ValidationError
-        An attribute is not valid for its field (the error names it).
+        Raises
+        ------
+        SceneError
+            ``graph`` is not a ``networkx.DiGraph``, an edge carries none of the relation
+            attributes, a node id is not a string, or an attribute is not valid for its field
+            (the message names the node or edge and the field).
 
-    Examples
-    --------
-    >>> import networkx as nx
-    >>> from relgraph import from_networkx
-    >>> G = nx.DiGraph()
-    >>> G.add_edge("box", "toothpaste", kind="on", confidence=0.9)
-    >>> scene = from_networkx(G)
-    >>> scene.ids, scene.relations[0].kind
-    (('box', 'toothpaste'), 'on')
+        Examples
+        --------
+        >>> import networkx as nx
+        >>> from relgraph import from_networkx
+        >>> G = nx.DiGraph()
+        >>> G.add_edge("box", "toothpaste", kind="on", confidence=0.9)
+        >>> scene = from_networkx(G)
+        >>> scene.ids, scene.relations[0].kind
+        (('box', 'toothpaste'), 'on')
     """
+    if not isinstance(graph, nx.DiGraph):
+        hint = (
+            " (an undirected graph has no subject and object)"
+            if isinstance(graph, nx.Graph)
+            else ""
+        )
+        raise SceneError(f"expected a networkx.DiGraph, got {type(graph).__name__}{hint}")
     objects = []
     for node, data in graph.nodes(data=True):
         if not isinstance(node, str):
             raise SceneError(f"node {node!r}: object ids must be str, not {type(node).__name__}")
         fields = {field: data[field] for field in _NODE_FIELDS if field in data}
         fields.setdefault("label", node)
-        objects.append(SceneObject(id=node, **fields))
+        try:
+            objects.append(SceneObject(id=node, **fields))
+        except ValidationError as err:
+            raise SceneError(f"node {node!r}: {_scene_error(err)}") from err
     keyed = []
     for u, v, data in graph.edges(data=True):
         records = _edge_relations(u, v, data)
         positions = data.get("positions", ())
+        if not isinstance(positions, Sequence) or not all(
+            isinstance(p, (int, float)) for p in positions
+        ):
+            positions = ()  # not positions as to_networkx writes them: treat as hand-built
         if len(positions) != len(records):
             # Hand-built edges have no positions: they follow the recorded ones in edge order.
             positions = [float("inf")] * len(records)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Literal
 
 import networkx as nx
@@ -565,6 +565,12 @@ def validate_plan(scene: Scene | Mapping[str, Any], order: Sequence[str]) -> lis
     The order may be partial (a sub-plan); it is checked for unknown ids, repeated ids, and
     objects picked while an object not yet picked rests on them.
 
+    Raises
+    ------
+    SceneError
+        If the scene is invalid, or ``order`` is not a sequence of str (a bare str is refused:
+        ``"ab"`` would read as the ids ``"a"``, ``"b"``).
+
     Examples
     --------
     >>> s = {"objects": [{"id": "a", "label": "x"}, {"id": "b", "label": "x"}],
@@ -579,6 +585,15 @@ def validate_plan(scene: Scene | Mapping[str, Any], order: Sequence[str]) -> lis
     index = scene._lookup[1]
     rank = res.table.rank
     ids = res.table.ids
+    if isinstance(order, (str, bytes)) or not isinstance(order, Iterable):
+        raise SceneError(
+            f"order must be a sequence of object ids, got {type(order).__name__}"
+            + (" (wrap one id in a list)" if isinstance(order, str) else "")
+        )
+    order = list(order)
+    for t, obj in enumerate(order):
+        if not isinstance(obj, str):
+            raise SceneError(f"order[{t}] = {obj!r}: object ids are str, not {type(obj).__name__}")
     picked: dict[int, int] = {}
     out: list[Violation] = []
     for t, obj in enumerate(order):

@@ -18,6 +18,7 @@ from relgraph._types import (
     Angle,
     Confidence,
     FiniteFloat,
+    Label,
     NonNegativeFloat,
     ObjectId,
     Probability,
@@ -29,6 +30,9 @@ __all__ = ["Grasp", "Relation", "RelationProbs", "Scene", "SceneObject"]
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 #: A probs record may sum to 1 within this tolerance; it is then renormalised.
 SUM_TOLERANCE = 0.01
+#: A sum this close to 1 is left as it is: renormalising it again could move a value by an ulp,
+#: so ``model_validate_json(model_dump_json())`` would not give the same probabilities back.
+EXACT_SUM = 1e-12
 #: from_matrix keeps a pair unless its averaged P(none) is at least 1 - this.
 CERTAIN_NONE = 1e-9
 
@@ -118,7 +122,7 @@ class SceneObject(BaseModel):
     model_config = _FROZEN
 
     id: ObjectId
-    label: str
+    label: Label
     score: Probability = 1.0
     bbox: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] | None = None
     grasps: tuple[Grasp, ...] = ()
@@ -136,7 +140,8 @@ class RelationProbs(BaseModel):
     """Probabilities of the three states of an ordered pair (subject, object).
 
     ``on`` = P(subject on object), ``under`` = P(object on subject), ``no_rel`` = P(none). Each is
-    in [0, 1]; they must sum to 1 within 0.01 and are renormalised to sum to 1 exactly.
+    in [0, 1]; they must sum to 1 within 0.01 and are renormalised to sum to 1 (to within
+    1e-12; a sum that close is kept as it is, so a JSON round trip returns equal values).
 
     Examples
     --------
@@ -158,8 +163,9 @@ class RelationProbs(BaseModel):
                 f"probabilities (on={self.on}, under={self.under}, no_rel={self.no_rel}) "
                 f"sum to {total:.6g}, not 1 (within {SUM_TOLERANCE})"
             )
-        if total != 1.0:
-            # Frozen model: renormalise in place once, during validation.
+        if abs(total - 1.0) > EXACT_SUM:
+            # Frozen model: renormalise in place once, during validation. The result sums to 1
+            # within a few ulps, so validating it again (a JSON round trip) leaves it alone.
             object.__setattr__(self, "on", self.on / total)
             object.__setattr__(self, "under", self.under / total)
             object.__setattr__(self, "no_rel", self.no_rel / total)
@@ -324,7 +330,7 @@ class Scene(BaseModel):
         >>> Scene(objects=[{"id": "t1", "label": "tape"}]).get("t1").label
         'tape'
         """
-        k = self._lookup[1].get(id)
+        k = self._lookup[1].get(id) if isinstance(id, str) else None
         if k is None:
             raise self._missing(id)
         return self.objects[k]
@@ -346,7 +352,7 @@ class Scene(BaseModel):
         """
         index = self._lookup[1]
         for i in ids:
-            if i not in index:
+            if not isinstance(i, str) or i not in index:
                 raise self._missing(i)
         gone = set(ids)
         objects = tuple(o for o in self.objects if o.id not in gone)
@@ -446,6 +452,8 @@ class Scene(BaseModel):
         >>> s.to_matrix()[1, 0].tolist()
         [0.0, 0.8, 0.2]
         """
+        if isinstance(labels, (str, bytes)) or not isinstance(labels, Sequence):
+            raise SceneError(f"labels: expected a sequence of str, got {type(labels).__name__}")
         n = len(labels)
         try:
             p = np.asarray(probs, dtype=np.float64)

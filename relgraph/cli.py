@@ -1,7 +1,8 @@
 """The ``relgraph`` command line: plan a scene file, print the Scene JSON Schema, export DOT or PDDL.
 
 Bad input ends with exit status 2 and one line on stderr naming the file and the field; an
-unknown target ends with exit status 1 and the labels present. Never a traceback.
+unknown target ends with exit status 1 and the labels present; an unexpected exception (a bug)
+with status 70 and one line saying so (``--debug`` or ``RELGRAPH_DEBUG=1`` shows its traceback).
 """
 
 from __future__ import annotations
@@ -16,23 +17,26 @@ import pydantic
 
 from relgraph._errors import RelGraphError, TargetNotFoundError
 from relgraph._export import to_dot, to_pddl
+from relgraph._guard import (
+    EXIT_OK,
+    EXIT_TARGET,
+    EXIT_USAGE,
+    InputError,
+    OneLineParser,
+    check_output_path,
+    debug_enabled,
+    last_resort,
+    one_line,
+    read_json,
+)
 from relgraph._plan import Plan, plan
 from relgraph._scene import Scene
 
 __all__ = ["main"]
 
-EXIT_OK = 0
-EXIT_TARGET = 1
-EXIT_USAGE = 2
-
-
-class _InputError(Exception):
-    """Bad input for the CLI; the message is already one line that names the file."""
-
-
-def _one_line(text: str) -> str:
-    """Collapse a message to one line so stderr stays a single line."""
-    return " ".join(str(text).split())
+# Bad input for the CLI; the message is already one line that names the file.
+_InputError = InputError
+_one_line = one_line
 
 
 def _format_validation(error: pydantic.ValidationError) -> str:
@@ -47,26 +51,8 @@ def _format_validation(error: pydantic.ValidationError) -> str:
 def _load_scene(source: str) -> Scene:
     """Read and validate a Scene from a JSON file, or from stdin for ``-``."""
     name = "<stdin>" if source == "-" else source
-    try:
-        if source == "-":
-            text = sys.stdin.read()
-        else:
-            path = Path(source)
-            if path.is_dir():
-                raise _InputError(f"{name}: is a directory, not a scene file")
-            text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as err:
-        raise _InputError(f"{name}: no such file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise _InputError(f"{name}: cannot read: {_one_line(err)}") from err
-    if not text.strip():
-        raise _InputError(f"{name}: empty file, expected a Scene JSON object")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise _InputError(
-            f"{name}: not JSON: {err.msg} at line {err.lineno} column {err.colno}"
-        ) from err
+    # Bounded nesting and number size: hostile but valid JSON is an error, not a RecursionError.
+    data = read_json(source, what="Scene JSON object")
     if not isinstance(data, dict):
         raise _InputError(
             f"{name}: expected a JSON object with 'objects' and 'relations', "
@@ -159,7 +145,7 @@ def _run_schema(args: argparse.Namespace) -> int:
 
 
 def _write(path: str, text: str) -> None:
-    """Write an output file, reporting failures as input errors."""
+    """Write an output file (checked before planning), reporting failures as input errors."""
     try:
         Path(path).write_text(text, encoding="utf-8")
     except OSError as err:
@@ -170,6 +156,11 @@ def _run_export(args: argparse.Namespace) -> int:
     """``relgraph export``."""
     if args.to == "dot" and (args.domain_out or args.problem_out):
         raise _InputError("--domain-out/--problem-out apply to --to pddl only")
+    for option, path in (("--domain-out", args.domain_out), ("--problem-out", args.problem_out)):
+        if path is not None:  # before any work: a bad path fails fast, not after planning
+            check_output_path(path, option)
+    if args.domain_out is not None and args.domain_out == args.problem_out:
+        raise _InputError("--domain-out and --problem-out name the same file")
     the_plan = _plan_for(args.file, args.target)
     if args.to == "dot":
         sys.stdout.write(to_dot(the_plan))
@@ -189,11 +180,18 @@ def _run_export(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``relgraph`` argument parser (subcommands ``plan``, ``schema``, ``export``)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="relgraph",
         description="Safe pick orders from manipulation relationships (on / under / no_rel).",
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="on an internal error, print its traceback (also: RELGRAPH_DEBUG=1)",
+    )
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser
+    )
 
     p_plan = sub.add_parser(
         "plan",
@@ -233,7 +231,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 on success, 1 for an unknown target, 2 for bad input or usage.
+        0 on success, 1 for an unknown target, 2 for bad input or usage, 70 for an unexpected
+        error (a bug: one line on stderr; ``--debug`` or ``RELGRAPH_DEBUG=1`` prints the
+        traceback), 130 when interrupted.
 
     Examples
     --------
@@ -248,7 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.run(args)
     except _InputError as err:
-        print(f"relgraph: error: {err}", file=sys.stderr)
+        print(f"relgraph: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
     except TargetNotFoundError as err:
         name = "<stdin>" if args.file == "-" else args.file
@@ -258,3 +258,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The reader went away (``relgraph plan x | head``); nothing left to say.
         sys.stderr.close()
         return EXIT_OK
+    except KeyboardInterrupt:
+        print("relgraph: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # the last resort: a bug, not bad input
+        return last_resort("relgraph", err, debug=debug_enabled(args.debug))
