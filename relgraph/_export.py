@@ -136,38 +136,38 @@ def _edge_relations(u: Any, v: Any, data: Mapping[str, Any]) -> list[dict[str, A
 def from_networkx(graph: nx.DiGraph) -> Scene:
     """Build a scene from a directed graph laid out as :func:`to_networkx` lays it out.
 
-        Parameters
-        ----------
-        graph : networkx.DiGraph
-            Nodes are object ids (``str``); node attributes ``label`` (default: the id), ``score``,
-            ``bbox`` and ``grasps`` are optional. Each edge ``(subject, object)`` gives its records by
-            the first of: ``relations`` (records of that ordered pair, with optional ``positions``,
-            their indices in the scene's relation list), ``kind`` (with an optional
-            ``confidence``), or the three probabilities ``on``, ``under``, ``no_rel`` read in the
-            edge's direction. Other attributes are ignored.
+    Parameters
+    ----------
+    graph : networkx.DiGraph
+        Nodes are object ids (``str``); node attributes ``label`` (default: the id), ``score``,
+        ``bbox`` and ``grasps`` are optional. Each edge ``(subject, object)`` gives its records by
+        the first of: ``relations`` (records of that ordered pair, with optional ``positions``,
+        their indices in the scene's relation list), ``kind`` (with an optional
+        ``confidence``), or the three probabilities ``on``, ``under``, ``no_rel`` read in the
+        edge's direction. Other attributes are ignored.
 
-        Returns
-        -------
-        Scene
-            ``from_networkx(to_networkx(scene)) == scene``. Records are ordered by the edges'
-            ``positions`` where present; the others follow in edge order.
+    Returns
+    -------
+    Scene
+        ``from_networkx(to_networkx(scene)) == scene``. Records are ordered by the edges'
+        ``positions`` where present; the others follow in edge order.
 
-        Raises
-        ------
-        SceneError
-            ``graph`` is not a ``networkx.DiGraph``, an edge carries none of the relation
-            attributes, a node id is not a string, or an attribute is not valid for its field
-            (the message names the node or edge and the field).
+    Raises
+    ------
+    SceneError
+        ``graph`` is not a ``networkx.DiGraph``, an edge carries none of the relation
+        attributes, a node id is not a string, or an attribute is not valid for its field
+        (the message names the node or edge and the field).
 
-        Examples
-        --------
-        >>> import networkx as nx
-        >>> from relgraph import from_networkx
-        >>> G = nx.DiGraph()
-        >>> G.add_edge("box", "toothpaste", kind="on", confidence=0.9)
-        >>> scene = from_networkx(G)
-        >>> scene.ids, scene.relations[0].kind
-        (('box', 'toothpaste'), 'on')
+    Examples
+    --------
+    >>> import networkx as nx
+    >>> from relgraph import from_networkx
+    >>> G = nx.DiGraph()
+    >>> G.add_edge("box", "toothpaste", kind="on", confidence=0.9)
+    >>> scene = from_networkx(G)
+    >>> scene.ids, scene.relations[0].kind
+    (('box', 'toothpaste'), 'on')
     """
     if not isinstance(graph, nx.DiGraph):
         hint = (

@@ -179,7 +179,11 @@ def read_json(source: str | os.PathLike[str], *, what: str = "file") -> Any:
 
 
 def check_output_path(
-    path: str | os.PathLike[str], option: str, suffixes: Iterable[str] | None = None
+    path: str | os.PathLike[str],
+    option: str,
+    suffixes: Iterable[str] | None = None,
+    *,
+    create_parents: bool = False,
 ) -> Path:
     """Check that an output file can be written, before any work is done.
 
@@ -191,6 +195,9 @@ def check_output_path(
         The option that named it, for the message (``"--out"``).
     suffixes : iterable of str, optional
         Extensions a writer supports (``(".png", ".jpg")``), compared case-insensitively.
+    create_parents : bool, default False
+        The writer creates missing parent folders: then the nearest existing ancestor must be
+        a writable folder instead.
 
     Returns
     -------
@@ -226,6 +233,9 @@ def check_output_path(
     if out.is_dir():
         raise InputError(f"{where}: is a folder, expected a file name")
     parent = out.parent
+    if create_parents:
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
     if not parent.exists():
         raise InputError(f"{where}: folder '{parent}' does not exist")
     if not parent.is_dir():

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import relgraph
+from relgraph._guard import InputError, check_output_path, debug_enabled, quiet_stderr
 
 if TYPE_CHECKING:
     import torch
@@ -118,7 +119,8 @@ def _read_image(path: Path) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8)
     if data.size == 0:
         raise OSError(f"image file '{path}' is empty")
-    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    with quiet_stderr(show=debug_enabled()):  # libpng and OpenCV warn on fd 2, not sys.stderr
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
     if bgr is None:
         raise OSError(f"cannot read '{path}': not an image file OpenCV can decode")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -276,18 +278,44 @@ def _grasps_per_object(result: Mapping[str, Any], keep: np.ndarray) -> list[list
 
 
 def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -> nn.Module:
+    from relgraph_vision._device import check_device
+
+    # Checked before anything moves: model.to("meta") would throw the weights away.
+    checked = None if device is None else check_device(device)
     if model is None:
         from relgraph_vision.io import load_model
 
-        return _default_model(str(device or "cpu"), load_model)
+        return _default_model(str(checked or "cpu"), load_model)
     if not hasattr(model, "config") or not callable(model):
         raise TypeError(
             "model must be a relgraph_vision network (as build_model or load_model return); "
             f"got {_describe(model)}"
         )
-    if device is not None:
-        model.to(device)
+    if checked is not None:
+        model.to(checked)
     return model
+
+
+def _check_resizable(image: np.ndarray, model: nn.Module) -> None:
+    """Refuse an image so elongated that the model's resize would make it 0 pixels wide or tall.
+
+    The network's transform scales the short side to ``min_size`` unless the long side would
+    then pass ``max_size``; a 10000 x 10 image at ``max_size`` 1000 would be 1 x 0 pixels.
+    """
+    transform = getattr(model, "transform", None)
+    min_size, max_size = getattr(transform, "min_size", None), getattr(transform, "max_size", None)
+    if min_size is None or max_size is None:
+        return  # another transform: it knows its own limits
+    target = min(min_size) if isinstance(min_size, (tuple, list)) else min_size
+    h, w = image.shape[:2]
+    short, long = min(h, w), max(h, w)
+    scale = min(float(target) / short, float(max_size) / long)
+    if short * scale < 1.0 + 1e-6:  # a hair of margin for the transform's float32 rounding
+        raise ValueError(
+            f"image of {w}x{h} pixels is too elongated for this model: resized to at most "
+            f"{max_size} pixels on its long side it would be under 1 pixel on its short side; "
+            f"crop or pad it to an aspect ratio below {max_size}:1"
+        )
 
 
 _DEFAULT_CACHE: dict[tuple[str, str, int], nn.Module] = {}
@@ -369,6 +397,11 @@ def detect_batch(
     from relgraph_vision.model import RelGraphNet
 
     model = _resolve_model(model, device)
+    for index, array in enumerate(arrays):
+        try:
+            _check_resizable(array, model)
+        except ValueError as err:
+            raise ValueError(f"images[{index}]: {err}") from err
     target = _model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
@@ -424,7 +457,10 @@ def detect(
     TypeError
         If ``image`` is neither a path nor a uint8 array, or ``model`` is not a network.
     ValueError
-        If the array is empty or wrongly shaped, or ``score_threshold`` is outside [0, 1].
+        If the array is empty or wrongly shaped, too elongated for the model's resize (its
+        short side would shrink below one pixel, e.g. 10000 x 10), ``score_threshold`` is
+        outside [0, 1], or ``device`` is no device this machine has (``"bogus"``, ``"meta"``,
+        ``"cuda:7"`` on a machine without it); ``model`` is not moved then.
     OSError
         If the file is missing or unreadable (``FileNotFoundError`` when missing).
     relgraph_vision.ModelFileError
@@ -440,9 +476,14 @@ def detect(
     True
     """
     image = load_image(image)  # here, so errors do not carry detect_batch's "images[0]:"
-    return detect_batch(
-        [image], model, score_threshold=score_threshold, device=device, batch_size=1
-    )[0]
+    try:
+        return detect_batch(
+            [image], model, score_threshold=score_threshold, device=device, batch_size=1
+        )[0]
+    except ValueError as err:
+        if str(err).startswith("images[0]: "):
+            raise ValueError(str(err).removeprefix("images[0]: ")) from err
+        raise
 
 
 # ---------------------------------------------------------------------------------------------
@@ -467,8 +508,41 @@ def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
     """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
     import cv2
 
-    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
+    with quiet_stderr(show=debug_enabled()):
+        written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not written:
         raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
+
+
+def check_image_output(path: str | os.PathLike, option: str) -> Path:
+    """Check, before any work, that an image can be written at ``path``; ``option`` names it.
+
+    The extension must be one OpenCV has a writer for (``.png``, ``.jpg``, ``.bmp``, ...) and
+    the folder must exist and be writable.
+
+    Raises
+    ------
+    relgraph._guard.InputError
+        A ``ValueError`` whose one-line message starts with ``option`` and the path.
+
+    Examples
+    --------
+    >>> check_image_output("annotated.png", "--out").name
+    'annotated.png'
+    >>> check_image_output("annotated.svg", "--out")
+    Traceback (most recent call last):
+    ...
+    relgraph._guard.InputError: --out annotated.svg: OpenCV has no writer for '.svg' files; use .png or .jpg
+    """
+    import cv2
+
+    out = check_output_path(path, option)
+    if not out.suffix or not cv2.haveImageWriter(str(out)):
+        what = f"{out.suffix!r} files" if out.suffix else "a name without an extension"
+        raise InputError(
+            f"{option} {os.fspath(path)}: OpenCV has no writer for {what}; use .png or .jpg"
+        )
+    return out
 
 
 def configure_detect(parser: argparse.ArgumentParser) -> None:
@@ -563,21 +637,14 @@ def run_detect(args: argparse.Namespace) -> int:
     """
     image = load_image(args.image)
     for option in ("out", "tree"):  # fail before the slow part, not after it
-        value = getattr(args, option)
-        if value is not None and not Path(value).resolve().parent.is_dir():
-            raise FileNotFoundError(
-                f"--{option} {value}: folder '{Path(value).parent}' does not exist"
-            )
-    import torch
-
+        if getattr(args, option) is not None:
+            check_image_output(getattr(args, option), f"--{option}")
+    if args.out is not None and args.out == args.tree:
+        raise InputError("--out and --tree name the same file")
+    from relgraph_vision._device import check_device
     from relgraph_vision.io import load_model  # imports torch: only once the input is good
 
-    try:
-        device = torch.device(args.device)
-    except RuntimeError as err:
-        raise ValueError(f"--device {args.device!r}: not a torch device ({err})") from err
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {args.device}: CUDA is not available on this machine")
+    device = check_device(args.device, what="--device")
     model = load_model(args.model, device=device)
     scene = detect(image, model, score_threshold=args.score_threshold)
     plan = relgraph.plan(scene, target=args.target) if args.target is not None else None

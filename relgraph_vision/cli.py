@@ -9,15 +9,27 @@ subcommand whose module is missing or broken cannot break the others. Bad input 
 :class:`UsageError`, ``ValueError``, ``OSError``, ``LookupError`` or ``relgraph.RelGraphError``
 raised by ``run_NAME``) prints one line on stderr and exits with status 2, never a traceback;
 a target that is not in the scene (``relgraph.TargetNotFoundError``) exits with 1, as in ``relgraph plan``.
+Any other exception is a bug: one line saying so and exit status 70 (``--debug`` or
+``RELGRAPH_DEBUG=1`` prints the traceback), for every subcommand, present and future.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+
+from relgraph._guard import (
+    DEBUG_ENV,
+    EXIT_TARGET,
+    EXIT_USAGE,
+    OneLineParser,
+    debug_enabled,
+    last_resort,
+    one_line,
+)
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
@@ -47,11 +59,8 @@ class UsageError(ValueError):
     """
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line on stderr (no usage block), exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (try '{self.prog} --help')\n")
+# An ``ArgumentParser`` whose errors are one line on stderr (no usage block), exit 2.
+_Parser = OneLineParser
 
 
 class _Unavailable(Exception):
@@ -122,6 +131,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Perception for manipulation relationship reasoning: image -> relgraph.Scene.",
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help=f"show tracebacks of internal errors and C-library warnings (also: {DEBUG_ENV}=1)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (_, help_text) in COMMANDS.items():
         child = sub.add_parser(
@@ -133,8 +147,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
+    return one_line(err)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -148,7 +161,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 on success, 2 on bad input (one line on stderr), or what the subcommand returns.
+        0 on success, 1 for a target not found, 2 on bad input (one line on stderr), 70 for an
+        unexpected error (a bug; one line, or the traceback with ``--debug``), 130 when
+        interrupted, or what the subcommand returns.
 
     Examples
     --------
@@ -175,21 +190,43 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from relgraph import RelGraphError, TargetNotFoundError
 
+    debug = debug_enabled(args.debug)
+    saved_env = os.environ.get(DEBUG_ENV)
+    if args.debug:  # library code (C-library warnings) reads the switch from the environment
+        os.environ[DEBUG_ENV] = "1"
     try:
         run = _load(args.command, "run")
         status = run(args)
     except _Unavailable as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except BrokenPipeError:  # output piped into e.g. `head`, which closed early
         return 0
     except TargetNotFoundError as err:  # as `relgraph plan`: a valid request with no answer
         print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
-        return 1
+        return EXIT_TARGET
     except (ValueError, OSError, LookupError, RelGraphError) as err:
+        if debug:
+            import traceback
+
+            traceback.print_exc()
         print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # the last resort: whatever escaped is a bug, not bad input
+        return last_resort(f"{PROG} {args.command}", err, debug=debug)
+    finally:
+        if args.debug:
+            if saved_env is None:
+                os.environ.pop(DEBUG_ENV, None)
+            else:
+                os.environ[DEBUG_ENV] = saved_env
+    if status is not None and not isinstance(status, int):
+        return last_resort(
+            f"{PROG} {args.command}",
+            TypeError(f"run_{args.command} returned {status!r}, not an exit status"),
+            debug=False,
+        )
     return 0 if status is None else int(status)

@@ -282,11 +282,17 @@ def run_eval(args: argparse.Namespace) -> int:
     ValueError, OSError
         On a missing or malformed dataset or model file (the CLI prints one line, exit 2).
     """
+    from relgraph._guard import check_output_path
+    from relgraph_vision._device import check_device
     from relgraph_vision.datasets import VMRD
     from relgraph_vision.io import load_model
 
+    if args.json:  # before the long evaluation, not after it
+        check_output_path(args.json, "--json", create_parents=True)
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise ValueError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
+    device = str(check_device(args.device or "cpu", what="--device"))
     dataset = VMRD(args.data, split=args.split)
-    device = args.device or "cpu"
     model = load_model(args.model, device=device)
     results = evaluate(
         model,

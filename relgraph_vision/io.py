@@ -14,11 +14,12 @@ Only plain containers, strings, numbers and tensors are stored, so ``torch.load`
 
 from __future__ import annotations
 
-import json
 import os
+import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import pydantic_core
 import torch
 
 from relgraph import RelGraphError
@@ -151,6 +152,7 @@ def _read(path: Path) -> dict[str, Any]:
         raise ModelNotFoundError(f"no model file at '{path}'")
     if path.is_dir():
         raise ModelFileError(f"'{path}' is a folder, not a model file")
+    _check_crc(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except OSError:
@@ -172,7 +174,11 @@ def _read(path: Path) -> dict[str, Any]:
             "write model files with relgraph_vision.save_model"
         )
     version = payload.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise ModelFileError(
+            f"'{path}': field 'format_version' must be a positive int, got {version!r}"
+        )
+    if version > FORMAT_VERSION:
         raise ModelFileError(
             f"'{path}' has model-file format version {version!r}; this relgraph-vision reads "
             f"versions up to {FORMAT_VERSION} (upgrade relgraph)"
@@ -180,10 +186,77 @@ def _read(path: Path) -> dict[str, Any]:
     missing = [k for k in ("config", "classes", "state_dict") if k not in payload]
     if missing:
         raise ModelFileError(f"'{path}' is an incomplete model file: no {', '.join(missing)}")
+    for field, ok, kind in (
+        ("config", isinstance(payload["config"], str), "a JSON str"),
+        (
+            "classes",
+            isinstance(payload["classes"], (list, tuple))
+            and all(isinstance(c, str) for c in payload["classes"]),
+            "a list of str",
+        ),
+        ("half", isinstance(payload.get("half", False), bool), "a bool"),
+    ):
+        if not ok:
+            raise ModelFileError(
+                f"'{path}': field {field!r} must be {kind}, got {_kind(payload.get(field))}"
+            )
     state = payload["state_dict"]
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ModelFileError(f"'{path}': its state_dict is not a dict of tensors")
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
+        raise ModelFileError(f"'{path}': field 'state_dict' is not a dict of named tensors")
+    _check_finite(path, state)
     return payload
+
+
+def _kind(value: Any) -> str:
+    """``a list`` / ``an int 5``: how a message names a wrong value."""
+    text = repr(value)
+    shown = f" {text}" if len(text) <= 40 else ""
+    name = type(value).__name__
+    return f"{'an' if name[0] in 'aeiou' else 'a'} {name}{shown}"
+
+
+def _check_crc(path: Path, what: str = "relgraph-vision model file") -> None:
+    """Raise ``ModelFileError`` if a member of the file's zip archive fails its CRC-32.
+
+    ``torch.save`` writes a zip archive with a CRC-32 per member, but ``torch.load`` does not
+    check them, so flipped bytes inside a weight tensor load silently as other weights.
+    Reading every member once through ``zipfile`` checks them all (about 20 ms for the
+    shipped 12 MB model). A file that is not a zip archive is left to ``torch.load``.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            damaged = archive.testzip()
+    except zipfile.BadZipFile:
+        return  # not a zip (legacy format or garbage): torch.load says what it is
+    except (OSError, EOFError, ValueError, RuntimeError, NotImplementedError) as err:
+        raise ModelFileError(
+            f"'{path}' is not a readable {what} (corrupt archive): "
+            f"{' '.join(str(err).split()) or type(err).__name__}"
+        ) from err
+    if damaged is not None:
+        raise ModelFileError(
+            f"'{path}' is corrupt: the checksum (CRC-32) of its member {damaged!r} does not match "
+            "its bytes; the file was damaged after it was written (copy it again)"
+        )
+
+
+def _check_finite(path: Path, state: dict[str, torch.Tensor]) -> None:
+    """Raise ``ModelFileError`` naming the first weight that holds NaN or infinity.
+
+    One sum per tensor (float32 for 16-bit weights, float64 otherwise, so finite weights
+    cannot overflow it) is non-finite exactly when an element is.
+    """
+    for name, tensor in state.items():
+        if not tensor.is_floating_point():
+            continue
+        wide = torch.float32 if tensor.element_size() <= 2 else torch.float64
+        if not bool(torch.isfinite(tensor.sum(dtype=wide))):
+            raise ModelFileError(
+                f"'{path}': weight {name!r} holds NaN or infinite values (a diverged run or a "
+                "damaged file); it cannot be used"
+            )
 
 
 def _resolve(path: str | os.PathLike[str] | None) -> Path:
@@ -249,8 +322,13 @@ def load_model(
         If there is no file at ``path``, or ``path`` is None and no default model is installed
         (the message says how to train one). Never falls back to random weights.
     ModelFileError
-        If the file is corrupt, not a relgraph-vision model file, from a newer format version,
-        or its weights do not fit its config (missing or unexpected names, wrong shapes).
+        If the file is corrupt (a zip member fails its CRC-32, or a weight holds NaN or
+        infinity), not a relgraph-vision model file, from a newer format version, has a field
+        of the wrong type (the message names it), or its weights do not fit its config
+        (missing or unexpected names, wrong shapes).
+    ValueError, TypeError
+        If ``device`` is no device this machine can run on (``"bogus"``, ``"meta"``,
+        ``"cuda:7"`` without that GPU); checked before the file is read.
 
     Examples
     --------
@@ -265,6 +343,9 @@ def load_model(
     >>> loaded.training
     False
     """
+    from relgraph_vision._device import check_device
+
+    device = check_device(device)  # before the file is read: a bad device fails fast
     path = _resolve(path)
     payload = _read(path)
 
@@ -273,7 +354,7 @@ def load_model(
     from relgraph_vision.config import ModelConfig, build_model
 
     try:
-        fields = json.loads(payload["config"])
+        fields = pydantic_core.from_json(payload["config"])  # bounded nesting, unlike json
         if isinstance(fields, dict):
             # options added since format version 1, with the value that older files mean
             for name, before in _ADDED_OPTIONS.items():

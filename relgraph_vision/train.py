@@ -454,11 +454,71 @@ class _Run:
         tu.barrier(self.ctx)
 
 
+#: What a resumable checkpoint holds (``_train``'s ``checkpoint()``), and the type of each.
+_CHECKPOINT_FIELDS: dict[str, tuple[type, ...]] = {
+    "model_config": (str,),
+    "model": (dict,),
+    "optimizer": (dict, type(None)),
+    "scheduler": (dict, type(None)),
+    "scaler": (dict,),
+    "stage": (int,),
+    "stage_iteration": (int,),
+    "iteration": (int,),
+    "batches": (int,),
+    "rng": (list, tuple),
+}
+
+
 def _load_checkpoint(path: Path, model_config: ModelConfig) -> dict[str, Any]:
+    """The checkpoint at ``path``, checked: readable, ours, complete, and for ``model_config``.
+
+    Every problem is a ``ValueError`` (``FileNotFoundError`` when absent) whose one line names
+    the file and what is wrong, so ``train --resume`` exits 2 instead of failing mid-run.
+    """
+    from pydantic import ValidationError
+
+    from relgraph_vision.io import ModelFileError, _check_crc
+
     if not path.exists():
         raise FileNotFoundError(f"cannot resume: no checkpoint at '{path}'")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    saved = ModelConfig.model_validate_json(ckpt["model_config"])
+    if path.is_dir():
+        raise ValueError(f"cannot resume: '{path}' is a folder, not a checkpoint")
+    try:
+        _check_crc(path, what="checkpoint")
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except ModelFileError as err:
+        raise ValueError(f"cannot resume: {err}") from err
+    except Exception as err:  # truncated zip, pickle or weights_only errors: not readable
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ValueError(
+            f"cannot resume: '{path}' is not a readable checkpoint (truncated or corrupt): {first}"
+        ) from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != "relgraph-vision-checkpoint":
+        held = "a dict of other fields" if isinstance(ckpt, dict) else f"a {type(ckpt).__name__}"
+        raise ValueError(
+            f"cannot resume: '{path}' is not a relgraph-vision training checkpoint (it holds "
+            f"{held}); a run directory's checkpoint.pt is written by `relgraph-vision train`"
+        )
+    missing = [k for k in _CHECKPOINT_FIELDS if k not in ckpt]
+    if missing:
+        raise ValueError(
+            f"cannot resume: '{path}' is an incomplete checkpoint: no {', '.join(missing)}"
+        )
+    for key, kinds in _CHECKPOINT_FIELDS.items():
+        value = ckpt[key]
+        if not isinstance(value, kinds) or (int in kinds and isinstance(value, bool)):
+            want = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
+            raise ValueError(
+                f"cannot resume: '{path}': field {key!r} must be {want}, got {type(value).__name__}"
+            )
+    try:
+        saved = ModelConfig.model_validate_json(ckpt["model_config"])
+    except ValidationError as err:
+        problem = err.errors()[0]
+        where = ".".join(map(str, problem["loc"])) or "model_config"
+        raise ValueError(
+            f"cannot resume: '{path}': its model config is not valid ({where}: {problem['msg']})"
+        ) from err
     if saved != model_config:
         changed = sorted(
             k for k in type(saved).model_fields if getattr(saved, k) != getattr(model_config, k)
@@ -613,6 +673,9 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     window = _Window()
     last_metrics: dict[str, Any] = {}
     if ckpt is not None:
+        from relgraph_vision.io import _check_state
+
+        _check_state(run.ckpt_path, model, ckpt["model"])  # ModelFileError naming the weights
         model.load_state_dict(ckpt["model"])
         iteration, batches = ckpt["iteration"], ckpt["batches"]
         stage, stage_iter = ckpt["stage"], ckpt["stage_iteration"]
@@ -1013,15 +1076,23 @@ def _config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> 
     if args.preset is not None or args.config is None:
         saved = run_dir / "config.json" if run_dir is not None else None
         if args.preset is None and saved is not None and saved.exists():
-            values = json.loads(saved.read_text(encoding="utf-8"))
+            from relgraph._guard import read_json
+
+            values = read_json(saved, what="TrainConfig JSON object")
+            if not isinstance(values, dict):
+                raise ValueError(f"{saved}: expected a JSON object of TrainConfig fields")
         else:
             values = {"model": args.preset or "cpu", **PRESETS[args.preset or "cpu"]}
     if args.config is not None:
-        path = Path(args.config)
-        try:
-            values.update(json.loads(path.read_text(encoding="utf-8")))
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--config '{path}' is not JSON: {err}") from err
+        from relgraph._guard import InputError, read_json
+
+        loaded = read_json(args.config, what="TrainConfig JSON object")  # one-line errors
+        if not isinstance(loaded, dict):
+            raise InputError(
+                f"{args.config}: expected a JSON object of TrainConfig fields (as a run's "
+                f"config.json), got {type(loaded).__name__}"
+            )
+        values.update(loaded)
     for _, field, _, _ in _OVERRIDES:
         if getattr(args, field) is not None:
             values[field] = getattr(args, field)

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from relgraph._guard import debug_enabled, quiet_stderr
 from relgraph_vision._classes import VMRD_CLASSES
 from relgraph_vision.datasets._records import (
     NOISE_KINDS,
@@ -170,7 +171,8 @@ class VMRD(Dataset):
         import cv2
 
         path = self.image_path(i)
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        with quiet_stderr(show=debug_enabled()):  # libpng warnings go to fd 2
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise DatasetError(f"{path}: image missing or unreadable")
         return np.ascontiguousarray(image[..., ::-1])
