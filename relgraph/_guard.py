@@ -32,6 +32,7 @@ __all__ = [
     "EXIT_USAGE",
     "InputError",
     "OneLineParser",
+    "add_debug_option",
     "check_output_path",
     "debug_enabled",
     "last_resort",
@@ -245,6 +246,30 @@ def check_output_path(
     if not out.exists() and not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{where}: folder '{parent}' is not writable")
     return out
+
+
+def add_debug_option(parser: argparse.ArgumentParser, *, top: bool = True) -> None:
+    """Add ``--debug`` (tracebacks of internal errors, C-library warnings) to ``parser``.
+
+    Add it to the top parser with ``top=True`` and to every subparser with ``top=False``, so
+    it works before and after the subcommand: a subparser's own default would otherwise
+    reset a ``--debug`` given before it to False.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> add_debug_option(parser)
+    >>> sub = parser.add_subparsers(dest="command").add_parser("plan")
+    >>> add_debug_option(sub, top=False)
+    >>> parser.parse_args(["--debug", "plan"]).debug, parser.parse_args(["plan", "--debug"]).debug
+    (True, True)
+    """
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        default=False if top else argparse.SUPPRESS,
+        help=f"print the traceback of an internal error, and C-library warnings (also: {DEBUG_ENV}=1)",
+    )
 
 
 def debug_enabled(flag: bool = False) -> bool:

@@ -23,6 +23,7 @@ from relgraph._guard import (
     EXIT_USAGE,
     InputError,
     OneLineParser,
+    add_debug_option,
     check_output_path,
     debug_enabled,
     last_resort,
@@ -184,11 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="relgraph",
         description="Safe pick orders from manipulation relationships (on / under / no_rel).",
     )
-    parser.add_argument(
-        "--debug",
-        action="store_true",
-        help="on an internal error, print its traceback (also: RELGRAPH_DEBUG=1)",
-    )
+    add_debug_option(parser, top=True)
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser
     )
@@ -203,9 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_plan.add_argument("file", metavar="FILE", help="Scene JSON file, or - for stdin")
     p_plan.add_argument("--target", "-t", help="object id or label to fetch (default: clear all)")
     p_plan.add_argument("--format", "-f", choices=("text", "json"), default="text")
+    add_debug_option(p_plan, top=False)
     p_plan.set_defaults(run=_run_plan)
 
     p_schema = sub.add_parser("schema", help="print the Scene JSON Schema")
+    add_debug_option(p_schema, top=False)
     p_schema.set_defaults(run=_run_schema)
 
     p_export = sub.add_parser(
@@ -216,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_export.add_argument("--target", "-t", help="object id or label (default: all objects)")
     p_export.add_argument("--domain-out", metavar="PATH", help="write the PDDL domain here")
     p_export.add_argument("--problem-out", metavar="PATH", help="write the PDDL problem here")
+    add_debug_option(p_export, top=False)
     p_export.set_defaults(run=_run_export)
     return parser
 

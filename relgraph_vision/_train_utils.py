@@ -194,12 +194,12 @@ class DistContext:
 
 def resolve_device(name: str, local_rank: int) -> torch.device:
     """Turn ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"`` into a device for this process."""
+    from relgraph_vision._device import check_device
+
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
-    device = torch.device(name)
+    device = check_device(name)  # a ValueError for meta, a missing backend or GPU index
     if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {name!r}: CUDA is not available on this machine")
         if device.index is None:
             # under torchrun each process takes the GPU of its local rank
             device = torch.device("cuda", local_rank)

@@ -26,6 +26,7 @@ from relgraph._guard import (
     EXIT_TARGET,
     EXIT_USAGE,
     OneLineParser,
+    add_debug_option,
     debug_enabled,
     last_resort,
     one_line,
@@ -131,16 +132,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Perception for manipulation relationship reasoning: image -> relgraph.Scene.",
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
-    parser.add_argument(
-        "--debug",
-        action="store_true",
-        help=f"show tracebacks of internal errors and C-library warnings (also: {DEBUG_ENV}=1)",
-    )
+    add_debug_option(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (_, help_text) in COMMANDS.items():
         child = sub.add_parser(
             name, help=help_text, description=help_text[:1].upper() + help_text[1:] + "."
         )
+        add_debug_option(child, top=False)
         if name == command:
             _load(name, "configure")(child)
     return parser
@@ -176,7 +174,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser(command)
     except _Unavailable as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except Exception as err:  # a configure_NAME that breaks is a bug too
+        return last_resort(PROG, err, debug=debug_enabled("--debug" in argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exit_:  # --help, --version and argparse errors

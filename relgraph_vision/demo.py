@@ -163,6 +163,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.score_threshold <= 1.0:
         raise ValueError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: must be 0 or more")
     _check_target(args.target)  # before the slow model load
     model = load_model(args.model)
     result = demo(
