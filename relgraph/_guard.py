@@ -160,7 +160,7 @@ def read_json(source: str | os.PathLike[str], *, what: str = "file") -> Any:
     try:
         if str(source) == "-":
             raw = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read()
-            text = raw.decode("utf-8-sig") if isinstance(raw, bytes) else raw
+            text = raw.decode("utf-8-sig") if isinstance(raw, bytes) else raw.removeprefix("\ufeff")
         else:
             path = Path(source)
             if path.is_dir():
@@ -226,13 +226,13 @@ def check_output_path(
         raise InputError(f"{option} {text!r}: a path cannot contain a NUL byte")
     out = Path(text)
     where = f"{option} {text}"
+    if out.is_dir():
+        raise InputError(f"{where}: is a folder, expected a file name")
     if suffixes is not None:
         allowed = tuple(s.lower() for s in suffixes)
         if out.suffix.lower() not in allowed:
-            got = f"extension {out.suffix!r}" if out.suffix else "no extension"
-            raise InputError(f"{where}: unsupported {got}; use {' or '.join(allowed)}")
-    if out.is_dir():
-        raise InputError(f"{where}: is a folder, expected a file name")
+            got = f"unsupported extension {out.suffix!r}" if out.suffix else "no extension"
+            raise InputError(f"{where}: {got}; use {' or '.join(allowed)}")
     parent = out.parent
     if create_parents:
         while not parent.exists() and parent != parent.parent:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import sys
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
@@ -262,3 +266,219 @@ def test_to_matrix_follows_scene_order():
     m = scene.to_matrix()
     assert m[0, 1].tolist() == pytest.approx([0.86, 0.04, 0.10])  # box, toothpaste
     assert m[2, 1].tolist() == pytest.approx([0.07, 0.81, 0.12])  # tape, toothpaste
+
+
+# -- hardening: every valid scene round-trips, every bad document is a SceneError -------------
+
+#: Characters an id or label may hold: anything but control characters, line breaks, surrogates.
+_PRINTABLE = st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp"))
+_FINITE = st.floats(allow_nan=False, allow_infinity=False, width=64)
+_UNIT = st.floats(0.0, 1.0, allow_nan=False)
+
+
+@st.composite
+def _off_by_a_little(draw: st.DrawFn) -> dict[str, float]:
+    """Three probabilities whose sum is within 0.01 of 1, so validation renormalises them."""
+    on, under = draw(_UNIT), draw(_UNIT)
+    on, under = on / 2, under / 2
+    no_rel = draw(st.floats(max(0.0, 1 - on - under - 0.0099), min(1.0, 1 - on - under + 0.0099)))
+    return {"on": on, "under": under, "no_rel": no_rel}
+
+
+@st.composite
+def valid_scene_documents(draw: st.DrawFn, *, max_objects: int = 5) -> dict:
+    """A valid Scene mapping with odd but legal ids, labels, boxes, grasps and renormalised probs."""
+    ids = draw(
+        st.lists(st.text(_PRINTABLE, min_size=1, max_size=6), max_size=max_objects, unique=True)
+    )
+    objects = []
+    for object_id in ids:
+        obj = {
+            "id": object_id,
+            "label": draw(st.text(_PRINTABLE, max_size=6)),
+            "score": draw(_UNIT),
+        }
+        if draw(st.booleans()):
+            x1, y1 = draw(_FINITE), draw(_FINITE)
+            x2, y2 = draw(_FINITE), draw(_FINITE)
+            if x1 < x2 and y1 < y2:
+                obj["bbox"] = [x1, y1, x2, y2]
+        obj["grasps"] = [
+            {
+                "x": draw(_FINITE),
+                "y": draw(_FINITE),
+                "w": draw(st.floats(0, 1e300)),
+                "h": draw(st.floats(0, 1e300)),
+                "theta": draw(st.floats(-89.999, 90.0)),
+                "score": draw(_UNIT),
+            }
+            for _ in range(draw(st.integers(0, 2)))
+        ]
+        objects.append(obj)
+    relations = []
+    if len(ids) >= 2:
+        for _ in range(draw(st.integers(0, 6))):
+            a, b = draw(st.permutations(ids))[:2]
+            if draw(st.booleans()):
+                relations.append(
+                    {
+                        "subject": a,
+                        "object": b,
+                        "kind": draw(st.sampled_from(["on", "under", "no_rel"])),
+                        "confidence": draw(st.floats(1e-300, 1.0)),
+                    }
+                )
+            else:
+                relations.append({"subject": a, "object": b, "probs": draw(_off_by_a_little())})
+    return {"objects": objects, "relations": relations}
+
+
+@settings(max_examples=300)
+@given(
+    st.one_of(
+        valid_scene_documents(), consistent_scenes(max_objects=6), noisy_scenes(max_objects=6)
+    )
+)
+def test_every_valid_scene_round_trips_through_json(document):
+    """model_validate_json(model_dump_json()) gives an equal Scene, renormalised probabilities too."""
+    scene = document if isinstance(document, Scene) else Scene.model_validate(document)
+    again = Scene.model_validate_json(scene.model_dump_json())
+    assert again == scene
+    assert Scene.model_validate_json(again.model_dump_json()) == again
+    assert np.array_equal(again.to_matrix(), scene.to_matrix())
+
+
+def test_renormalised_probabilities_are_a_fixed_point():
+    """Validating renormalised probabilities again leaves them bit for bit as they are."""
+    probs = RelationProbs(on=0.1, under=0.2, no_rel=0.695)
+    assert RelationProbs.model_validate_json(probs.model_dump_json()) == probs
+    assert RelationProbs(**probs.model_dump()) == probs
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "a\nb",
+        "a\rb",
+        "tab\there",
+        "nul\x00",
+        "esc\x1b[2J",
+        "del\x7f",
+        "c1\x85",
+        "ls\u2028",
+        "ps\u2029",
+    ],
+)
+@pytest.mark.parametrize("field", ["id", "label"])
+def test_ids_and_labels_refuse_control_characters(bad, field):
+    """A control character or line break in an id or label is a SceneError naming the field."""
+    obj = {"id": "a", "label": "a", field: bad}
+    with pytest.raises(SceneError, match=rf"objects\.0\.{field}: .*control character") as info:
+        Scene(objects=[obj])
+    assert "\n" not in str(info.value)
+    with pytest.raises(SceneError, match="control character"):
+        Scene.from_matrix(
+            ["ok"] if field == "id" else [bad],
+            np.array([[[0, 0, 1.0]]]),
+            ids=[bad] if field == "id" else None,
+        )
+
+
+def test_lone_surrogates_are_refused():
+    """A lone surrogate (not encodable as UTF-8) in an id or label is a SceneError."""
+    for field in ("id", "label"):
+        with pytest.raises(SceneError, match=rf"objects\.0\.{field}: "):
+            Scene(objects=[{"id": "a", "label": "a", field: "x\ud800"}])
+
+
+def test_ids_may_hold_spaces_punctuation_and_any_script():
+    """Spaces, quotes, brackets, accents, CJK and emoji are fine in ids and labels."""
+    ids = ["mobile phone", 'o\'brien "x"', "[a] {b}", "café", "テープ", "🍎"]
+    scene = Scene(objects=[{"id": i, "label": i} for i in ids])
+    assert scene.ids == tuple(ids)
+
+
+def _mutations(document: dict) -> st.SearchStrategy[str]:
+    """Ways to break a valid document: a leaf replaced, a key dropped or added, text cut short."""
+    junk = st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+        lambda inner: (
+            st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=3), inner, max_size=3)
+        ),
+        max_leaves=6,
+    )
+
+    def paths(node, prefix=()):
+        yield prefix
+        if isinstance(node, dict):
+            for k, v in node.items():
+                yield from paths(v, (*prefix, k))
+        elif isinstance(node, list):
+            for k, v in enumerate(node):
+                yield from paths(v, (*prefix, k))
+
+    every = list(paths(document))
+
+    @st.composite
+    def mutate(draw: st.DrawFn) -> str:
+        doc = json.loads(json.dumps(document))
+        path = draw(st.sampled_from(every))
+        how = draw(st.sampled_from(["replace", "drop", "add", "cut", "deep", "big"]))
+        text = json.dumps(doc)
+        if how == "cut":
+            return text[: draw(st.integers(0, max(0, len(text) - 1)))]
+        if how == "deep":
+            depth = draw(st.integers(150, 3000))
+            return text[:-1] + ', "x": ' + "[" * depth + "]" * depth + "}"
+        if how == "big":
+            return text[:-1] + ', "x": ' + "9" * draw(st.integers(4301, 4400)) + "}"
+        if not path:
+            return json.dumps(draw(junk))
+        parent = doc
+        for key in path[:-1]:
+            parent = parent[key]
+        if how == "replace":
+            parent[path[-1]] = draw(junk)
+        elif how == "drop" and isinstance(parent, dict):
+            del parent[path[-1]]
+        elif isinstance(parent, dict):
+            parent[draw(st.text(max_size=4))] = draw(junk)
+        return json.dumps(doc, allow_nan=True)
+
+    return mutate()
+
+
+_DOCUMENTS = st.one_of(
+    valid_scene_documents(max_objects=3).map(json.dumps),
+    valid_scene_documents(max_objects=3).flatmap(_mutations),
+    st.text(max_size=40),
+    st.binary(max_size=40),
+)
+
+
+@settings(max_examples=2000)
+@given(_DOCUMENTS)
+def test_fuzz_scene_documents_end_in_a_scene_or_a_scene_error(text):
+    """Any document, valid or not, gives a Scene or a one-line SceneError, in the API and the CLI."""
+    from relgraph.cli import main
+
+    try:
+        scene = Scene.model_validate_json(text)
+    except SceneError as err:
+        assert "\n" not in str(err)
+        scene = None
+    if isinstance(text, bytes):
+        return
+    err = io.StringIO()
+    with (
+        mock.patch.object(sys, "stdin", io.StringIO(text)),
+        contextlib.redirect_stdout(io.StringIO()),
+        contextlib.redirect_stderr(err),
+    ):
+        status = main(["plan", "-"])
+    assert status in (0, 2), err.getvalue()
+    assert (status == 0) == (scene is not None), (text[:200], err.getvalue())
+    if status == 2:
+        assert err.getvalue().count("\n") == 1 and err.getvalue().startswith(
+            "relgraph: error: <stdin>: "
+        )
