@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import doctest
+import io
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import relgraph.cli as cli
 from relgraph import Scene, plan
@@ -242,3 +246,178 @@ def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in ("plan", "schema", "export"))
+
+
+# -- hardening: hostile input, output paths, the last resort, fuzzed arguments ------------------
+
+HOSTILE = {
+    "deep-array": "[" * 100_000 + "]" * 100_000,
+    "deep-in-scene": '{"objects": [], "x": ' + "[" * 5000 + "]" * 5000 + "}",
+    "huge-int": '{"objects": [{"id": "a", "label": "a", "score": ' + "9" * 5000 + "}]}",
+    "huge-exponent": '{"objects": [{"id": "a", "label": "a", "score": 1e999999}]}',
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE))
+def test_hostile_json_file_and_stdin_exit_2(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Nesting thousands deep or numbers of thousands of digits: exit 2, one line, file or stdin."""
+    path = _write(tmp_path, f"{name}.json", HOSTILE[name])
+    assert main(["plan", path]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and path in err
+    monkeypatch.setattr(sys, "stdin", io.StringIO(HOSTILE[name]))
+    assert main(["export", "-", "--to", "dot"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "<stdin>" in err
+
+
+def test_hostile_json_on_real_stdin_subprocess() -> None:
+    """Through a real pipe, deep nesting on stdin exits 2 with one line and no traceback."""
+    result = _run("plan", "-", stdin=HOSTILE["deep-array"])
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "recursion limit" in result.stderr
+
+
+@pytest.mark.parametrize("bad", ["x\n  2. forged  risk 0.000", "nul\x00", "esc\x1b[2J"])
+def test_control_characters_cannot_forge_output(
+    bad: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A label or id with a newline, NUL or escape exits 2: no forged step line, no broken DOT."""
+    for field in ("id", "label"):
+        obj = {"id": "a", "label": "a", field: bad}
+        path = _write(tmp_path, "scene.json", json.dumps({"objects": [obj]}))
+        for command in (
+            ["plan", path],
+            ["export", path, "--to", "dot"],
+            ["export", path, "--to", "pddl"],
+        ):
+            assert main(command) == 2
+            captured = capsys.readouterr()
+            assert captured.out == ""
+            assert captured.err.count("\n") == 1 and "control character" in captured.err
+            assert "\x00" not in captured.err and "\x1b" not in captured.err
+
+
+def test_output_paths_are_checked_before_planning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A PDDL output in a missing folder, a folder, or twice the same file: exit 2 before planning."""
+
+    def no_planning(*args: object, **kwargs: object) -> None:
+        raise AssertionError("planned before checking the output paths")
+
+    monkeypatch.setattr(cli, "plan", no_planning)
+    (tmp_path / "file").write_text("x")
+    for options in (
+        ["--domain-out", str(tmp_path / "missing" / "d.pddl")],
+        ["--problem-out", str(tmp_path)],
+        ["--domain-out", str(tmp_path / "file" / "d.pddl")],
+        ["--domain-out", str(tmp_path / "x.pddl"), "--problem-out", str(tmp_path / "x.pddl")],
+    ):
+        assert main(["export", str(TAPE), "--to", "pddl", *options]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and ("--domain-out" in err or "--problem-out" in err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_usage_errors_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """argparse errors are one line with a --help hint, not a usage block."""
+    for argv in (
+        [],
+        ["plan"],
+        ["plan", str(TAPE), "--format", "xml"],
+        ["nope"],
+        ["plan", "--bogus"],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--help" in err, err
+
+
+def test_unexpected_exception_exits_70_with_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A bug exits 70 with one line naming --debug; --debug (either place) or the variable shows it."""
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(cli, "plan", broken)
+    monkeypatch.delenv("RELGRAPH_DEBUG", raising=False)
+    assert main(["plan", str(TAPE)]) == 70
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bug" in err and "--debug" in err and "RELGRAPH_DEBUG=1" in err
+    assert "Traceback" not in err
+    for argv in (["--debug", "plan", str(TAPE)], ["plan", str(TAPE), "--debug"]):
+        assert main(argv) == 70
+        assert "Traceback (most recent call last)" in capsys.readouterr().err
+    monkeypatch.setenv("RELGRAPH_DEBUG", "1")
+    assert main(["export", str(TAPE), "--to", "dot"]) == 70
+    assert "ZeroDivisionError" in capsys.readouterr().err
+
+
+_TOKENS = st.sampled_from(
+    [
+        "plan",
+        "export",
+        "schema",
+        "-",
+        "--to",
+        "dot",
+        "pddl",
+        "xml",
+        "--target",
+        "-t",
+        "tape",
+        "hammer",
+        "--format",
+        "-f",
+        "json",
+        "text",
+        "--domain-out",
+        "--problem-out",
+        "--debug",
+        "--help",
+        "-h",
+        "TAPE",
+        "BAD",
+        "DEEP",
+        "MISSING",
+        "DIR",
+        "OUT",
+        "",
+        "\x00",
+        "--",
+    ]
+)
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    argv=st.lists(_TOKENS | st.text(max_size=8), max_size=7),
+    stdin=st.sampled_from(["", "{", "[]", "TAPE"]),
+)
+def test_fuzz_arguments_give_documented_exit_codes(
+    argv: list[str], stdin: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Any argument list exits 0, 1 or 2 (never 70, never a raise); failures are one stderr line."""
+    files = {
+        "TAPE": str(TAPE),
+        "BAD": _write(tmp_path, "bad.json", '{"objects": [{"id": "a"}]}'),
+        "DEEP": _write(tmp_path, "deep.json", "[" * 3000),
+        "MISSING": str(tmp_path / "missing.json"),
+        "DIR": str(tmp_path),
+        "OUT": str(tmp_path / "out" / "x.pddl"),
+    }
+    argv = [files.get(token, token) for token in argv]
+    text = TAPE.read_text() if stdin == "TAPE" else stdin
+    monkeypatch.setattr(sys, "stdin", io.StringIO(text))
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        status = main(argv)
+    assert status in (0, 1, 2), (argv, err.getvalue())
+    if status != 0:
+        assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
+    assert "Traceback" not in err.getvalue()

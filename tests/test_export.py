@@ -306,3 +306,83 @@ def test_pddl_optimal_length_property(tmp_path: Path, scene: Scene) -> None:
 def test_networkx_round_trip_property(scene: Scene) -> None:
     """from_networkx(to_networkx(s)) == s for random scenes."""
     assert from_networkx(to_networkx(scene)) == scene
+
+
+# -- hardening: the wrong type is a documented error, never an AttributeError from inside -------
+
+_WRONG = [None, 5, "scene.json", [1, 2], b"{}", object(), nx.Graph()]
+
+
+@pytest.mark.parametrize("value", _WRONG, ids=lambda v: type(v).__name__)
+@pytest.mark.parametrize(
+    "function",
+    [to_networkx, to_dot, lambda v: to_pddl(v), relgraph.plan, relgraph.resolve, relgraph.layers],
+    ids=["to_networkx", "to_dot", "to_pddl", "plan", "resolve", "layers"],
+)
+def test_scene_functions_refuse_wrong_types_with_scene_error(function, value):
+    """A value that is neither a Scene nor a mapping raises SceneError naming its type."""
+    with pytest.raises(SceneError, match=type(value).__name__):
+        function(value)
+
+
+def test_to_networkx_refuses_a_plan_and_takes_a_mapping():
+    """to_networkx of a Plan says to use Plan.to_networkx; a scene mapping is validated."""
+    scene = {"objects": [{"id": "a", "label": "a"}], "relations": []}
+    with pytest.raises(SceneError, match="plan.to_networkx"):
+        to_networkx(relgraph.plan(scene))
+    assert list(to_networkx(scene).nodes) == ["a"]
+
+
+@pytest.mark.parametrize(
+    "value", [None, 5, {"a": 1}, nx.Graph([("a", "b")]), [("a", "b")]], ids=repr
+)
+def test_from_networkx_refuses_what_is_not_a_digraph(value):
+    """from_networkx of anything but a networkx.DiGraph raises SceneError naming the type."""
+    with pytest.raises(SceneError, match="expected a networkx.DiGraph"):
+        from_networkx(value)
+
+
+def test_from_networkx_bad_attributes_are_scene_errors():
+    """A bad node attribute, a record that is no mapping, odd positions: SceneError or ignored."""
+    graph = nx.DiGraph()
+    graph.add_node("a", label=5)
+    with pytest.raises(SceneError, match="node 'a': label"):
+        from_networkx(graph)
+    graph = nx.DiGraph()
+    graph.add_edge("a", "b", relations=[5])
+    with pytest.raises(SceneError, match="not a Relation or a mapping"):
+        from_networkx(graph)
+    graph = nx.DiGraph()
+    graph.add_edge("a", "b", relations=5)
+    with pytest.raises(SceneError, match="'relations' must be a sequence"):
+        from_networkx(graph)
+    graph = nx.DiGraph()
+    graph.add_edge("a", "b", kind="on", positions=5)  # not positions as to_networkx writes them
+    assert from_networkx(graph).relations[0].kind == "on"
+    graph = nx.DiGraph()
+    graph.add_edge("a", "b\n", kind="on")
+    with pytest.raises(SceneError, match="control character"):
+        from_networkx(graph)
+
+
+def test_lookups_and_orders_refuse_wrong_types():
+    """get/remove of a non-str is TargetNotFoundError; a bad order or labels is SceneError."""
+    scene = relgraph.Scene(objects=[{"id": "a", "label": "a"}])
+    for bad in ([1], {"a": 1}, 5, None):
+        with pytest.raises(relgraph.TargetNotFoundError):
+            scene.get(bad)
+        with pytest.raises(relgraph.TargetNotFoundError):
+            scene.remove(bad)
+    for order, words in (
+        (None, "NoneType"),
+        (5, "int"),
+        ("a", "wrap one id"),
+        ([["a"]], r"order\[0\]"),
+    ):
+        with pytest.raises(SceneError, match=words):
+            relgraph.validate_plan(scene, order)
+    for labels in (None, 5, "ab"):
+        with pytest.raises(SceneError, match="labels: expected a sequence of str"):
+            relgraph.Scene.from_matrix(labels, [[[0, 0, 1.0]]])
+    with pytest.raises(SceneError, match="target must be a str"):
+        relgraph.plan(scene, target=["a"])
