@@ -309,8 +309,9 @@ def _check_resizable(image: np.ndarray, model: nn.Module) -> None:
     target = min(min_size) if isinstance(min_size, (tuple, list)) else min_size
     h, w = image.shape[:2]
     short, long = min(h, w), max(h, w)
-    scale = min(float(target) / short, float(max_size) / long)
-    if short * scale < 1.0 + 1e-6:  # a hair of margin for the transform's float32 rounding
+    # As torchvision's GeneralizedRCNNTransform: a float32 scale, then floor(side * scale).
+    scale = min(np.float32(target) / np.float32(short), np.float32(max_size) / np.float32(long))
+    if math.floor(short * float(scale)) < 1:
         raise ValueError(
             f"image of {w}x{h} pixels is too elongated for this model: resized to at most "
             f"{max_size} pixels on its long side it would be under 1 pixel on its short side; "

@@ -247,6 +247,78 @@ def test_detect_on_a_tiny_real_model_gives_a_plannable_scene():
         assert isinstance(relgraph.plan(scene), relgraph.Plan)
 
 
+@pytest.fixture(scope="module")
+def tiny_model():
+    from relgraph_vision import ModelConfig, build_model
+
+    torch.manual_seed(0)
+    return build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
+
+
+@pytest.mark.parametrize("shape", [(10000, 10), (10, 10000), (2, 5000), (63, 4096)])
+def test_elongated_images_are_refused_before_the_resize(tiny_model, shape):
+    """An image the resize would shrink below one pixel is a ValueError, not torch's crash."""
+    image = np.zeros((*shape, 3), np.uint8)
+    with pytest.raises(
+        ValueError, match=rf"image of {shape[1]}x{shape[0]} pixels is too elongated"
+    ):
+        detect(image, tiny_model)
+    with pytest.raises(ValueError, match=r"images\[1\]: image of .* too elongated"):
+        detect_batch([np.zeros((64, 64, 3), np.uint8), image], tiny_model)
+
+
+def test_the_most_elongated_image_the_resize_allows_runs(tiny_model):
+    """At the limit (64 x 4096 for max_size 64: one pixel tall after the resize) detect runs."""
+    assert isinstance(detect(np.zeros((64, 4096, 3), np.uint8), tiny_model), relgraph.Scene)
+
+
+@pytest.mark.parametrize(
+    ("device", "error", "words"),
+    [
+        ("bogus", ValueError, "not a torch device name"),
+        ("", ValueError, "not a torch device name"),
+        ("meta", ValueError, "holds no data"),
+        ("cuda:7", ValueError, "cuda"),
+        (5, TypeError, "must be a str"),
+    ],
+)
+def test_bad_devices_are_refused_before_the_model_moves(tiny_model, device, error, words):
+    """Unknown, meta or absent devices raise ValueError/TypeError; the model stays where it was."""
+    if device == "cuda:7" and torch.cuda.device_count() > 7:
+        pytest.skip("this machine has a cuda:7")
+    image = np.zeros((64, 64, 3), np.uint8)
+    before = next(tiny_model.parameters()).clone()
+    for call in (
+        lambda: detect(image, tiny_model, device=device),
+        lambda: detect_batch([image], tiny_model, device=device),
+        lambda: vio.load_model("unused.pt", device=device),
+    ):
+        with pytest.raises(error, match=words):
+            call()
+    weight = next(tiny_model.parameters())
+    assert weight.device.type == "cpu" and torch.equal(weight, before)
+
+
+def test_decoder_chatter_stays_off_stderr(tmp_path, capfd, monkeypatch):
+    """libpng's warnings on a damaged PNG do not reach stderr, unless RELGRAPH_DEBUG=1 asks."""
+    import struct
+    import zlib
+
+    ok, encoded = cv2.imencode(".png", np.full((8, 8, 3), 50, np.uint8))
+    data = encoded.tobytes()
+    body = b"bad\x00\x00" + zlib.compress(b"x" * 64)  # an iCCP profile libpng finds too short
+    chunk = struct.pack(">I", len(body)) + b"iCCP" + body
+    chunk += struct.pack(">I", zlib.crc32(b"iCCP" + body) & 0xFFFFFFFF)
+    path = tmp_path / "iccp.png"
+    path.write_bytes(data[:33] + chunk + data[33:])  # after the IHDR chunk
+    monkeypatch.delenv("RELGRAPH_DEBUG", raising=False)
+    assert load_image(path).shape == (8, 8, 3)
+    assert capfd.readouterr().err == ""
+    monkeypatch.setenv("RELGRAPH_DEBUG", "1")
+    load_image(path)
+    assert "libpng warning" in capfd.readouterr().err
+
+
 def test_docstring_examples_run():
     """The Examples in relgraph_vision.api's docstrings pass as doctests."""
     import doctest

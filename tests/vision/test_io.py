@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import struct
 
 import pytest
 import torch
@@ -242,3 +243,79 @@ def test_load_weights_strict_and_partial(model, saved, tmp_path):
 
     with pytest.raises(ModelFileError, match="none of its weights"):
         vio.load_weights(target, _rewrite(saved, tmp_path, rename), strict=False)
+
+
+# --- hardening: damaged bytes, non-finite weights, fields of the wrong type -------------------
+
+
+def _member_offset(path, name_part):
+    """Byte offset of the data of the largest zip member whose name contains ``name_part``."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = max(
+            (i for i in archive.infolist() if name_part in i.filename), key=lambda i: i.file_size
+        )
+    with open(path, "rb") as handle:  # the local header's name and extra (padding) lengths
+        handle.seek(info.header_offset + 26)
+        name_length, extra_length = struct.unpack("<HH", handle.read(4))
+    return info.header_offset + 30 + name_length + extra_length, info
+
+
+def test_flipped_weight_bytes_fail_the_crc(saved, tmp_path):
+    """Bytes flipped inside a weight tensor are a ModelFileError naming the damaged member."""
+    offset, info = _member_offset(saved, "/data/")
+    data = bytearray(saved.read_bytes())
+    for k in range(16, 48):
+        data[offset + k] ^= 0xFF
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(bytes(data))
+    for load in (load_model, lambda p: vio.load_weights(build_model(ModelConfig(**TINY)), p)):
+        with pytest.raises(ModelFileError, match="CRC-32") as caught:
+            load(damaged)
+        assert str(damaged) in str(caught.value) and info.filename in str(caught.value)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_weights_are_refused(saved, tmp_path, value):
+    """A file whose weights hold NaN or infinity (valid CRCs: a diverged run) names the weight."""
+
+    def poison(payload):
+        name = next(k for k, v in payload["state_dict"].items() if v.is_floating_point())
+        payload["state_dict"][name].view(-1)[3] = value
+
+    path = _rewrite(saved, tmp_path, poison)
+    with pytest.raises(ModelFileError, match="holds NaN or infinite values") as caught:
+        load_model(path)
+    assert "weight '" in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "words"),
+    [
+        ("classes", 5, "field 'classes' must be a list of str, got an int"),
+        ("classes", "box", "field 'classes' must be a list of str, got a str"),
+        ("classes", [1, 2], "field 'classes' must be a list of str"),
+        ("config", 5, "field 'config' must be a JSON str"),
+        ("config", "[" * 5000, "its config does not fit"),
+        ("half", "yes", "field 'half' must be a bool"),
+        ("format_version", True, "field 'format_version' must be a positive int"),
+        ("format_version", 0, "field 'format_version' must be a positive int"),
+        ("format_version", "1", "field 'format_version' must be a positive int"),
+        ("state_dict", [1], "field 'state_dict' is not a dict of named tensors"),
+    ],
+)
+def test_metadata_of_the_wrong_type_names_the_field(saved, tmp_path, field, value, words):
+    """Each header field of the wrong type is a ModelFileError that names the field."""
+    path = _rewrite(saved, tmp_path, lambda payload: payload.__setitem__(field, value))
+    with pytest.raises(ModelFileError, match=words):
+        load_model(path)
+
+
+def test_shipped_default_model_passes_every_check():
+    """The shipped default.pt (written before the checks existed) passes CRC and finite checks."""
+    if not vio.DEFAULT_MODEL_PATH.exists():
+        pytest.skip("no default model installed")
+    vio._check_crc(vio.DEFAULT_MODEL_PATH)
+    payload = vio._read(vio.DEFAULT_MODEL_PATH)
+    assert payload["format_version"] == 1 and payload["state_dict"]
