@@ -11,6 +11,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from torch import nn
 
 from relgraph_vision import cli
@@ -171,3 +173,263 @@ def test_docstring_examples_run():
         importlib.import_module("relgraph_vision.cli"), optionflags=doctest.ELLIPSIS
     )
     assert result.attempted > 0 and result.failed == 0
+
+
+# --- hardening: output paths first, train inputs, the last resort, fuzzed arguments -----------
+
+
+@pytest.fixture
+def counted_model(monkeypatch):
+    """A FakeNet loader that counts its calls: a check 'before any work' leaves it at zero."""
+    calls = []
+
+    def load(path=None, device="cpu"):
+        calls.append(path)
+        return FakeNet()
+
+    monkeypatch.setattr(vio, "load_model", load)
+    return calls
+
+
+@pytest.mark.parametrize(
+    ("option", "name", "words"),
+    [
+        ("--out", "annotated.svg", "no writer for '.svg'"),
+        ("--tree", "tree", "no writer for a name without an extension"),
+        ("--out", "missing/annotated.png", "does not exist"),
+        ("--tree", "file.txt/tree.png", "is not a folder"),
+        ("--out", ".", "is a folder"),
+    ],
+)
+def test_detect_output_paths_rejected_before_the_model_loads(
+    image_path, tmp_path, counted_model, capsys, option, name, words
+):
+    """An --out/--tree no writer supports, or with no folder to go in: exit 2, nothing loaded."""
+    (tmp_path / "file.txt").write_text("x")
+    assert main(["detect", str(image_path), option, str(tmp_path / name)]) == 2
+    _one_line_error(capsys, option, words)
+    assert counted_model == []
+
+
+def test_eval_json_output_checked_before_the_dataset(tmp_path, capsys):
+    """eval --json under a file (not a folder) is refused before the dataset or model is read."""
+    (tmp_path / "file.txt").write_text("x")
+    argv = [
+        "eval",
+        "--data",
+        str(tmp_path / "no-data"),
+        "--json",
+        str(tmp_path / "file.txt" / "m.json"),
+    ]
+    assert main(argv) == 2
+    _one_line_error(capsys, "--json", "is not a folder")
+
+
+@pytest.mark.parametrize("device", ["bogus", "meta", "cuda:7"])
+def test_eval_and_train_bad_devices_exit_2(tmp_path, capsys, device):
+    """eval and train refuse a bogus, meta or absent --device with one line."""
+    if device == "cuda:7" and torch.cuda.device_count() > 7:
+        pytest.skip("this machine has a cuda:7")
+    assert main(["eval", "--data", str(tmp_path), "--device", device]) == 2
+    _one_line_error(capsys, device)
+    assert (
+        main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--device", device])
+        == 2
+    )
+    _one_line_error(capsys, device)
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        ("[1, 2]", "expected a JSON object of TrainConfig fields"),
+        ('"cpu"', "got str"),
+        ("[" * 5000, "not JSON: recursion limit"),
+        ('{"lr": ' + "9" * 5000 + "}", "not JSON: number out of range"),
+        ("", "empty file"),
+    ],
+)
+def test_train_config_not_an_object_exit_2(tmp_path, capsys, content, words):
+    """train --config with a file that is not a JSON object: exit 2, one line naming the file."""
+    config = tmp_path / "cfg.json"
+    config.write_text(content)
+    argv = [
+        "train",
+        "--data",
+        str(tmp_path),
+        "--out",
+        str(tmp_path / "run"),
+        "--config",
+        str(config),
+    ]
+    assert main(argv) == 2
+    _one_line_error(capsys, str(config), words)
+
+
+def _checkpoint_run(tmp_path, name, content):
+    run = tmp_path / name
+    run.mkdir()
+    if isinstance(content, bytes):
+        (run / "checkpoint.pt").write_bytes(content)
+    else:
+        torch.save(content, run / "checkpoint.pt")
+    return run
+
+
+def test_train_resume_bad_checkpoints_exit_2(tmp_path, capsys):
+    """--resume from a truncated, foreign, incomplete or ill-typed checkpoint: exit 2, one line."""
+    from relgraph_vision import ModelConfig
+
+    whole = {
+        "format": "relgraph-vision-checkpoint",
+        "model_config": ModelConfig.preset("cpu").model_dump_json(),
+        "model": {},
+        "optimizer": None,
+        "scheduler": None,
+        "scaler": {},
+        "stage": 1,
+        "stage_iteration": 0,
+        "iteration": 0,
+        "batches": 0,
+        "rng": [],
+    }
+    torch.save(whole, tmp_path / "whole.pt")
+    cases = {
+        "truncated": ((tmp_path / "whole.pt").read_bytes()[:300], "not a readable checkpoint"),
+        "garbage": (b"\x00" * 64, "not a readable checkpoint"),
+        "foreign": ({"state_dict": {}}, "not a relgraph-vision training checkpoint"),
+        "model-file": (
+            {"format": "relgraph-vision-model"},
+            "not a relgraph-vision training checkpoint",
+        ),
+        "list": ([1, 2], "it holds a list"),
+        "incomplete": (
+            {"format": "relgraph-vision-checkpoint", "model": {}},
+            "incomplete checkpoint: no model_config",
+        ),
+        "ill-typed": ({**whole, "iteration": "3"}, "field 'iteration' must be int"),
+        "bad-config": ({**whole, "model_config": '{"backbone": 5}'}, "model config is not valid"),
+    }
+    for name, (content, words) in cases.items():
+        run = _checkpoint_run(tmp_path, name, content)
+        argv = ["train", "--data", str(tmp_path), "--out", str(run), "--resume", "--preset", "cpu"]
+        assert main(argv) == 2, name
+        _one_line_error(capsys, str(run / "checkpoint.pt"), words)
+
+
+def test_unexpected_exception_exits_70(image_path, monkeypatch, capsys):
+    """A bug in any subcommand exits 70 with one line; --debug shows the traceback."""
+    from relgraph_vision import api
+
+    def broken(path=None, device="cpu"):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(vio, "load_model", broken)
+    monkeypatch.delenv("RELGRAPH_DEBUG", raising=False)
+    assert main(["detect", str(image_path)]) == 70
+    err = _one_line_error(
+        capsys, "internal error (a bug)", "ZeroDivisionError", "--debug", "RELGRAPH_DEBUG=1"
+    )
+    assert err.startswith("relgraph-vision detect: ")
+    for argv in (["--debug", "detect", str(image_path)], ["detect", str(image_path), "--debug"]):
+        assert main(argv) == 70
+        assert "Traceback (most recent call last)" in capsys.readouterr().err
+    assert "RELGRAPH_DEBUG" not in __import__("os").environ  # --debug does not leak
+    monkeypatch.setitem(cli.COMMANDS, "ghost", ("relgraph_vision.cli", "haunts"))
+    monkeypatch.setattr(cli, "configure_ghost", lambda parser: None, raising=False)
+    monkeypatch.setattr(cli, "run_ghost", lambda args: 1 / 0, raising=False)
+    assert main(["ghost"]) == 70  # a future subcommand gets the same last resort
+    _one_line_error(capsys, "relgraph-vision ghost: internal error (a bug)")
+    del api
+
+
+_VISION_TOKENS = st.sampled_from(
+    [
+        "detect",
+        "eval",
+        "train",
+        "demo",
+        "synth",
+        "ablation",
+        "IMAGE",
+        "WIDE",
+        "TEXT",
+        "MODEL",
+        "DIR",
+        "MISSING",
+        "--model",
+        "--device",
+        "cpu",
+        "meta",
+        "bogus",
+        "cuda:7",
+        "--out",
+        "--tree",
+        "PNG",
+        "SVG",
+        "--json",
+        "--target",
+        "tape-0",
+        "unicorn",
+        "--score-threshold",
+        "0.5",
+        "nan",
+        "-1",
+        "2",
+        "--data",
+        "--split",
+        "test",
+        "--config",
+        "LIST",
+        "--resume",
+        "--preset",
+        "vgg16",
+        "--seed",
+        "--debug",
+        "--help",
+        "--version",
+        "--n",
+        "0",
+        "",
+    ]
+)
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(argv=st.lists(_VISION_TOKENS | st.text(max_size=6), max_size=6))
+def test_fuzz_vision_arguments_give_documented_exit_codes(argv, tmp_path_factory, monkeypatch):
+    """Any argument list exits 0, 1 or 2 (never 70 or a raise); a failure is one stderr line."""
+    import contextlib
+    import io
+
+    root = tmp_path_factory.getbasetemp() / "fuzz-vision"
+    root.mkdir(exist_ok=True)
+    image = root / "pile.png"
+    if not image.exists():
+        cv2.imwrite(str(image), np.full((48, 64, 3), 90, np.uint8))
+        cv2.imwrite(str(root / "wide.png"), np.zeros((4, 2000, 3), np.uint8))
+        (root / "notes.png").write_text("hello")
+        (root / "list.json").write_text("[1]")
+        (root / "model.pt").write_bytes(b"\x00garbage")
+    files = {
+        "IMAGE": image,
+        "WIDE": root / "wide.png",
+        "TEXT": root / "notes.png",
+        "MODEL": root / "model.pt",
+        "DIR": root,
+        "MISSING": root / "missing",
+        "PNG": root / "out.png",
+        "SVG": root / "out.svg",
+        "LIST": root / "list.json",
+    }
+    argv = [str(files.get(token, token)) for token in argv]
+    if "synth" in argv or "demo" in argv:
+        argv.append("--help")  # parse only: their real work is seconds long
+    monkeypatch.setattr(vio, "load_model", lambda path=None, device="cpu": FakeNet())
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        status = main(argv)
+    assert status in (0, 1, 2), (argv, err.getvalue())
+    if status != 0:
+        assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
+    assert "Traceback" not in err.getvalue()
