@@ -245,14 +245,17 @@ def _check_crc(path: Path, what: str = "relgraph-vision model file") -> None:
 def _check_finite(path: Path, state: dict[str, torch.Tensor]) -> None:
     """Raise ``ModelFileError`` naming the first weight that holds NaN or infinity.
 
-    One sum per tensor (float32 for 16-bit weights, float64 otherwise, so finite weights
-    cannot overflow it) is non-finite exactly when an element is.
+    numpy's ``isfinite`` runs single-threaded: torch's reductions, 114 small ones for the
+    shipped model, took ten times longer on a loaded 2-core machine (thread contention).
     """
+    import numpy as np
+
     for name, tensor in state.items():
         if not tensor.is_floating_point():
             continue
-        wide = torch.float32 if tensor.element_size() <= 2 else torch.float64
-        if not bool(torch.isfinite(tensor.sum(dtype=wide))):
+        if tensor.dtype not in (torch.float16, torch.float32, torch.float64):
+            tensor = tensor.float()  # bfloat16 and friends have no numpy dtype
+        if not np.isfinite(tensor.detach().cpu().numpy()).all():
             raise ModelFileError(
                 f"'{path}': weight {name!r} holds NaN or infinite values (a diverged run or a "
                 "damaged file); it cannot be used"

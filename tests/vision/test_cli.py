@@ -398,7 +398,10 @@ _VISION_TOKENS = st.sampled_from(
 @settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=st.lists(_VISION_TOKENS | st.text(max_size=6), max_size=6))
 def test_fuzz_vision_arguments_give_documented_exit_codes(argv, tmp_path_factory, monkeypatch):
-    """Any argument list exits 0, 1 or 2 (never 70 or a raise); a failure is one stderr line."""
+    """Any argument list exits 0, 1 or 2 (never 70 or a raise); a failure is one stderr line.
+
+    Unless ``--debug`` is among the arguments: it prints tracebacks of bad input as well.
+    """
     import contextlib
     import io
 
@@ -430,6 +433,7 @@ def test_fuzz_vision_arguments_give_documented_exit_codes(argv, tmp_path_factory
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         status = main(argv)
     assert status in (0, 1, 2), (argv, err.getvalue())
-    if status != 0:
-        assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
-    assert "Traceback" not in err.getvalue()
+    if "--debug" not in argv:  # --debug asks for tracebacks, of bad input too
+        if status != 0:
+            assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
+        assert "Traceback" not in err.getvalue()
