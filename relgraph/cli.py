@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -248,6 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.run(args)
     except _InputError as err:
+        if debug_enabled(args.debug):  # as relgraph-vision: --debug shows where it was refused
+            traceback.print_exc()
         print(f"relgraph: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
     except TargetNotFoundError as err:

@@ -402,7 +402,10 @@ _TOKENS = st.sampled_from(
 def test_fuzz_arguments_give_documented_exit_codes(
     argv: list[str], stdin: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Any argument list exits 0, 1 or 2 (never 70, never a raise); failures are one stderr line."""
+    """Any argument list exits 0, 1 or 2 (never 70, never a raise); failures are one stderr line.
+
+    Unless ``--debug`` is among the arguments: it prints tracebacks of bad input as well.
+    """
     files = {
         "TAPE": str(TAPE),
         "BAD": _write(tmp_path, "bad.json", '{"objects": [{"id": "a"}]}'),
@@ -418,6 +421,7 @@ def test_fuzz_arguments_give_documented_exit_codes(
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         status = main(argv)
     assert status in (0, 1, 2), (argv, err.getvalue())
-    if status != 0:
-        assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
-    assert "Traceback" not in err.getvalue()
+    if "--debug" not in argv:  # --debug asks for tracebacks, of bad input too
+        if status != 0:
+            assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
+        assert "Traceback" not in err.getvalue()
