@@ -8,6 +8,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import networkx as nx
@@ -21,6 +22,7 @@ from relgraph._scene import Scene, _construct, _id_list
 from relgraph._types import ObjectId, Probability, RelationKind
 
 __all__ = [
+    "FLOOR_EXACT_LIMIT",
     "ORDER_EXACT_LIMIT",
     "Plan",
     "Repair",
@@ -36,8 +38,14 @@ __all__ = [
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 #: Pick orders of up to this many objects are optimised exactly (DP over subsets).
 ORDER_EXACT_LIMIT = 12
+#: A target plan under a success floor is searched exactly (DP over subsets) when the target's
+#: ancestors and the objects that may rest on them, directly or through each other, number at
+#: most this many (the target not counted); above it a greedy search is used.
+FLOOR_EXACT_LIMIT = 14
 #: Stand-in for log(0) in the order search, so that sums stay finite.
 _LOG_ZERO = math.log(1e-300)
+#: Relative tolerance under which two plan values count as equal (ties then go by ids).
+_TIE = 1e-9
 
 
 # -- models ---------------------------------------------------------------------------------
@@ -47,6 +55,11 @@ class Step(BaseModel):
     ``risk`` = 1 − Π (1 − P(k on x)) over every object k of the scene not yet picked (k ≠ x),
     with the averaged marginals and no floor. ``blocked_by`` lists, sorted by id, the objects
     resting directly on this one in the resolved scene.
+
+    ``added`` is True for an object that a success floor (``plan(..., min_success=p)``) added to
+    a target plan although the target does not need it in the resolved scene; its
+    ``risk_removed`` = 1 − Π (1 − P(x on y)) over the steps y after it is the risk that it
+    rests on one of them, which the plan no longer runs (0 for every other step).
     """
 
     model_config = _FROZEN
@@ -55,6 +68,8 @@ class Step(BaseModel):
     label: str
     risk: Probability
     blocked_by: tuple[str, ...] = ()
+    added: bool = False
+    risk_removed: Probability = 0.0
 
 
 class Repair(BaseModel):
@@ -138,14 +153,20 @@ class Plan(BaseModel):
         Π (1 − risk) over the steps.
     exact : bool
         True if the resolution was exact (every contradictory component had at most 14
-        objects). The pick order is optimal for up to 12 chosen objects and greedy above,
-        whatever this flag says.
+        objects) and, for a target plan with a success floor that had to search for extra
+        objects, that search was exact (see :data:`FLOOR_EXACT_LIMIT`). Otherwise the pick
+        order is optimal for up to 12 chosen objects and greedy above, whatever this flag says.
     target : str or None
         The target's object id, None for "clear the scene".
     scene : Scene
         The input scene.
     on_edges : tuple of (str, str)
         The resolved scene: ``(u, v)`` means u rests on v.
+    min_success : float or None
+        The success floor asked for (``plan(..., min_success=p)``), None without one.
+    min_success_met : bool or None
+        Whether ``success_probability >= min_success``; None without a floor. False means no
+        plan the search found reaches the floor, and this one is the safest it found.
     """
 
     model_config = _FROZEN
@@ -157,11 +178,18 @@ class Plan(BaseModel):
     target: str | None
     scene: Scene
     on_edges: tuple[tuple[str, str], ...]
+    min_success: Probability | None = None
+    min_success_met: bool | None = None
 
     @property
     def order(self) -> tuple[str, ...]:
         """The object ids of the steps, in order."""
         return tuple(s.object_id for s in self.steps)
+
+    @property
+    def added(self) -> tuple[str, ...]:
+        """The ids of the steps a success floor added (``Step.added``), in pick order."""
+        return tuple(s.object_id for s in self.steps if s.added)
 
     def to_networkx(self) -> nx.DiGraph:
         """Return the resolved scene as a DiGraph: every object (attr ``label``), edge u -> v iff u on v.
@@ -200,12 +228,12 @@ class Violation(BaseModel):
 
 # -- the resolved scene, cached on the scene ------------------------------------------------
 class _Resolved:
-    """Resolved arrays of a scene: the pair table, the chosen states and adjacency lists."""
+    """Resolved arrays of a pair table: the chosen states, adjacency lists and ``on`` marginals."""
 
-    __slots__ = ("table", "pairs", "above", "below", "marg_k", "marg_x", "marg_q", "_res")
+    __slots__ = ("table", "pairs", "above", "below", "marg_k", "marg_x", "marg_q", "_res", "_w")
 
-    def __init__(self, scene: Scene) -> None:
-        self.table: PairTable = scene._table
+    def __init__(self, table: PairTable) -> None:
+        self.table: PairTable = table
         self.pairs: ResolvedPairs = resolve_table(self.table)
         n = self.table.n
         self.above: list[list[int]] = [[] for _ in range(n)]
@@ -217,6 +245,18 @@ class _Resolved:
             lst.sort()
         self.marg_k, self.marg_x, self.marg_q = self.table.on_marginals()
         self._res: Resolution | None = None
+        self._w: tuple[np.ndarray, np.ndarray] | None = None
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (w, w_in): w = −log(1 − P(k on x)) per marginal, w_in[x] = Σ_k w over k.
+
+        A plan's −log success is the sum, over its steps x, of w over the objects k not yet
+        picked; the floor search works in these additive terms.
+        """
+        if self._w is None:
+            w = -_log_survival(self.marg_q)
+            self._w = (w, np.bincount(self.marg_x, weights=w, minlength=self.table.n))
+        return self._w
 
     def on_edges(self) -> tuple[tuple[str, str], ...]:
         ids = self.table.ids
@@ -275,7 +315,7 @@ class _Resolved:
 def _resolved(scene: Scene) -> _Resolved:
     cached = scene.__dict__.get("_resolved")
     if cached is None:
-        cached = _Resolved(scene)
+        cached = _Resolved(scene._table)
         # Frozen scene: the resolution is a pure function of it, computed once.
         scene.__dict__["_resolved"] = cached
     return cached
@@ -306,11 +346,14 @@ def _log_survival(q: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(1.0 - q, 1e-300))
 
 
-def _order(res: _Resolved, chosen: list[int]) -> list[int]:
-    """Return the best leaf-first order of ``chosen`` (sorted indices): exact, or greedy if large."""
+def _order(res: _Resolved, chosen: list[int], limit: int = ORDER_EXACT_LIMIT) -> list[int]:
+    """Return the best leaf-first order of ``chosen`` (sorted indices): exact, or greedy if large.
+
+    ``chosen`` must contain every object resting on one of its members.
+    """
     n = res.table.n
     c = len(chosen)
-    if c <= ORDER_EXACT_LIMIT:
+    if c <= limit:
         local = np.full(n, -1, dtype=np.int64)
         local[chosen] = np.arange(c)
         lk, lx = local[res.marg_k], local[res.marg_x]
@@ -395,10 +438,339 @@ def _risks(res: _Resolved, order: list[int]) -> np.ndarray:
     return 1.0 - survive[order]
 
 
-def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
-    chosen = list(range(res.table.n)) if target is None else _ancestors(res, target)
-    order = _order(res, chosen)
+def _descendants(res: _Resolved, x: int) -> list[int]:
+    """Return the objects that ``x`` rests on directly or transitively (not ``x``), sorted."""
+    seen = {x}
+    todo = [x]
+    while todo:
+        for v in res.below[todo.pop()]:
+            if v not in seen:
+                seen.add(v)
+                todo.append(v)
+    seen.discard(x)
+    return sorted(seen)
+
+
+@dataclass(frozen=True, eq=False)
+class _Choice:
+    """A chosen pick order in indices, with its exact risks and how it was found."""
+
+    target: int | None
+    order: list[int]
+    risks: np.ndarray
+    success: float
+    added: frozenset[int]
+    #: False if the search for extra objects under a success floor was heuristic.
+    exact: bool
+
+
+def _choice(
+    res: _Resolved, target: int | None, order: list[int], added: Any = (), exact: bool = True
+) -> _Choice:
     risks = _risks(res, order)
+    return _Choice(target, order, risks, float(np.prod(1.0 - risks)), frozenset(added), exact)
+
+
+def _plain_choice(res: _Resolved, target: int | None) -> _Choice:
+    """Today's plan: the whole scene, or the target with everything resting on it."""
+    chosen = list(range(res.table.n)) if target is None else _ancestors(res, target)
+    return _choice(res, target, _order(res, chosen))
+
+
+def _floor_choice(res: _Resolved, target: int | None, floor: float | None) -> _Choice:
+    """The plan for ``target`` under the success floor ``floor`` (None: today's plan).
+
+    The plans searched pick the target last, after a set of other objects that holds everything
+    resting on its members (the target's ancestors and any extra objects with theirs), in a
+    leaf-first order. Fewest steps among those reaching the floor, then the highest success;
+    the highest success if none does. An extra object helps only if it may rest on a member
+    (P(k on x) > 0), directly or through other extras, so only those are searched: exactly
+    when they and the ancestors number at most :data:`FLOOR_EXACT_LIMIT`, greedily above.
+    """
+    plain = _plain_choice(res, target)
+    if floor is None or target is None or plain.success >= floor:
+        return plain
+    anc = _ancestors(res, target)
+    excluded = np.zeros(res.table.n, dtype=bool)
+    excluded[anc] = True
+    # The target is picked last, so nothing it rests on can be in the plan.
+    excluded[_descendants(res, target)] = True
+    pool = _floor_pool(res, anc, excluded, FLOOR_EXACT_LIMIT - (len(anc) - 1))
+    if pool is None:
+        return _floor_greedy(res, plain, excluded, floor)
+    if not pool:
+        return plain
+    return _floor_exact(res, target, anc, pool, floor)
+
+
+def _floor_pool(
+    res: _Resolved, anc: list[int], excluded: np.ndarray, room: int
+) -> list[int] | None:
+    """Objects outside ``excluded`` that may rest on an ancestor, directly or through each other.
+
+    None once there are more than ``room`` of them (the exact search would be too large).
+    """
+    n = res.table.n
+    k, x = res.marg_k, res.marg_x
+    found = np.zeros(n, dtype=bool)
+    frontier = np.zeros(n, dtype=bool)
+    frontier[anc] = True
+    count = 0
+    while True:
+        hit = np.zeros(n, dtype=bool)
+        hit[k[frontier[x]]] = True
+        hit &= ~excluded & ~found
+        new = int(hit.sum())
+        if new == 0:
+            return np.flatnonzero(found).tolist()
+        count += new
+        if count > room:
+            return None
+        found |= hit
+        frontier = hit
+
+
+def _floor_exact(
+    res: _Resolved, target: int, anc: list[int], pool: list[int], floor: float
+) -> _Choice:
+    """Exact search over the picked sets of ``anc`` ∪ ``pool`` (DP over subsets, vectorised).
+
+    ``f[m]`` is the least −log success of picking exactly the set ``m`` in a leaf-first order
+    (every object not yet picked counts, in the plan or not); the target then comes last.
+    """
+    rest = sorted(set(anc) - {target} | set(pool))
+    nv = len(rest)
+    w, w_in = res.weights()
+    local = np.full(res.table.n, -1, dtype=np.int64)
+    local[rest] = np.arange(nv)
+    local[target] = nv  # the target's column
+    lk, lx = local[res.marg_k], local[res.marg_x]
+    inner = (lk >= 0) & (lk < nv) & (lx >= 0)
+    weight = np.zeros((nv, nv + 1))
+    weight[lk[inner], lx[inner]] = w[inner]
+    base = w_in[rest + [target]]  # cost of picking each while nothing of ``rest`` is picked
+    full = 1 << nv
+    # prefix[b, m] = sum of w(a on b) over a in m: the risk that picking m first removed from b.
+    prefix = np.zeros((nv + 1, full))
+    for a in range(nv):
+        prefix[:, 1 << a : 1 << (a + 1)] = prefix[:, : 1 << a] + weight[a][:, None]
+    masks = np.arange(full, dtype=np.int64)
+    bits = np.left_shift(1, np.arange(nv, dtype=np.int64))
+    need = np.zeros(nv, dtype=np.int64)
+    for b, x in enumerate(rest):
+        for u in res.above[x]:
+            need[b] |= 1 << int(local[u])
+    popcount = np.zeros(full, dtype=np.int64)
+    for a in range(nv):
+        popcount += (masks >> a) & 1
+    by_size = np.argsort(popcount, kind="stable")
+    starts = np.searchsorted(popcount[by_size], np.arange(nv + 2))
+    f = np.full(full, np.inf)
+    f[0] = 0.0
+    rows = np.arange(nv)[:, None]
+    for size in range(1, nv + 1):
+        layer = by_size[starts[size] : starts[size + 1]]
+        pred = layer[None, :] ^ bits[:, None]  # [nv, L]: the layer's sets less one object
+        ok = (layer[None, :] & bits[:, None]) != 0
+        ok &= (pred & need[:, None]) == need[:, None]
+        cand = f[pred] + base[:nv, None] - prefix[rows, pred]
+        cand[~ok] = np.inf
+        f[layer] = cand.min(axis=0)
+    total = f + base[nv] - prefix[nv]
+    anc_mask = 0
+    for a in anc:
+        if a != target:
+            anc_mask |= 1 << int(local[a])
+    valid = np.isfinite(f) & ((masks & anc_mask) == anc_mask)
+    limit = -math.log(floor)
+    meets = valid & (total <= limit + 1e-12)
+    steps = popcount + 1
+    if meets.any():
+        candidates = meets & (steps == steps[meets].min())
+    else:
+        candidates = valid
+    best = float(total[candidates].min())
+    tied = np.flatnonzero(candidates & (total <= best + _TIE * (1.0 + abs(best))))
+    tied = tied[steps[tied] == steps[tied].min()]
+    # Ties go to the set whose sorted ids come first.
+    chosen = min([rest[b] for b in range(nv) if (m >> b) & 1] for m in tied.tolist())
+    order = _order(res, chosen, limit=nv) + [target]
+    return _choice(res, target, order, set(chosen) - set(anc), exact=True)
+
+
+#: The greedy floor search looks this many hops of "may rest on" away from the target's
+#: ancestors, at most :data:`_GREEDY_CAP` objects (those most likely on the set found so far).
+_GREEDY_HOPS = 2
+_GREEDY_CAP = 128
+
+
+def _working_set(res: _Resolved, anc: list[int], excluded: np.ndarray) -> list[int]:
+    """The objects the greedy search may add, with ``anc`` first; closed under "rests on"."""
+    n = res.table.n
+    w, _ = res.weights()
+    k, x = res.marg_k, res.marg_x
+    found = np.zeros(n, dtype=bool)
+    found[anc] = True
+    frontier = found.copy()
+    extra: list[int] = []
+    for _ in range(_GREEDY_HOPS):
+        sel = frontier[x] & ~excluded[k] & ~found[k]
+        pull = np.bincount(k[sel], weights=w[sel], minlength=n)
+        hit = np.flatnonzero(pull > 0)
+        room = _GREEDY_CAP - len(extra)
+        if len(hit) > room:
+            hit = hit[np.argsort(-pull[hit], kind="stable")[:room]]
+        if len(hit) == 0:
+            break
+        found[hit] = True
+        extra.extend(hit.tolist())
+        frontier = np.zeros(n, dtype=bool)
+        frontier[hit] = True
+    # A unit needs everything resting on its object (never excluded, see _floor_choice).
+    todo = list(extra)
+    while todo:
+        for u in res.above[todo.pop()]:
+            if not found[u]:
+                found[u] = True
+                extra.append(u)
+                todo.append(u)
+    return list(anc) + sorted(extra)
+
+
+def _floor_greedy(res: _Resolved, plain: _Choice, excluded: np.ndarray, floor: float) -> _Choice:
+    """Greedy search for extra objects when the exact search would be too large.
+
+    On the objects within two hops of "may rest on" of the plain plan (at most 128, the most
+    likely on it first, with what rests on them), each round inserts one unit — an object
+    that may rest on a member, with the objects resting on it in the resolved scene that are
+    not yet in the plan — as a block at its best place before the target: a unit that alone
+    reaches the floor with the fewest objects, else the one that raises the success
+    probability most. It stops at the floor or when no unit helps; the set is then reordered
+    exactly if it has at most 12 objects besides the target, and extra objects that no member
+    needs are dropped again while the floor (or the success probability) holds.
+    """
+    target = plain.target
+    assert target is not None
+    work = _working_set(res, plain.order, excluded)
+    h = len(work)
+    w, w_in = res.weights()
+    local = np.full(res.table.n, -1, dtype=np.int64)
+    local[work] = np.arange(h)
+    lk, lx = local[res.marg_k], local[res.marg_x]
+    sel = (lk >= 0) & (lx >= 0)
+    weight = np.zeros((h, h))
+    weight[lk[sel], lx[sel]] = w[sel]  # weight[u, v] = w(u on v)
+    own = w_in[work]  # the cost of picking v while nothing else is picked
+    above = [[int(local[u]) for u in res.above[v]] for v in work]
+    below = [[int(local[u]) for u in res.below[v] if local[u] >= 0] for v in work]
+    free = ~excluded[work]
+    t = len(plain.order) - 1  # the target's local index (work starts with the plain order)
+    limit = -math.log(floor)
+    order = list(range(t))  # the plain order, in local indices
+    in_plan = np.zeros(h, dtype=bool)
+    in_plan[: t + 1] = True
+    cost = float(-_log_survival(plain.risks).sum())
+    added: list[int] = []
+    while cost > limit:
+        candidates = np.flatnonzero(free & ~in_plan & (weight[:, in_plan].max(axis=1) > 0))
+        if len(candidates) == 0:
+            break
+        units = [_unit(above, below, c, in_plan) for c in candidates.tolist()]
+        members = np.array(sorted(set().union(*units)), dtype=np.int64)
+        mloc = np.full(h, -1, dtype=np.int64)
+        mloc[members] = np.arange(len(members))
+        length = len(order)
+        position = [-1] * h
+        for i, v in enumerate(order):
+            position[v] = i
+        # a[u, j]: w(order[j] on u), gone if order[j] goes first; b[u, j]: w(u on order[j]),
+        # gone if u goes first (the target is column ``length``).
+        a = weight[order][:, members].T
+        b = weight[members][:, order + [t]]
+        unit_of = np.fromiter((i for i, u in enumerate(units) for _ in u), np.int64)
+        flat = np.fromiter((v for u in units for v in u), np.int64, len(unit_of))
+        member_of = np.zeros((len(units), len(members)))
+        member_of[unit_of, mloc[flat]] = 1.0
+        const = np.bincount(unit_of, weights=own[flat], minlength=len(units))
+        low = np.zeros(len(units), dtype=np.int64)
+        for i, unit in enumerate(units):
+            if len(unit) > 1:  # the unit's own members picked before one another
+                const[i] -= sum(
+                    float(weight[u, v]) for j, u in enumerate(unit) for v in unit[j + 1 :]
+                )
+            # The block goes after every plan member resting on one of its objects.
+            tops = [position[v] for u in unit for v in above[u] if in_plan[v]]
+            low[i] = max(tops) + 1 if tops else 0
+        a_u, b_u = member_of @ a, member_of @ b
+        before = np.concatenate([np.zeros((len(units), 1)), np.cumsum(a_u, axis=1)], axis=1)
+        after = np.cumsum(b_u[:, ::-1], axis=1)[:, ::-1]  # after[:, i] = sum of b over j >= i
+        delta = const[:, None] - before - after
+        delta[np.arange(length + 1)[None, :] < low[:, None]] = np.inf
+        place = np.argmin(delta, axis=1)
+        gain = delta[np.arange(len(units)), place]
+        reach = np.flatnonzero(cost + gain <= limit)
+        if len(reach):
+            pick = min(reach.tolist(), key=lambda i: (len(units[i]), gain[i], i))
+        else:
+            pick = min(range(len(units)), key=lambda i: (gain[i], len(units[i]), i))
+            if gain[pick] >= -1e-12:
+                break
+        at = int(place[pick])
+        order[at:at] = units[pick]
+        in_plan[units[pick]] = True
+        added.extend(units[pick])
+        cost += float(gain[pick])
+    met = cost <= limit + 1e-12
+    for x in reversed(added):
+        if any(in_plan[v] for v in below[x]):
+            continue  # x rests on a member, so the plan must pick it
+        i = order.index(x)
+        without = (
+            cost - (own[x] - weight[order[:i], x].sum()) + weight[x, order[i + 1 :] + [t]].sum()
+        )
+        if without <= (limit + 1e-12 if met else cost + 1e-12 * (1.0 + cost)):
+            order.pop(i)
+            in_plan[x] = False
+            cost = float(without)
+    chosen = [work[v] for v in order]
+    extras = {work[v] for v in order if v > t}
+    best = _choice(res, target, chosen + [target], extras, exact=False)
+    if len(chosen) <= ORDER_EXACT_LIMIT:
+        alt = _choice(res, target, _order(res, sorted(chosen)) + [target], extras, exact=False)
+        if alt.success > best.success:
+            best = alt
+    return best
+
+
+def _unit(above: list[list[int]], below: list[list[int]], c: int, in_plan: np.ndarray) -> list[int]:
+    """``c`` and the objects resting on it, transitively, not in the plan; in a leaf-first order."""
+    seen = {c}
+    todo = [c]
+    while todo:
+        for u in above[todo.pop()]:
+            if u not in seen and not in_plan[u]:
+                seen.add(u)
+                todo.append(u)
+    if len(seen) == 1:
+        return [c]
+    # Kahn's algorithm on the unit alone (its members' other tops are already in the plan).
+    waiting = {x: sum(1 for u in above[x] if u in seen) for x in seen}
+    heap = [x for x, count in waiting.items() if count == 0]
+    heapq.heapify(heap)
+    out: list[int] = []
+    while heap:
+        x = heapq.heappop(heap)
+        out.append(x)
+        for y in below[x]:
+            if y in seen:
+                waiting[y] -= 1
+                if waiting[y] == 0:
+                    heapq.heappush(heap, y)
+    return out
+
+
+def _build_plan(scene: Scene, res: _Resolved, choice: _Choice, floor: float | None = None) -> Plan:
+    order, risks, target = choice.order, choice.risks, choice.target
     ids = res.table.ids
     objects = scene.objects
     rank = res.table.rank
@@ -406,6 +778,8 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
     for k, o in enumerate(objects):
         label_of[rank[k]] = o.label
     above = res.above
+    added = choice.added
+    removed = _risk_removed(res, order, added) if added else {}
     steps = tuple(
         _construct(
             Step,
@@ -414,11 +788,13 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
                 "label": label_of[x],
                 "risk": r,
                 "blocked_by": tuple([ids[u] for u in above[x]]) if above[x] else (),
+                "added": x in added,
+                "risk_removed": removed.get(x, 0.0),
             },
         )
         for x, r in zip(order, risks.tolist(), strict=True)
     )
-    success = float(np.prod(1.0 - risks))
+    success = choice.success
     resolution = res.resolution(scene)
     return _construct(
         Plan,
@@ -426,12 +802,64 @@ def _build_plan(scene: Scene, res: _Resolved, target: int | None) -> Plan:
             "steps": steps,
             "repairs": resolution.repairs,
             "success_probability": success,
-            "exact": res.pairs.exact,
+            "exact": res.pairs.exact and choice.exact,
             "target": None if target is None else ids[target],
             "scene": scene,
             "on_edges": resolution.on_edges,
+            "min_success": floor,
+            "min_success_met": None if floor is None else success >= floor,
         },
     )
+
+
+def _risk_removed(res: _Resolved, order: list[int], added: frozenset[int]) -> dict[int, float]:
+    """1 − Π (1 − P(x on y)) over the steps y after x, for each added object x."""
+    n = res.table.n
+    position = np.full(n, n, dtype=np.int64)
+    position[order] = np.arange(len(order))
+    is_added = np.zeros(n, dtype=bool)
+    is_added[list(added)] = True
+    k, x, q = res.marg_k, res.marg_x, res.marg_q
+    live = is_added[k] & (position[x] < n) & (position[x] > position[k])
+    survive = np.ones(n)
+    np.multiply.at(survive, k[live], 1.0 - q[live])
+    return {a: float(1.0 - survive[a]) for a in added}
+
+
+def _check_floor(min_success: Any) -> float | None:
+    """Return ``min_success`` as a float in [0, 1] (None stays None), else raise SceneError."""
+    if min_success is None:
+        return None
+    if isinstance(min_success, bool) or not isinstance(min_success, (int, float, np.floating)):
+        raise SceneError(f"min_success must be a probability in [0, 1], got {min_success!r}")
+    value = float(min_success)
+    if not 0.0 <= value <= 1.0:  # also rejects NaN
+        raise SceneError(f"min_success must be a probability in [0, 1], got {min_success!r}")
+    return value
+
+
+def _select(scene: Scene, res: _Resolved, target: str | None, floor: float | None) -> _Choice:
+    """The plan of :func:`plan` in indices: the target by id or label, under the floor."""
+    if target is None:
+        return _plain_choice(res, None)
+    if not isinstance(target, str):
+        raise SceneError(f"target must be a str, got {target!r}")
+    k = scene._lookup[1].get(target)
+    if k is not None:
+        return _floor_choice(res, int(res.table.rank[k]), floor)
+    candidates = [(k, o) for k, o in enumerate(scene.objects) if o.label == target]
+    if not candidates:
+        raise scene._missing(target)
+    best: tuple[Any, ...] | None = None
+    for k, o in candidates:
+        c = _floor_choice(res, int(res.table.rank[k]), floor)
+        key = (len(c.order), -c.success, -o.score, o.id)
+        if floor is not None:
+            key = (c.success < floor, *key)
+        if best is None or key < best[0]:
+            best = (key, c)
+    assert best is not None
+    return best[1]
 
 
 # -- public functions -----------------------------------------------------------------------
@@ -471,7 +899,12 @@ def resolve(scene: Scene | Mapping[str, Any]) -> Resolution:
     return _resolved(scene).resolution(scene)
 
 
-def plan(scene: Scene | Mapping[str, Any], target: str | None = None) -> Plan:
+def plan(
+    scene: Scene | Mapping[str, Any],
+    target: str | None = None,
+    *,
+    min_success: float | None = None,
+) -> Plan:
     """Return the safest leaf-first pick order for the scene or for one target.
 
     Parameters
@@ -483,18 +916,32 @@ def plan(scene: Scene | Mapping[str, Any], target: str | None = None) -> Plan:
         the objects resting on the target directly or transitively, then the target. An id
         wins over a label; among several objects with that label, the one with the fewest
         steps wins, then the higher success probability, the higher score, the smaller id.
+    min_success : float in [0, 1], optional
+        A success floor for a target plan. The plans considered pick the target last, after
+        any set of other objects that holds everything resting on its members in the resolved
+        scene (so at least the plain plan's objects), in a leaf-first order. Returned: the
+        one with the fewest steps whose success probability is at least ``min_success``,
+        ties to the higher success probability; if none reaches it, the one with the highest
+        success probability (``Plan.min_success_met`` is then False). Extra objects are those
+        that may rest on a member (``Step.added``, ``Step.risk_removed``). For a label, the
+        candidates that reach the floor come first, then the rule above. The search is exact
+        while the target's ancestors and the objects that may rest on them number at most
+        :data:`FLOOR_EXACT_LIMIT`, greedy above (``Plan.exact`` is then False). None (the
+        default) and 0 give the plain plan. Without a target the floor changes nothing: the
+        plan must pick every object, and its order already has the highest success
+        probability; ``min_success_met`` still says whether it reaches the floor.
 
     Returns
     -------
     Plan
-        Leaf-first on the resolved scene; among leaf-first orders the one with the highest
-        success probability (exact up to 12 objects, greedy lowest-risk-first above), ties
-        broken by id.
+        Leaf-first on the resolved scene; among leaf-first orders of its objects the one with
+        the highest success probability (exact up to 12 objects, greedy lowest-risk-first
+        above), ties broken by id.
 
     Raises
     ------
     SceneError
-        If a mapping is not a valid scene.
+        If a mapping is not a valid scene, or ``min_success`` is not a probability.
     TargetNotFoundError
         If the target is neither an id nor a label of the scene (the message lists the labels).
 
@@ -506,27 +953,25 @@ def plan(scene: Scene | Mapping[str, Any], target: str | None = None) -> Plan:
     ...                        {"subject": "tape", "object": "toothpaste", "kind": "under"}]}
     >>> plan(scene, target="tape").order
     ('box', 'toothpaste', 'tape')
+
+    A cup that may lie on the tape (30 %) is not in the plain plan; a 0.9 floor adds it:
+
+    >>> unsure = {"objects": [{"id": "cup", "label": "cup"}, {"id": "tape", "label": "tape"}],
+    ...           "relations": [{"subject": "cup", "object": "tape",
+    ...                          "probs": {"on": 0.3, "under": 0.0, "no_rel": 0.7}}]}
+    >>> plain = plan(unsure, target="tape")
+    >>> plain.order, round(plain.success_probability, 2)
+    (('tape',), 0.7)
+    >>> safe = plan(unsure, target="tape", min_success=0.9)
+    >>> safe.order, safe.added, safe.success_probability, safe.min_success_met
+    (('cup', 'tape'), ('cup',), 1.0, True)
+    >>> round(safe.steps[0].risk_removed, 2)
+    0.3
     """
     scene = _as_scene(scene)
+    floor = _check_floor(min_success)
     res = _resolved(scene)
-    if target is None:
-        return _build_plan(scene, res, None)
-    if not isinstance(target, str):
-        raise SceneError(f"target must be a str, got {target!r}")
-    k = scene._lookup[1].get(target)
-    if k is not None:
-        return _build_plan(scene, res, int(res.table.rank[k]))
-    candidates = [(k, o) for k, o in enumerate(scene.objects) if o.label == target]
-    if not candidates:
-        raise scene._missing(target)
-    best: tuple[Any, ...] | None = None
-    for k, o in candidates:
-        p = _build_plan(scene, res, int(res.table.rank[k]))
-        key = (len(p.steps), -p.success_probability, -o.score, o.id)
-        if best is None or key < best[0]:
-            best = (key, p)
-    assert best is not None
-    return best[1]
+    return _build_plan(scene, res, _select(scene, res, target, floor), floor)
 
 
 def layers(scene: Scene | Mapping[str, Any]) -> list[list[str]]:
