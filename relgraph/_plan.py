@@ -41,7 +41,7 @@ ORDER_EXACT_LIMIT = 12
 #: A target plan under a success floor is searched exactly (DP over subsets) when the target's
 #: ancestors and the objects that may rest on them, directly or through each other, number at
 #: most this many (the target not counted); above it a greedy search is used.
-FLOOR_EXACT_LIMIT = 14
+FLOOR_EXACT_LIMIT = 12
 #: Stand-in for log(0) in the order search, so that sums stay finite.
 _LOG_ZERO = math.log(1e-300)
 #: Relative tolerance under which two plan values count as equal (ties then go by ids).

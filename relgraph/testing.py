@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from relgraph._scene import Scene
 
-__all__ = ["consistent_scenes", "noisy_scenes"]
+__all__ = ["consistent_scenes", "noisy_scenes", "unsure_scenes"]
 
 _LABELS = ("box", "tape", "toothpaste", "cup", "can")
 
@@ -67,8 +67,12 @@ def _records(
     min_objects: int,
     max_objects: int,
     labels: Sequence[str],
-    deterministic: bool,
-) -> tuple[list[dict[str, Any]], dict[tuple[int, int], dict[str, Any]], list[str]]:
+    deterministic: bool | None,
+) -> tuple[list[dict[str, Any]], dict[tuple[int, int], dict[str, Any]], list[str], list[int]]:
+    """Objects, records keyed by (top, bottom) index, the ids, and the height order drawn.
+
+    ``deterministic=None`` draws, per record, whether it is certain.
+    """
     n = draw(st.integers(min_objects, max_objects))
     ids = [f"o{k}" for k in range(n)]
     objects = [
@@ -81,15 +85,12 @@ def _records(
         for j in range(i + 1, n):
             top, bottom = height[i], height[j]
             what = draw(st.sampled_from(("missing", "missing", "on", "no_rel")))
-            if what == "on":
-                records[(top, bottom)] = draw(
-                    _on_record(ids[top], ids[bottom], deterministic=deterministic)
-                )
-            elif what == "no_rel":
-                records[(top, bottom)] = draw(
-                    _none_record(ids[top], ids[bottom], deterministic=deterministic)
-                )
-    return objects, records, ids
+            if what == "missing":
+                continue
+            certain = draw(st.booleans()) if deterministic is None else deterministic
+            make = _on_record if what == "on" else _none_record
+            records[(top, bottom)] = draw(make(ids[top], ids[bottom], deterministic=certain))
+    return objects, records, ids, list(height)
 
 
 def consistent_scenes(
@@ -122,7 +123,7 @@ def consistent_scenes(
 
     @st.composite
     def build(draw: st.DrawFn) -> Scene:
-        objects, records, _ = draw(
+        objects, records, _, _ = draw(
             _records(
                 min_objects=min_objects,
                 max_objects=max_objects,
@@ -173,7 +174,7 @@ def noisy_scenes(
 
     @st.composite
     def build(draw: st.DrawFn) -> Scene:
-        objects, records, ids = draw(
+        objects, records, ids, _ = draw(
             _records(
                 min_objects=min_objects,
                 max_objects=max_objects,
@@ -191,6 +192,73 @@ def noisy_scenes(
                 records[(top, bottom)] = draw(
                     _on_record(ids[top], ids[bottom], deterministic=False)
                 )
+        relations = list(records.values())
+        return Scene.model_validate(
+            {"objects": objects, "relations": draw(st.permutations(relations))}
+        )
+
+    return build()
+
+
+def unsure_scenes(
+    *,
+    min_objects: int = 2,
+    max_objects: int = 8,
+    labels: Sequence[str] = _LABELS,
+) -> st.SearchStrategy[Scene]:
+    """Draw consistent scenes with weak "maybe on" records, as from a detector unsure of blockers.
+
+    A consistent scene whose records are each certain or not (drawn per record), then each pair
+    it left without a record gets, with probability one half, a record whose most likely state
+    is "no relation" but which gives the higher object P(on) in [0.05, 0.45] (and the lower
+    one at most 0.05). The plain target plan leaves those objects where they are; a success
+    floor (``plan(..., min_success=p)``) may pick them first. Certain records make pairs whose
+    value of information is 0.
+
+    Parameters
+    ----------
+    min_objects, max_objects : int
+        Bounds on the number of objects (ids ``"o0"``, ``"o1"``, ...).
+    labels : sequence of str
+        Labels to draw from.
+
+    Examples
+    --------
+    >>> from hypothesis import given
+    >>> from relgraph import plan
+    >>> @given(unsure_scenes(max_objects=5))
+    ... def test_floor_never_lowers_success(scene):
+    ...     target = scene.ids[-1]
+    ...     floor = plan(scene, target, min_success=0.95)
+    ...     assert floor.success_probability >= plan(scene, target).success_probability
+    >>> test_floor_never_lowers_success()
+    """
+
+    @st.composite
+    def build(draw: st.DrawFn) -> Scene:
+        objects, records, ids, height = draw(
+            _records(
+                min_objects=min_objects,
+                max_objects=max_objects,
+                labels=labels,
+                deterministic=None,
+            )
+        )
+        n = len(ids)
+        for i in range(n):
+            for j in range(i + 1, n):
+                top, bottom = height[i], height[j]
+                if (top, bottom) in records or (bottom, top) in records:
+                    continue
+                if not draw(st.booleans()):
+                    continue
+                p_on = draw(st.floats(0.05, 0.45))
+                p_back = draw(st.floats(0.0, 0.05))
+                records[(top, bottom)] = {
+                    "subject": ids[top],
+                    "object": ids[bottom],
+                    "probs": {"on": p_on, "under": p_back, "no_rel": 1.0 - p_on - p_back},
+                }
         relations = list(records.values())
         return Scene.model_validate(
             {"objects": objects, "relations": draw(st.permutations(relations))}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 from pathlib import Path
+from unittest import mock
 
 import networkx as nx
 import numpy as np
@@ -17,14 +18,19 @@ from relgraph import (
     Scene,
     SceneError,
     TargetNotFoundError,
+    _plan,
     layers,
     plan,
     validate_plan,
 )
-from relgraph.testing import consistent_scenes, noisy_scenes
+from relgraph.testing import consistent_scenes, noisy_scenes, unsure_scenes
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tape.json"
 any_scene = st.one_of(consistent_scenes(max_objects=9), noisy_scenes(max_objects=9))
+small_scene = st.one_of(
+    unsure_scenes(max_objects=6), consistent_scenes(max_objects=6), noisy_scenes(max_objects=6)
+)
+floors = st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.5, 0.9, 0.95, 0.99, 1.0]))
 
 
 def _risks(scene: Scene, order: list[str]) -> list[float]:
@@ -290,3 +296,194 @@ def test_exact_order_matches_brute_force_on_a_dense_scene():
         if validate_plan(scene, order) == []
     )
     assert p.success_probability == pytest.approx(best, rel=1e-9)
+
+
+# -- success floors -------------------------------------------------------------------------
+def _success(scene: Scene, order) -> float:
+    return float(np.prod([1 - r for r in _risks(scene, list(order))]))
+
+
+def _floor_candidates(scene: Scene, target: str) -> dict[frozenset[str], float]:
+    """Brute force: every set the issue allows (the target plus a set of other objects holding
+    everything resting on its members, the target last) with its best success probability."""
+    graph = plan(scene).to_networkx()
+    others = [i for i in scene.ids if i != target]
+    best: dict[frozenset[str], float] = {}
+    for size in range(len(others) + 1):
+        for extra in itertools.combinations(others, size):
+            members = {*extra, target}
+            if any(u not in members for x in members for u in graph.predecessors(x)):
+                continue
+            sub = graph.subgraph(members).copy()
+            sub.add_edges_from((x, target) for x in extra)  # the target goes last
+            if not nx.is_directed_acyclic_graph(sub):
+                continue
+            best[frozenset(members)] = max(
+                _success(scene, order) for order in nx.all_topological_sorts(sub)
+            )
+    return best
+
+
+@given(st.one_of(any_scene, unsure_scenes(max_objects=9)), st.data(), floors)
+def test_floor_plans_are_leaf_first_and_end_with_the_target(scene, data, floor):
+    """With min_success a target plan is leaf-first, ends with the target, holds its plain plan."""
+    target = data.draw(st.sampled_from(scene.ids))
+    p = plan(scene, target, min_success=floor)
+    plain = plan(scene, target)
+    assert p.order[-1] == target and len(set(p.order)) == len(p.order)
+    assert validate_plan(scene, p.order) == []
+    assert set(plain.order) <= set(p.order)
+    assert set(p.added) == set(p.order) - set(plain.order)
+    assert p.success_probability >= plain.success_probability - 1e-12
+    assert p.min_success == floor and p.min_success_met == (p.success_probability >= floor)
+
+
+@given(small_scene, st.data(), floors)
+def test_floor_plan_matches_brute_force_on_small_scenes(scene, data, floor):
+    """Up to 6 objects: the floor is met whenever some plan meets it, with no more steps than the
+    fewest that brute force needs (then its best success); else the best success of them all."""
+    target = data.draw(st.sampled_from(scene.ids))
+    p = plan(scene, target, min_success=floor)
+    candidates = _floor_candidates(scene, target)
+    assert p.exact
+    meeting = {s: v for s, v in candidates.items() if v >= floor}
+    if meeting:
+        fewest = min(len(s) for s in meeting)
+        assert p.min_success_met
+        assert len(p.steps) <= fewest
+        best = max(v for s, v in meeting.items() if len(s) == fewest)
+        assert p.success_probability >= best * (1 - 1e-9)
+    else:
+        assert not p.min_success_met
+        assert p.success_probability >= max(candidates.values()) * (1 - 1e-9)
+
+
+@given(st.one_of(any_scene, unsure_scenes(max_objects=9)), st.data())
+def test_floor_zero_and_none_give_todays_plan(scene, data):
+    """min_success=None is today's plan; min_success=0 has the same steps and success."""
+    target = data.draw(
+        st.one_of(st.none(), st.sampled_from(scene.ids + tuple(o.label for o in scene.objects)))
+    )
+    today = plan(scene, target)
+    assert plan(scene, target, min_success=None) == today
+    assert today.min_success is None and today.min_success_met is None
+    assert not any(s.added or s.risk_removed for s in today.steps)
+    zero = plan(scene, target, min_success=0)
+    assert zero.steps == today.steps and zero.target == today.target
+    assert zero.success_probability == today.success_probability and zero.exact == today.exact
+    assert zero.min_success == 0.0 and zero.min_success_met
+
+
+@given(st.one_of(any_scene, unsure_scenes(max_objects=9)), floors)
+def test_floor_without_target_changes_nothing(scene, floor):
+    """Without a target the floor only reports whether the full plan reaches it."""
+    today, floored = plan(scene), plan(scene, min_success=floor)
+    assert floored.steps == today.steps
+    assert floored.min_success_met == (today.success_probability >= floor)
+
+
+@given(unsure_scenes(max_objects=9), st.data(), floors)
+def test_floor_risks_and_risk_removed_follow_the_formulas(scene, data, floor):
+    """Risks follow the usual formula; an added step's risk_removed is 1 - prod(1 - P(x on y))
+    over the steps y after it, and the other steps have none."""
+    target = data.draw(st.sampled_from(scene.ids))
+    p = plan(scene, target, min_success=floor)
+    expected = _risks(scene, list(p.order))
+    assert [s.risk for s in p.steps] == pytest.approx(expected, abs=1e-12)
+    assert p.success_probability == pytest.approx(float(np.prod([1 - r for r in expected])))
+    m = scene.to_matrix()
+    index = {i: k for k, i in enumerate(scene.ids)}
+    for t, step in enumerate(p.steps):
+        if not step.added:
+            assert step.risk_removed == 0.0
+            continue
+        later = [index[s.object_id] for s in p.steps[t + 1 :]]
+        survive = np.prod([1 - m[index[step.object_id], y, 0] for y in later])
+        assert step.risk_removed == pytest.approx(1 - survive, abs=1e-12)
+
+
+@given(st.one_of(unsure_scenes(min_objects=4, max_objects=9), any_scene), st.data(), floors)
+def test_greedy_floor_search_is_sound(scene, data, floor):
+    """Forced to the greedy search, a floor plan is still leaf-first, ends with the target, is at
+    least as safe as the plain plan and says it is not exact when it had to search."""
+    target = data.draw(st.sampled_from(scene.ids))
+    with mock.patch.object(_plan, "FLOOR_EXACT_LIMIT", -1):
+        p = plan(Scene.model_validate(scene.model_dump()), target, min_success=floor)
+    plain = plan(scene, target)
+    assert p.order[-1] == target and validate_plan(scene, p.order) == []
+    assert set(plain.order) <= set(p.order)
+    assert p.success_probability >= plain.success_probability - 1e-12
+    assert p.min_success_met == (p.success_probability >= floor)
+    if p.added:
+        assert not p.exact
+
+
+def test_floor_adds_the_object_the_plain_plan_pulls_the_target_from_under():
+    """A cup 30 % likely on the tape: the plain plan takes the tape alone, a 0.9 floor the cup first."""
+    scene = Scene(
+        objects=[{"id": "cup", "label": "cup"}, {"id": "tape", "label": "tape"}],
+        relations=[
+            {"subject": "cup", "object": "tape", "probs": {"on": 0.3, "under": 0.0, "no_rel": 0.7}}
+        ],
+    )
+    assert plan(scene, "tape").order == ("tape",)
+    p = plan(scene, "tape", min_success=0.9)
+    assert p.order == ("cup", "tape") and p.added == ("cup",) and p.min_success_met
+    assert p.steps[0].added and p.steps[0].risk_removed == pytest.approx(0.3)
+    assert not p.steps[1].added
+    assert plan(scene, "tape", min_success=0.7).order == ("tape",)  # 0.7 is met already
+
+
+def test_floor_not_met_returns_the_safest_plan():
+    """When no plan reaches the floor the safest one is returned and min_success_met is False."""
+    scene = Scene(
+        objects=[{"id": i, "label": i} for i in ("cup", "box", "tape")],
+        relations=[
+            {"subject": "box", "object": "tape", "probs": {"on": 0.3, "under": 0.1, "no_rel": 0.6}},
+            {
+                "subject": "cup",
+                "object": "tape",
+                "probs": {"on": 0.1, "under": 0.05, "no_rel": 0.85},
+            },
+        ],
+    )
+    p = plan(scene, "tape", min_success=0.9)
+    assert not p.min_success_met and set(p.added) == {"box", "cup"}
+    assert p.success_probability == pytest.approx(0.9 * 0.95)
+    assert plan(scene, "tape", min_success=0.8).order == ("box", "tape")  # 0.81, 2 steps
+
+
+def test_floor_label_target_prefers_candidates_that_meet_it():
+    """For a label, an object whose plan reaches the floor wins over one with fewer steps."""
+    scene = Scene(
+        objects=[
+            {"id": "t1", "label": "tape"},
+            {"id": "t2", "label": "tape"},
+            {"id": "box", "label": "box"},
+            {"id": "cup", "label": "cup"},
+        ],
+        relations=[
+            {"subject": "cup", "object": "t1", "probs": {"on": 0.4, "under": 0.0, "no_rel": 0.6}},
+            {"subject": "cup", "object": "t1", "kind": "no_rel"},  # averaged: P(on) = 0.2
+            {"subject": "box", "object": "t2", "kind": "on"},
+            {"subject": "cup", "object": "t2", "probs": {"on": 0.0, "under": 0.0, "no_rel": 1.0}},
+            {"subject": "box", "object": "t2", "kind": "on", "confidence": 0.9},
+        ],
+    )
+    assert plan(scene, "tape").target == "t1"  # one step, success 0.8
+    assert plan(scene, "tape", min_success=0.99).target == "t1"  # t1 with the cup first: 1.0
+    assert plan(scene, "tape", min_success=0.99).order == ("cup", "t1")
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "0.9", True, [0.5]])
+def test_bad_min_success_raises_scene_error(bad):
+    """min_success must be a number in [0, 1]."""
+    with pytest.raises(SceneError, match="min_success must be a probability"):
+        plan({"objects": [{"id": "a", "label": "x"}]}, "a", min_success=bad)
+
+
+@given(unsure_scenes(max_objects=7), st.data(), floors)
+def test_floor_plan_json_round_trip(scene, data, floor):
+    """A floor plan serialises to JSON and back, with its floor and added steps."""
+    p = plan(scene, data.draw(st.sampled_from(scene.ids)), min_success=floor)
+    assert Plan.model_validate_json(p.model_dump_json()) == p
