@@ -19,6 +19,7 @@ from relgraph._plan import (
     validate_plan,
 )
 from relgraph._scene import Grasp, Relation, RelationProbs, Scene, SceneObject
+from relgraph._value import UncertainPair, uncertain_pairs
 
 __all__ = [
     "Grasp",
@@ -33,6 +34,7 @@ __all__ = [
     "SceneObject",
     "Step",
     "TargetNotFoundError",
+    "UncertainPair",
     "Violation",
     "from_networkx",
     "layers",
@@ -41,6 +43,7 @@ __all__ = [
     "to_dot",
     "to_networkx",
     "to_pddl",
+    "uncertain_pairs",
     "validate_plan",
 ]
 

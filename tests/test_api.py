@@ -21,6 +21,7 @@ EXPECTED = [
     "SceneObject",
     "Step",
     "TargetNotFoundError",
+    "UncertainPair",
     "Violation",
     "from_networkx",
     "layers",
@@ -29,6 +30,7 @@ EXPECTED = [
     "to_dot",
     "to_networkx",
     "to_pddl",
+    "uncertain_pairs",
     "validate_plan",
 ]
 
@@ -68,7 +70,16 @@ def test_docstring_examples_run():
     import doctest
     import importlib
 
-    for name in ("_errors", "_types", "_probability", "_scene", "_resolve", "_plan", "testing"):
+    for name in (
+        "_errors",
+        "_types",
+        "_probability",
+        "_scene",
+        "_resolve",
+        "_plan",
+        "_value",
+        "testing",
+    ):
         module = importlib.import_module(f"relgraph.{name}")
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, name
