@@ -80,11 +80,11 @@ def _load_scene(source: str) -> Scene:
         raise _InputError(f"{name}: {_one_line(err)}") from err
 
 
-def _plan_for(source: str, target: str | None) -> Plan:
+def _plan_for(source: str, target: str | None, min_success: float | None = None) -> Plan:
     """Load ``source`` and plan it, turning bad input into :class:`_InputError`."""
     scene = _load_scene(source)
     try:
-        return plan(scene, target)
+        return plan(scene, target, min_success=min_success)
     except TargetNotFoundError:
         raise
     except (RelGraphError, ValueError) as err:
@@ -115,14 +115,33 @@ def format_plan(the_plan: Plan) -> str:
       1. box   risk 0.000
       2. tape  risk 0.000  after box
     repairs: none
+
+    With a success floor, the header says whether it is met and each object the floor added
+    says how much risk it took off the later steps:
+
+    >>> unsure = {"objects": [{"id": "cup", "label": "cup"}, {"id": "tape", "label": "tape"}],
+    ...           "relations": [{"subject": "cup", "object": "tape",
+    ...                          "probs": {"on": 0.3, "under": 0.0, "no_rel": 0.7}}]}
+    >>> print(format_plan(plan(unsure, "tape", min_success=0.9)), end="")
+    plan for 'tape': 2 steps, success probability 1.000 (exact), floor 0.900 met
+      1. cup   risk 0.000  added: removes risk 0.300
+      2. tape  risk 0.000
+    repairs: none
     """
     goal = "clear the scene" if the_plan.target is None else f"plan for {the_plan.target!r}"
-    exact = "exact" if the_plan.exact else "heuristic resolution"
+    if the_plan.exact:
+        exact = "exact"
+    else:
+        exact = "heuristic resolution" if the_plan.min_success is None else "heuristic"
     count = len(the_plan.steps)
-    lines = [
+    header = (
         f"{goal}: {count} step{'s' if count != 1 else ''}, "
         f"success probability {the_plan.success_probability:.3f} ({exact})"
-    ]
+    )
+    if the_plan.min_success is not None:
+        met = "met" if the_plan.min_success_met else "not met (the safest plan found)"
+        header += f", floor {the_plan.min_success:.3f} {met}"
+    lines = [header]
     names = []
     for step in the_plan.steps:
         name = step.label if step.label == step.object_id else f"{step.label} [{step.object_id}]"
@@ -133,6 +152,8 @@ def format_plan(the_plan: Plan) -> str:
         line = f"  {number:>{digits}}. {name:<{width}}  risk {step.risk:.3f}"
         if step.blocked_by:
             line += "  after " + ", ".join(step.blocked_by)
+        if step.added:
+            line += f"  added: removes risk {step.risk_removed:.3f}"
         lines.append(line)
     if the_plan.repairs:
         lines.append(f"repairs: {len(the_plan.repairs)}")
@@ -144,7 +165,7 @@ def format_plan(the_plan: Plan) -> str:
 
 def _run_plan(args: argparse.Namespace) -> int:
     """``relgraph plan``."""
-    the_plan = _plan_for(args.file, args.target)
+    the_plan = _plan_for(args.file, args.target, args.min_success)
     if args.format == "json":
         sys.stdout.write(the_plan.model_dump_json(indent=2) + "\n")
     else:
@@ -187,6 +208,17 @@ def _run_export(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _probability(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``relgraph`` argument parser (subcommands ``plan``, ``schema``, ``export``)."""
     parser = argparse.ArgumentParser(
@@ -205,6 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_plan.add_argument("file", metavar="FILE", help="Scene JSON file, or - for stdin")
     p_plan.add_argument("--target", "-t", help="object id or label to fetch (default: clear all)")
     p_plan.add_argument("--format", "-f", choices=("text", "json"), default="text")
+    p_plan.add_argument(
+        "--min-success",
+        type=_probability,
+        metavar="P",
+        help="with --target: the fewest steps whose success probability is at least P, "
+        "picking objects that may rest on the way first (default: no floor)",
+    )
     p_plan.set_defaults(run=_run_plan)
 
     p_schema = sub.add_parser("schema", help="print the Scene JSON Schema")

@@ -242,3 +242,48 @@ def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in ("plan", "schema", "export"))
+
+
+UNSURE = {
+    "objects": [{"id": "cup", "label": "cup"}, {"id": "tape", "label": "tape"}],
+    "relations": [
+        {"subject": "cup", "object": "tape", "probs": {"on": 0.3, "under": 0.0, "no_rel": 0.7}}
+    ],
+}
+
+
+def test_plan_min_success_text_shows_added_objects(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--min-success` adds the cup, says the floor is met and what risk the cup removed."""
+    path = _write(tmp_path, "unsure.json", json.dumps(UNSURE))
+    assert main(["plan", path, "--target", "tape", "--min-success", "0.9"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith(", floor 0.900 met")
+    assert lines[1].split() == ["1.", "cup", "risk", "0.000", "added:", "removes", "risk", "0.300"]
+    assert "added" not in lines[2]
+    assert main(["plan", path, "--target", "tape", "--min-success", "1"]) == 0
+    assert "floor 1.000 met" in capsys.readouterr().out
+    assert main(["plan", str(TAPE), "--target", "tape", "--min-success", "0.95"]) == 0
+    assert "floor 0.950 not met" in capsys.readouterr().out
+
+
+def test_plan_min_success_json_matches_plan(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The JSON output is the floor plan: min_success, min_success_met and the added step."""
+    path = _write(tmp_path, "unsure.json", json.dumps(UNSURE))
+    assert main(["plan", path, "-t", "tape", "--min-success", "0.9", "-f", "json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out == json.loads(plan(UNSURE, "tape", min_success=0.9).model_dump_json())
+    assert out["min_success"] == 0.9 and out["min_success_met"] is True
+    assert out["steps"][0]["added"] is True and out["steps"][0]["risk_removed"] == pytest.approx(
+        0.3
+    )
+
+
+@pytest.mark.parametrize("bad", ["1.5", "-0.1", "nan", "high"])
+def test_plan_bad_min_success_exits_2(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """A --min-success outside [0, 1] or not a number is a usage error."""
+    assert main(["plan", str(TAPE), "--target", "tape", "--min-success", bad]) == 2
+    assert "--min-success" in capsys.readouterr().err
