@@ -70,9 +70,10 @@ def uncertain_pairs(
     to s. Since a plan's success probability is linear in each pair's probabilities, the second
     term averages to the plan's own success probability: the value is how much the expected
     success would rise if the pair were looked at again (or a person asked) before planning.
-    A pair that is certain, or whose states all give the same plan, scores exactly 0. The
-    value can be negative with a floor, where knowing a state may let the planner take a
-    shorter plan that is still above the floor but less safe.
+    A pair that is certain, or whose states all give the same plan, scores exactly 0. A value
+    can be negative: the planner does not maximise success over every plan (the resolved
+    scene decides which objects a target needs, knowing a state can change how a
+    contradiction is repaired, and a floor prefers fewer steps to more safety above it).
 
     Parameters
     ----------
