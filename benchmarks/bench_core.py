@@ -18,7 +18,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from relgraph import Scene, plan, resolve
+from relgraph import Scene, plan, resolve, uncertain_pairs
 
 
 def median_seconds(
@@ -37,6 +37,31 @@ def median_seconds(
         fn(arg)
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def paired_median_seconds(
+    fns: tuple[Callable[[Any], object], Callable[[Any], object]],
+    repeats: int,
+    setup: Callable[[], Any] = lambda: None,
+    warmup: int = 1,
+) -> tuple[float, float]:
+    """Medians of two functions timed alternately (a, b, a, b, ...), so both see the same load."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn(setup())
+    times: tuple[list[float], list[float]] = ([], [])
+    for _ in range(repeats):
+        for fn, out in zip(fns, times, strict=True):
+            arg = setup()
+            start = time.perf_counter()
+            fn(arg)
+            out.append(time.perf_counter() - start)
+    return statistics.median(times[0]), statistics.median(times[1])
+
+
+def hardest_target(scene: Scene) -> str:
+    """The object whose plain target plan has the lowest success probability (then smallest id)."""
+    return min(scene.ids, key=lambda i: (plan(scene, i).success_probability, i))
 
 
 def fresh(scene: Scene) -> Callable[[], Scene]:
@@ -117,6 +142,40 @@ def sparse_piles(n: int, seed: int = 0, contradictions: int = 5) -> Scene:
                 "object": ids[start],
                 "kind": "on",
                 "confidence": 0.7,
+            }
+        )
+    objects = [{"id": i, "label": f"label{k % 17}"} for k, i in enumerate(ids)]
+    return Scene.model_validate({"objects": objects, "relations": relations})
+
+
+def unsure_piles(n: int, seed: int = 0) -> Scene:
+    """Piles of 4 (P(on) = 0.99 between neighbours) and, for half the objects, one weak "maybe
+    on" record from an object of another pile (P(on) 0.05–0.3, most likely none): the case a
+    success floor is for."""
+    rng = np.random.default_rng(seed)
+    ids = [f"u{k}" for k in range(n)]
+    pile = 4
+    relations = []
+    for start in range(0, n, pile):
+        members = list(range(start, min(start + pile, n)))
+        for a, b in zip(members, members[1:], strict=False):
+            relations.append(
+                {
+                    "subject": ids[a],
+                    "object": ids[b],
+                    "probs": {"on": 0.99, "under": 0.0, "no_rel": 0.01},
+                }
+            )
+    for b in rng.choice(n, size=n // 2, replace=False).tolist():
+        a = int(rng.integers(0, n))
+        while a // pile == b // pile:
+            a = int(rng.integers(0, n))
+        p_on = float(rng.uniform(0.05, 0.3))
+        relations.append(
+            {
+                "subject": ids[a],
+                "object": ids[b],
+                "probs": {"on": p_on, "under": 0.0, "no_rel": 1 - p_on},
             }
         )
     objects = [{"id": i, "label": f"label{k % 17}"} for k, i in enumerate(ids)]
@@ -206,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
 
+    floor_rows = _floor_rows(scene5, labels30, probs30, sparse_piles(1000, contradictions=5), r)
+
     print(
         f"{time.strftime('%Y-%m-%d')}: Python {platform.python_version()}, {_cpu_name()}, "
         f"{os.cpu_count()} CPUs, numpy {np.__version__}, networkx {nx.__version__}"
@@ -215,7 +276,95 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(row) + " |")
+    print()
+    print(
+        "Success floor: `plan(scene, target)` (today) and `plan(scene, target, "
+        "min_success=0.95)` timed alternately; target = the object whose plain plan is least safe."
+    )
+    print()
+    print("| scene | target plan: today → floor 0.95 | today | floor 0.95 | ratio | goal |")
+    print("|---|---|---|---|---|---|")
+    for row in floor_rows:
+        print("| " + " | ".join(row) + " |")
     return 0
+
+
+def _floor_rows(
+    scene5: Scene, labels30: list[str], probs30: np.ndarray, scene1k: Scene, r: int
+) -> list[tuple[str, ...]]:
+    """Rows of the success-floor table: today's target plan beside the floor plan, same run."""
+    out = []
+    scene30 = Scene.from_matrix(labels30, probs30)
+    cases: list[tuple[str, Scene, Callable[[], Any], Callable[[Any], Scene], int, str]] = [
+        ("5 objects, all 10 pairs: `plan`", scene5, fresh(scene5), lambda s: s, 500, "—"),
+        (
+            "30 objects dense: `from_matrix` + `plan`",
+            scene30,
+            lambda: None,
+            lambda _: Scene.from_matrix(labels30, probs30),
+            100,
+            "≤ 2×",
+        ),
+        ("1,000 objects sparse piles: `plan`", scene1k, fresh(scene1k), lambda s: s, 15, "—"),
+    ]
+    unsure = unsure_piles(1000)
+    cases.append(
+        ("1,000 objects unsure piles: `plan`", unsure, fresh(unsure), lambda s: s, 15, "—")
+    )
+    for name, scene, setup, make, repeats, goal in cases:
+        target = hardest_target(scene) if scene is not unsure else _hardest_met(scene)
+        plain = plan(scene, target)
+        floored = plan(scene, target, min_success=0.95)
+        t_today, t_floor = paired_median_seconds(
+            (
+                lambda arg, t=target, mk=make: plan(mk(arg), t),
+                lambda arg, t=target, mk=make: plan(mk(arg), t, min_success=0.95),
+            ),
+            repeats=max(3, repeats // r),
+            setup=setup,
+            warmup=3,
+        )
+        ratio = t_floor / t_today
+        summary = (
+            f"{target!r}: {len(plain.steps)} steps, {plain.success_probability:.3g} → "
+            f"{len(floored.steps)} steps (+{len(floored.added)}), "
+            f"{floored.success_probability:.3g}, met={floored.min_success_met}, "
+            f"exact={floored.exact}"
+        )
+        verdict = "" if goal == "—" else f" ({_ok(ratio <= 2.0)})"
+        out.append(
+            (
+                name,
+                summary,
+                f"{t_today * 1e3:.3f} ms",
+                f"{t_floor * 1e3:.3f} ms",
+                f"{ratio:.2f}×",
+                goal + verdict,
+            )
+        )
+    target = hardest_target(scene5)
+    t_pairs = median_seconds(
+        lambda s, t=target: uncertain_pairs(s, t, min_success=0.95),
+        repeats=max(3, 30 // r),
+        setup=fresh(scene5),
+    )
+    out.append(
+        (
+            "5 objects: `uncertain_pairs(..., min_success=0.95)` (10 pairs)",
+            f"{target!r}",
+            "—",
+            f"{t_pairs * 1e3:.2f} ms",
+            "—",
+            "—",
+        )
+    )
+    return out
+
+
+def _hardest_met(scene: Scene) -> str:
+    """The object whose plain plan is least safe among those whose 0.95 floor plan is met."""
+    met = [i for i in scene.ids if plan(scene, i, min_success=0.95).min_success_met]
+    return min(met, key=lambda i: (plan(scene, i).success_probability, i))
 
 
 def _cpu_name() -> str:
