@@ -154,8 +154,8 @@ class Plan(BaseModel):
     exact : bool
         True if the resolution was exact (every contradictory component had at most 14
         objects) and, for a target plan with a success floor that had to search for extra
-        objects, that search was exact (see :data:`FLOOR_EXACT_LIMIT`). Otherwise the pick
-        order is optimal for up to 12 chosen objects and greedy above, whatever this flag says.
+        objects, that search was exact (see :data:`FLOOR_EXACT_LIMIT`). The pick order is
+        optimal for up to 12 chosen objects and greedy above, whatever this flag says.
     target : str or None
         The target's object id, None for "clear the scene".
     scene : Scene
@@ -330,16 +330,21 @@ def _as_scene(scene: Scene | Mapping[str, Any]) -> Scene:
 
 
 # -- ordering -------------------------------------------------------------------------------
-def _ancestors(res: _Resolved, target: int) -> list[int]:
-    """Return the target and every object resting on it directly or transitively, sorted."""
-    seen = {target}
-    todo = [target]
+def _reach(adjacency: list[list[int]], start: int) -> list[int]:
+    """Return ``start`` and every index reachable from it through ``adjacency``, sorted."""
+    seen = {start}
+    todo = [start]
     while todo:
-        for u in res.above[todo.pop()]:
+        for u in adjacency[todo.pop()]:
             if u not in seen:
                 seen.add(u)
                 todo.append(u)
     return sorted(seen)
+
+
+def _ancestors(res: _Resolved, target: int) -> list[int]:
+    """Return the target and every object resting on it directly or transitively, sorted."""
+    return _reach(res.above, target)
 
 
 def _log_survival(q: np.ndarray) -> np.ndarray:
@@ -438,19 +443,6 @@ def _risks(res: _Resolved, order: list[int]) -> np.ndarray:
     return 1.0 - survive[order]
 
 
-def _descendants(res: _Resolved, x: int) -> list[int]:
-    """Return the objects that ``x`` rests on directly or transitively (not ``x``), sorted."""
-    seen = {x}
-    todo = [x]
-    while todo:
-        for v in res.below[todo.pop()]:
-            if v not in seen:
-                seen.add(v)
-                todo.append(v)
-    seen.discard(x)
-    return sorted(seen)
-
-
 @dataclass(frozen=True, eq=False)
 class _Choice:
     """A chosen pick order in indices, with its exact risks and how it was found."""
@@ -494,7 +486,7 @@ def _floor_choice(res: _Resolved, target: int | None, floor: float | None) -> _C
     excluded = np.zeros(res.table.n, dtype=bool)
     excluded[anc] = True
     # The target is picked last, so nothing it rests on can be in the plan.
-    excluded[_descendants(res, target)] = True
+    excluded[_reach(res.below, target)] = True
     pool = _floor_pool(res, anc, excluded, FLOOR_EXACT_LIMIT - (len(anc) - 1))
     if pool is None:
         return _floor_greedy(res, plain, excluded, floor)
@@ -830,7 +822,7 @@ def _check_floor(min_success: Any) -> float | None:
     """Return ``min_success`` as a float in [0, 1] (None stays None), else raise SceneError."""
     if min_success is None:
         return None
-    if isinstance(min_success, bool) or not isinstance(min_success, (int, float, np.floating)):
+    if isinstance(min_success, bool) or not isinstance(min_success, (int, float, np.integer, np.floating)):
         raise SceneError(f"min_success must be a probability in [0, 1], got {min_success!r}")
     value = float(min_success)
     if not 0.0 <= value <= 1.0:  # also rejects NaN
