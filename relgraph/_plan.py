@@ -822,7 +822,9 @@ def _check_floor(min_success: Any) -> float | None:
     """Return ``min_success`` as a float in [0, 1] (None stays None), else raise SceneError."""
     if min_success is None:
         return None
-    if isinstance(min_success, bool) or not isinstance(min_success, (int, float, np.integer, np.floating)):
+    if isinstance(min_success, bool) or not isinstance(
+        min_success, (int, float, np.integer, np.floating)
+    ):
         raise SceneError(f"min_success must be a probability in [0, 1], got {min_success!r}")
     value = float(min_success)
     if not 0.0 <= value <= 1.0:  # also rejects NaN
