@@ -584,8 +584,13 @@ def _floor_exact(
     best = float(total[candidates].min())
     tied = np.flatnonzero(candidates & (total <= best + _TIE * (1.0 + abs(best))))
     tied = tied[steps[tied] == steps[tied].min()]
-    # Ties go to the set whose sorted ids come first.
-    chosen = min([rest[b] for b in range(nv) if (m >> b) & 1] for m in tied.tolist())
+    # Ties go to the set whose sorted ids come first (the tied sets have the same size).
+    left = tied.copy()
+    while len(tied) > 1 and left.any():
+        lowest = left & -left
+        keep = lowest == lowest.min()
+        tied, left = tied[keep], left[keep] ^ lowest[keep]
+    chosen = [rest[b] for b in range(nv) if (int(tied[0]) >> b) & 1]
     order = _order(res, chosen, limit=nv) + [target]
     return _choice(res, target, order, set(chosen) - set(anc), exact=True)
 

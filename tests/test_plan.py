@@ -487,3 +487,26 @@ def test_floor_plan_json_round_trip(scene, data, floor):
     """A floor plan serialises to JSON and back, with its floor and added steps."""
     p = plan(scene, data.draw(st.sampled_from(scene.ids)), min_success=floor)
     assert Plan.model_validate_json(p.model_dump_json()) == p
+
+
+@given(unsure_scenes(max_objects=8), st.data(), floors)
+def test_floor_plan_depends_only_on_ids(scene, data, floor):
+    """Shuffling objects and records, or renaming ids in order, leaves the floor plan alike."""
+    target = data.draw(st.sampled_from(scene.ids))
+    p = plan(scene, target, min_success=floor)
+    shuffled = Scene(
+        objects=data.draw(st.permutations(scene.objects)),
+        relations=data.draw(st.permutations(scene.relations)),
+    )
+    assert plan(shuffled, target, min_success=floor).order == p.order
+    rename = {i: f"z{i}" for i in scene.ids}  # order-preserving
+    renamed = Scene(
+        objects=[{**o.model_dump(), "id": rename[o.id]} for o in scene.objects],
+        relations=[
+            {**r.model_dump(), "subject": rename[r.subject], "object": rename[r.object]}
+            for r in scene.relations
+        ],
+    )
+    again = plan(renamed, rename[target], min_success=floor)
+    assert again.order == tuple(rename[x] for x in p.order)
+    assert again.added == tuple(rename[x] for x in p.added)
