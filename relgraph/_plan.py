@@ -476,8 +476,9 @@ def _floor_choice(res: _Resolved, target: int | None, floor: float | None) -> _C
     resting on its members (the target's ancestors and any extra objects with theirs), in a
     leaf-first order. Fewest steps among those reaching the floor, then the highest success;
     the highest success if none does. An extra object helps only if it may rest on a member
-    (P(k on x) > 0), directly or through other extras, so only those are searched: exactly
-    when they and the ancestors number at most :data:`FLOOR_EXACT_LIMIT`, greedily above.
+    (P(k on x) > 0), directly or through other extras, so only those (the pool) are searched:
+    exactly when they and the ancestors number at most :data:`FLOOR_EXACT_LIMIT`. Above, the
+    better of a greedy search and the exact search over the nearest part of the pool.
     """
     plain = _plain_choice(res, target)
     if floor is None or target is None or plain.success >= floor:
@@ -487,43 +488,70 @@ def _floor_choice(res: _Resolved, target: int | None, floor: float | None) -> _C
     excluded[anc] = True
     # The target is picked last, so nothing it rests on can be in the plan.
     excluded[_reach(res.below, target)] = True
-    pool = _floor_pool(res, anc, excluded, FLOOR_EXACT_LIMIT - (len(anc) - 1))
-    if pool is None:
-        return _floor_greedy(res, plain, excluded, floor)
-    if not pool:
-        return plain
-    return _floor_exact(res, target, anc, pool, floor)
+    pool, complete = _floor_pool(res, anc, excluded, FLOOR_EXACT_LIMIT - (len(anc) - 1))
+    if complete:
+        return _floor_exact(res, target, anc, pool, floor) if pool else plain
+    best = _floor_greedy(res, plain, excluded, floor)
+    if pool:
+        near = _floor_exact(res, target, anc, pool, floor, exact=False)
+        if _floor_rank(near, floor) < _floor_rank(best, floor):
+            best = near
+    return best
+
+
+def _floor_rank(choice: _Choice, floor: float) -> tuple[Any, ...]:
+    """Sort key of plans under a floor: those reaching it by steps, the others by success."""
+    if choice.success >= floor:
+        return (0, len(choice.order), -choice.success)
+    return (1, -choice.success, len(choice.order))
 
 
 def _floor_pool(
     res: _Resolved, anc: list[int], excluded: np.ndarray, room: int
-) -> list[int] | None:
+) -> tuple[list[int], bool]:
     """Objects outside ``excluded`` that may rest on an ancestor, directly or through each other.
 
-    None once there are more than ``room`` of them (the exact search would be too large).
+    Returns the pool and True if it has at most ``room`` objects; else its nearest part (in
+    hops, then the most likely on the set found), at most ``room`` objects that hold everything
+    resting on their members, and False.
     """
     n = res.table.n
+    w, _ = res.weights()
     k, x = res.marg_k, res.marg_x
     found = np.zeros(n, dtype=bool)
     frontier = np.zeros(n, dtype=bool)
     frontier[anc] = True
     count = 0
     while True:
-        hit = np.zeros(n, dtype=bool)
-        hit[k[frontier[x]]] = True
-        hit &= ~excluded & ~found
-        new = int(hit.sum())
-        if new == 0:
-            return np.flatnonzero(found).tolist()
-        count += new
-        if count > room:
-            return None
-        found |= hit
-        frontier = hit
+        sel = frontier[x] & ~excluded[k] & ~found[k]
+        pull = np.bincount(k[sel], weights=w[sel], minlength=n)
+        reached = np.zeros(n, dtype=bool)
+        reached[k[sel]] = True
+        hit = np.flatnonzero(reached)
+        if len(hit) == 0:
+            return np.flatnonzero(found).tolist(), True
+        if count + len(hit) > room:
+            break
+        count += len(hit)
+        found[hit] = True
+        frontier = np.zeros(n, dtype=bool)
+        frontier[hit] = True
+    keep = max(room - count, 0)
+    found[hit[np.argsort(-pull[hit], kind="stable")[:keep]]] = True
+    # Drop what lacks an object resting on it, until the rest is closed.
+    allowed = found.copy()
+    allowed[anc] = True
+    pool = set(np.flatnonzero(found).tolist())
+    while True:
+        bad = {v for v in pool if any(not allowed[u] for u in res.above[v])}
+        if not bad:
+            return sorted(pool), False
+        pool -= bad
+        allowed[list(bad)] = False
 
 
 def _floor_exact(
-    res: _Resolved, target: int, anc: list[int], pool: list[int], floor: float
+    res: _Resolved, target: int, anc: list[int], pool: list[int], floor: float, exact: bool = True
 ) -> _Choice:
     """Exact search over the picked sets of ``anc`` ∪ ``pool`` (DP over subsets, vectorised).
 
@@ -592,13 +620,12 @@ def _floor_exact(
         tied, left = tied[keep], left[keep] ^ lowest[keep]
     chosen = [rest[b] for b in range(nv) if (int(tied[0]) >> b) & 1]
     order = _order(res, chosen, limit=nv) + [target]
-    return _choice(res, target, order, set(chosen) - set(anc), exact=True)
+    return _choice(res, target, order, set(chosen) - set(anc), exact=exact)
 
 
-#: The greedy floor search looks this many hops of "may rest on" away from the target's
-#: ancestors, at most :data:`_GREEDY_CAP` objects (those most likely on the set found so far).
-_GREEDY_HOPS = 2
-_GREEDY_CAP = 128
+#: The greedy floor search works on at most this many objects besides the plain plan: the
+#: nearest in hops of "may rest on" from it (in the last hop, the most likely on the set found).
+_GREEDY_CAP = 64
 
 
 def _working_set(res: _Resolved, anc: list[int], excluded: np.ndarray) -> list[int]:
@@ -610,7 +637,7 @@ def _working_set(res: _Resolved, anc: list[int], excluded: np.ndarray) -> list[i
     found[anc] = True
     frontier = found.copy()
     extra: list[int] = []
-    for _ in range(_GREEDY_HOPS):
+    while len(extra) < _GREEDY_CAP:
         sel = frontier[x] & ~excluded[k] & ~found[k]
         pull = np.bincount(k[sel], weights=w[sel], minlength=n)
         hit = np.flatnonzero(pull > 0)
@@ -637,14 +664,16 @@ def _working_set(res: _Resolved, anc: list[int], excluded: np.ndarray) -> list[i
 def _floor_greedy(res: _Resolved, plain: _Choice, excluded: np.ndarray, floor: float) -> _Choice:
     """Greedy search for extra objects when the exact search would be too large.
 
-    On the objects within two hops of "may rest on" of the plain plan (at most 128, the most
-    likely on it first, with what rests on them), each round inserts one unit — an object
-    that may rest on a member, with the objects resting on it in the resolved scene that are
-    not yet in the plan — as a block at its best place before the target: a unit that alone
-    reaches the floor with the fewest objects, else the one that raises the success
-    probability most. It stops at the floor or when no unit helps; the set is then reordered
-    exactly if it has at most 12 objects besides the target, and extra objects that no member
-    needs are dropped again while the floor (or the success probability) holds.
+    Works on the 64 objects nearest to the plain plan in hops of "may rest on" (with what
+    rests on them in the resolved scene), two ways, and returns the better plan
+    (:func:`_floor_rank`). Growing: each round inserts one unit — an object that may rest on
+    a member, with the objects resting on it that are not yet in the plan — as a block at its
+    best place before the target: a unit that alone reaches the floor with the fewest objects,
+    else the one that raises the success probability most; it stops at the floor or when no
+    unit helps, then drops added objects no member needs while the floor (or the success)
+    holds, and is reordered exactly if at most 12 objects precede the target. If that misses
+    the floor, shrinking: all of them in the lowest-risk-first order, then
+    :func:`_floor_shrink`.
     """
     target = plain.target
     assert target is not None
@@ -729,14 +758,57 @@ def _floor_greedy(res: _Resolved, plain: _Choice, excluded: np.ndarray, floor: f
             order.pop(i)
             in_plan[x] = False
             cost = float(without)
-    chosen = [work[v] for v in order]
-    extras = {work[v] for v in order if v > t}
-    best = _choice(res, target, chosen + [target], extras, exact=False)
-    if len(chosen) <= ORDER_EXACT_LIMIT:
-        alt = _choice(res, target, _order(res, sorted(chosen)) + [target], extras, exact=False)
-        if alt.success > best.success:
-            best = alt
-    return best
+    tries = [[work[v] for v in order]]
+    if len(tries[0]) <= ORDER_EXACT_LIMIT:
+        tries.append(_order(res, sorted(tries[0])))
+    plain_set = set(plain.order)
+    choices = [_choice(res, target, c + [target], set(c) - plain_set, exact=False) for c in tries]
+    best = min(choices, key=lambda c: _floor_rank(c, floor))
+    if best.success >= floor:
+        return best
+    # The other way round: everything first, then drop what the floor (or success) spares.
+    everything = _order(res, sorted(set(work) - {target}))
+    rests = np.zeros((h, h), dtype=bool)
+    top, bottom = local[res.pairs.top], local[res.pairs.bottom]
+    inside = (top >= 0) & (bottom >= 0)
+    rests[top[inside], bottom[inside]] = True
+    kept = _floor_shrink(weight, own, rests, t, [int(local[x]) for x in everything], limit)
+    shrunk = [work[v] for v in kept]
+    other = _choice(res, target, shrunk + [target], set(shrunk) - plain_set, exact=False)
+    return min((best, other), key=lambda c: _floor_rank(c, floor))
+
+
+def _floor_shrink(
+    weight: np.ndarray, own: np.ndarray, rests: np.ndarray, t: int, order: list[int], limit: float
+) -> list[int]:
+    """Drop extra objects (local index > ``t``) from a leaf-first ``order`` ending before ``t``.
+
+    Each round drops the extra that rests on no member and whose removal raises the −log
+    success least, while the result stays within ``limit`` (if it was) or does not get worse.
+    ``weight[u, v]`` = w(u on v), ``own[v]`` = w_in(v), ``rests[u, v]``: u rests on v.
+    """
+    seq = np.array(order, dtype=np.int64)
+    xs = np.append(seq, t)
+    upper = np.triu(weight[np.ix_(xs, xs)], 1)
+    step = own[seq] - upper.sum(axis=0)[:-1]  # each pick's −log survival
+    after = upper.sum(axis=1)[:-1]  # what it removes from the later picks (and the target)
+    blocked = rests[np.ix_(seq, seq)].sum(axis=1)  # members each one rests on
+    cost = float(step.sum() + own[t] - weight[seq, t].sum())
+    met = cost <= limit + 1e-12
+    while len(seq):
+        delta = after - step
+        ok = (seq > t) & (blocked == 0)
+        ok &= (cost + delta <= limit + 1e-12) if met else (delta <= 1e-12 * (1.0 + abs(cost)))
+        if not ok.any():
+            break
+        j = int(np.flatnonzero(ok)[np.argmin(delta[ok])])
+        x = int(seq[j])
+        cost += float(delta[j])
+        after[:j] -= weight[seq[:j], x]
+        step[j + 1 :] += weight[x, seq[j + 1 :]]
+        blocked -= rests[seq, x]
+        seq, step, after, blocked = (np.delete(a, j) for a in (seq, step, after, blocked))
+    return seq.tolist()
 
 
 def _unit(above: list[list[int]], below: list[list[int]], c: int, in_plan: np.ndarray) -> list[int]:
