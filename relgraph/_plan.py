@@ -795,20 +795,23 @@ def _floor_shrink(
     blocked = rests[np.ix_(seq, seq)].sum(axis=1)  # members each one rests on
     cost = float(step.sum() + own[t] - weight[seq, t].sum())
     met = cost <= limit + 1e-12
-    while len(seq):
+    alive = seq > t  # the extras still in the plan (the plain plan's objects stay)
+    kept = np.ones(len(seq), dtype=bool)
+    while True:
         delta = after - step
-        ok = (seq > t) & (blocked == 0)
+        ok = alive & (blocked == 0)
         ok &= (cost + delta <= limit + 1e-12) if met else (delta <= 1e-12 * (1.0 + abs(cost)))
         if not ok.any():
             break
         j = int(np.flatnonzero(ok)[np.argmin(delta[ok])])
         x = int(seq[j])
         cost += float(delta[j])
+        # Entries of dropped objects go stale; they are never read again.
         after[:j] -= weight[seq[:j], x]
         step[j + 1 :] += weight[x, seq[j + 1 :]]
         blocked -= rests[seq, x]
-        seq, step, after, blocked = (np.delete(a, j) for a in (seq, step, after, blocked))
-    return seq.tolist()
+        alive[j] = kept[j] = False
+    return seq[kept].tolist()
 
 
 def _unit(above: list[list[int]], below: list[list[int]], c: int, in_plan: np.ndarray) -> list[int]:
