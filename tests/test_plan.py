@@ -10,7 +10,7 @@ from unittest import mock
 import networkx as nx
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from relgraph import (
@@ -338,13 +338,20 @@ def test_floor_plans_are_leaf_first_and_end_with_the_target(scene, data, floor):
     assert p.min_success == floor and p.min_success_met == (p.success_probability >= floor)
 
 
-@given(small_scene, st.data(), floors)
-def test_floor_plan_matches_brute_force_on_small_scenes(scene, data, floor):
+@settings(max_examples=150)
+@given(st.one_of(unsure_scenes(min_objects=3, max_objects=6), small_scene), st.data())
+def test_floor_plan_matches_brute_force_on_small_scenes(scene, data):
     """Up to 6 objects: the floor is met whenever some plan meets it, with no more steps than the
     fewest that brute force needs (then its best success); else the best success of them all."""
     target = data.draw(st.sampled_from(scene.ids))
-    p = plan(scene, target, min_success=floor)
     candidates = _floor_candidates(scene, target)
+    plain, top = plan(scene, target).success_probability, max(candidates.values())
+    # Floors between the plain plan and the best plan are where the search has work to do.
+    # (just below the best, since the two compute its success in a different order)
+    reach = top * (1 - 1e-9)
+    between = st.floats(plain, reach) if reach > plain else st.just(reach)
+    floor = data.draw(st.one_of(floors, between, between))
+    p = plan(scene, target, min_success=floor)
     assert p.exact
     meeting = {s: v for s, v in candidates.items() if v >= floor}
     if meeting:
