@@ -1,6 +1,11 @@
 """Box geometry shared by the vision heads: union and intersection boxes of pairs.
 
 Also rotated-rectangle corners, rotated IoU and the rotated NMS of the grasp head.
+
+Axis-aligned boxes follow the project's one convention (docs/formats.md, "Boxes"): a box
+``(x1, y1, x2, y2)`` holds the pixels ``x1..x2`` and ``y1..y2``, both ends included (VOC's
+1-based pixels minus 1), so it is ``x2 - x1 + 1`` pixels wide. Two boxes overlap when they
+share a pixel: ``min(x2) - max(x1) + 1 > 0`` on both axes. ``OVERLAP_MARGIN`` is that 1.
 """
 
 from __future__ import annotations
@@ -9,7 +14,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+#: Pixels added to ``min(x2) - max(x1)`` before the overlap test: boxes include their last
+#: pixel, so boxes that share one pixel column (``x2 == x1'``) overlap by one pixel.
+OVERLAP_MARGIN = 1.0
+
 __all__ = [
+    "OVERLAP_MARGIN",
     "boxes_intersect",
     "intersection_boxes",
     "rotated_corners",
@@ -46,6 +56,10 @@ def union_boxes(boxes_a: Tensor, boxes_b: Tensor) -> Tensor:
 def intersection_boxes(boxes_a: Tensor, boxes_b: Tensor) -> tuple[Tensor, Tensor]:
     """Overlap box of each pair and whether the pair overlaps at all.
 
+    Boxes include their last pixel (module docstring): a pair overlaps when it shares a pixel,
+    so boxes that share only their edge column or row (``x2 == x1'``, e.g. an object resting
+    on another whose visible box ends where the upper one starts) overlap, one pixel wide.
+
     Parameters
     ----------
     boxes_a, boxes_b : Tensor
@@ -54,50 +68,51 @@ def intersection_boxes(boxes_a: Tensor, boxes_b: Tensor) -> tuple[Tensor, Tensor
     Returns
     -------
     boxes : Tensor
-        float [M, 4] intersection boxes (x1, y1, x2, y2). A disjoint pair (or one that only
-        touches along an edge) gets the zero box (0, 0, 0, 0).
+        float [M, 4] intersection boxes (x1, y1, x2, y2), in the same convention (a shared
+        edge column gives ``x1 == x2``). A disjoint pair gets the zero box (0, 0, 0, 0).
     valid : Tensor
-        bool [M], True where the intersection has positive area.
+        bool [M], True where the boxes share a pixel: ``min(x2) - max(x1) + 1 > 0`` on both
+        axes.
 
     Examples
     --------
     >>> boxes, valid = intersection_boxes(
-    ...     torch.tensor([[0.0, 0, 2, 2], [0.0, 0, 1, 1]]),
-    ...     torch.tensor([[1.0, 1, 3, 4], [5.0, 5, 6, 6]]),
+    ...     torch.tensor([[0.0, 0, 2, 2], [0.0, 0, 1, 1], [0.0, 0, 2, 2]]),
+    ...     torch.tensor([[1.0, 1, 3, 4], [5.0, 5, 6, 6], [2.0, 0, 4, 2]]),
     ... )
     >>> boxes.tolist(), valid.tolist()
-    ([[1.0, 1.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0]], [True, False])
+    ([[1.0, 1.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0], [2.0, 0.0, 2.0, 2.0]], [True, False, True])
     """
     top_left = torch.maximum(boxes_a[:, :2], boxes_b[:, :2])
     bottom_right = torch.minimum(boxes_a[:, 2:], boxes_b[:, 2:])
-    valid = (bottom_right > top_left).all(dim=1)
-    boxes = torch.cat([top_left, bottom_right], dim=1)
+    valid = (bottom_right - top_left + OVERLAP_MARGIN > 0).all(dim=1)
+    # Fractional boxes may share less than a pixel (x2 < x1' < x2 + 1): keep x2 >= x1.
+    boxes = torch.cat([top_left, torch.maximum(bottom_right, top_left)], dim=1)
     # The zero box keeps downstream roi_align away from inverted coordinates.
     return torch.where(valid[:, None], boxes, torch.zeros_like(boxes)), valid
 
 
 def boxes_intersect(boxes: Tensor) -> Tensor:
-    """Pairwise overlap matrix of a set of boxes.
+    """Pairwise overlap matrix of a set of boxes (the test of ``intersection_boxes``).
 
     Parameters
     ----------
     boxes : Tensor
-        float [K, 4] boxes (x1, y1, x2, y2).
+        float [K, 4] boxes (x1, y1, x2, y2), last pixel included.
 
     Returns
     -------
     Tensor
-        bool [K, K], True where boxes i and j overlap with positive area (diagonal True for
-        non-empty boxes).
+        bool [K, K], True where boxes i and j share a pixel (diagonal True).
 
     Examples
     --------
-    >>> boxes_intersect(torch.tensor([[0.0, 0, 2, 2], [1.0, 1, 3, 3], [5.0, 5, 6, 6]])).int().tolist()
+    >>> boxes_intersect(torch.tensor([[0.0, 0, 2, 2], [2.0, 1, 3, 3], [5.0, 5, 6, 6]])).int().tolist()
     [[1, 1, 0], [1, 1, 0], [0, 0, 1]]
     """
     top_left = torch.maximum(boxes[:, None, :2], boxes[None, :, :2])
     bottom_right = torch.minimum(boxes[:, None, 2:], boxes[None, :, 2:])
-    return (bottom_right > top_left).all(dim=2)
+    return (bottom_right - top_left + OVERLAP_MARGIN > 0).all(dim=2)
 
 
 def rotated_corners(rects: Tensor) -> Tensor:

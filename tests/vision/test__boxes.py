@@ -22,13 +22,33 @@ def test_union_boxes_cover_both():
     assert union_boxes(a, b).tolist() == [[0, -1, 3, 2], [0, 0, 6, 6]]
 
 
-def test_intersection_boxes_overlap_disjoint_and_touching():
-    """Overlapping pairs give their overlap; disjoint and edge-touching pairs a zero box, invalid."""
+def test_intersection_boxes_overlap_disjoint_and_edge_sharing():
+    """Overlapping pairs give their overlap, disjoint ones a zero box; a shared edge column overlaps."""
     a = torch.tensor([[0.0, 0, 4, 4], [0.0, 0, 1, 1], [0.0, 0, 2, 2], [0.0, 0, 4, 4]])
     b = torch.tensor([[2.0, 1, 6, 3], [3.0, 3, 4, 4], [2.0, 0, 3, 2], [1.0, 1, 2, 2]])
     boxes, valid = intersection_boxes(a, b)
-    assert valid.tolist() == [True, False, False, True]
-    assert boxes.tolist() == [[2, 1, 4, 3], [0, 0, 0, 0], [0, 0, 0, 0], [1, 1, 2, 2]]
+    assert valid.tolist() == [True, False, True, True]
+    assert boxes.tolist() == [[2, 1, 4, 3], [0, 0, 0, 0], [2, 0, 2, 2], [1, 1, 2, 2]]
+
+
+def test_edge_adjacent_boxes_share_a_pixel():
+    """Boxes include their last pixel: x2 == x1' (or y2 == y1') is a one-pixel overlap, x2 + 1 == x1' is not."""
+    lower = torch.tensor([[10.0, 40, 60, 80]])
+    # The upper object's box ends on the row where the lower one's starts (edge-adjacent).
+    upper = torch.tensor([[20.0, 5, 50, 40]])
+    boxes, valid = intersection_boxes(upper, lower)
+    assert valid.tolist() == [True]
+    assert boxes.tolist() == [[20.0, 40.0, 50.0, 40.0]]
+    gap = torch.tensor([[20.0, 5, 50, 39]])  # ends one row above: no shared pixel
+    assert intersection_boxes(gap, lower)[1].tolist() == [False]
+    assert boxes_intersect(torch.cat([lower, upper, gap])).int().tolist() == [
+        [1, 1, 0],
+        [1, 1, 1],
+        [0, 1, 1],
+    ]
+    # A fractional (predicted) box sharing less than a pixel keeps a non-inverted overlap box.
+    boxes, valid = intersection_boxes(torch.tensor([[20.0, 5, 50, 39.5]]), lower)
+    assert valid.tolist() == [True] and boxes.tolist() == [[20.0, 40.0, 50.0, 40.0]]
 
 
 def test_intersection_is_symmetric():

@@ -71,6 +71,19 @@ def test_skip_disjoint_pairs(feature):
     assert _head().candidate_pairs(BOXES).tolist() == [[0, 1], [0, 2], [1, 2]]
 
 
+def test_skip_keeps_edge_adjacent_supports(feature):
+    """The hard skip runs the head on boxes sharing only an edge row (a resting object), not on boxes one row apart."""
+    # Inclusive pixel boxes: the upper box's last row (40) is the lower box's first row; the
+    # third box starts on the row after the lower box's last (81 > 80): no shared pixel.
+    boxes = torch.tensor([[20.0, 5, 50, 40], [10.0, 40, 60, 80], [10.0, 81, 60, 90]])
+    head = _head()
+    assert head.candidate_pairs(boxes).tolist() == [[0, 1]]
+    with torch.no_grad():
+        m = head(feature, [boxes], 1 / 8)[0]
+    assert m[0, 1].tolist() != [0.0, 0.0, 1.0]
+    assert m[1, 2].tolist() == [0.0, 0.0, 1.0]
+
+
 def test_pair_logits_batches_images_and_handles_no_pairs(feature):
     """pair_logits concatenates pairs of several images; none at all gives empty logits."""
     head = _head()
