@@ -5,7 +5,7 @@ Presets: "cpu" (ResNet-18, small input), "vgg16" and "resnet101" (the paper's tw
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -45,6 +45,7 @@ class ModelConfig(BaseModel):
     norm_layer: Literal["batch", "group", "frozen", "none"] = "batch"
     min_size: int = Field(600, gt=0)
     max_size: int = Field(1000, gt=0)
+    train_scales: tuple[Annotated[float, Field(gt=0)], ...] = ()
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     detector_stage: str | None = None
@@ -182,6 +183,11 @@ class ModelConfig(BaseModel):
         return cls(**{**PRESETS[name], **overrides})
 
 
+# Multi-scale training: 0.8x to 1.2x the evaluation size in five steps (256 to 384 px for the
+# cpu preset, 480 to 720 px for the GPU ones), the range the datasets' RandomScale was meant
+# to give before the model's own resizing was found to undo it.
+_TRAIN_SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
+
 #: Field values of each preset.
 PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {
@@ -189,6 +195,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "norm_layer": "group",
         "min_size": 320,
         "max_size": 544,
+        "train_scales": _TRAIN_SCALES,
         "msfa_channels": 16,
         "relation_channels": 32,
         "relation_hidden": 128,
@@ -210,11 +217,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "backbone": "vgg16",
         "norm_layer": "none",
         "msfa_stages": ("conv3", "conv4", "conv5"),
+        "train_scales": _TRAIN_SCALES,
     },
     "resnet101": {
         "backbone": "resnet101",
         "norm_layer": "frozen",
         "msfa_stages": ("layer1", "layer2", "layer3"),
+        "train_scales": _TRAIN_SCALES,
     },
 }
 
@@ -322,6 +331,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         beta=config.beta,
         min_size=config.min_size,
         max_size=config.max_size,
+        train_scales=config.train_scales,
         image_mean=config.image_mean,
         image_std=config.image_std,
         rpn=rpn,

@@ -140,7 +140,15 @@ class RelGraphNet(nn.Module):
     alpha, beta : float
         Weights of the grasp and relation losses: L = L_O + alpha L_G + beta L_R.
     min_size, max_size : int
-        Input resizing (torchvision's ``GeneralizedRCNNTransform``).
+        Input resizing (torchvision's ``GeneralizedRCNNTransform``): the shorter side goes to
+        ``min_size`` unless the longer would pass ``max_size``.
+    train_scales : sequence of float, optional
+        Multi-scale training: in training mode each batch is resized so the shorter sides go
+        to ``round(min_size * s)`` for an ``s`` drawn uniformly from these factors (1.0 is
+        always among them); evaluation uses ``min_size``. Still capped by ``max_size``. None or
+        empty: every image at ``min_size``. This is the network's scale augmentation: the
+        transform resizes every input, so a resize done before it (``datasets.RandomScale``)
+        is undone.
     image_mean, image_std : sequence of float
         Input normalisation.
     transform, rpn, roi_heads, grasp_head, msfa_module, relation_head : nn.Module, optional
@@ -187,6 +195,7 @@ class RelGraphNet(nn.Module):
         beta: float = 5.0,
         min_size: int = 600,
         max_size: int = 1000,
+        train_scales: Sequence[float] | None = None,
         image_mean: Sequence[float] = (0.485, 0.456, 0.406),
         image_std: Sequence[float] = (0.229, 0.224, 0.225),
         transform: nn.Module | None = None,
@@ -228,8 +237,11 @@ class RelGraphNet(nn.Module):
         self.relation_match_iou = relation_match_iou
         channels = backbone.out_channels[detector_stage]
 
+        # torchvision draws the training size from the tuple and evaluates at its last entry.
+        sizes = dict.fromkeys(round(min_size * float(f)) for f in train_scales or ())
+        sizes = tuple(s for s in sizes if s != min_size)
         self.transform = transform or GeneralizedRCNNTransform(
-            min_size, max_size, list(image_mean), list(image_std)
+            (*sizes, min_size), max_size, list(image_mean), list(image_std)
         )
         self.backbone = backbone
         self.rpn = rpn or default_rpn(channels)

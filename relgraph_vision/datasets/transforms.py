@@ -1,4 +1,4 @@
-"""Online augmentation for training: random scale, horizontal flip and HSV colour jitter.
+"""Online augmentation for training: horizontal flip, HSV colour jitter and (optional) random scale.
 
 Each transform maps ``(image, target)`` to a new pair, moving boxes, grasps and relations along.
 """
@@ -202,23 +202,31 @@ class ColorJitterHSV:
 def train_transforms(
     *,
     flip_p: float = 0.5,
-    scale_range: tuple[float, float] = (0.8, 1.2),
+    scale_range: tuple[float, float] | None = None,
     hue: float = 0.02,
     saturation: float = 0.3,
     value: float = 0.3,
     generator: torch.Generator | None = None,
 ) -> Compose:
-    """The training augmentation: scale, horizontal flip, HSV jitter (for training only).
+    """The training augmentation: horizontal flip and HSV jitter (for training only).
+
+    Scale augmentation belongs to the network, not here: ``RelGraphNet`` resizes every image
+    to its ``min_size`` (torchvision's ``GeneralizedRCNNTransform``), which undoes any resize
+    done before it, so multi-scale training is ``ModelConfig.train_scales``. ``scale_range``
+    puts a ``RandomScale`` first, for a model that does not resize its inputs.
 
     Examples
     --------
     >>> t = train_transforms()
     >>> [type(s).__name__ for s in t.transforms]
-    ['RandomScale', 'RandomHorizontalFlip', 'ColorJitterHSV']
+    ['RandomHorizontalFlip', 'ColorJitterHSV']
+    >>> [type(s).__name__ for s in train_transforms(scale_range=(0.8, 1.2)).transforms][0]
+    'RandomScale'
     """
+    steps = [] if scale_range is None else [RandomScale(scale_range, generator=generator)]
     return Compose(
         [
-            RandomScale(scale_range, generator=generator),
+            *steps,
             RandomHorizontalFlip(flip_p, generator=generator),
             ColorJitterHSV(hue, saturation, value, generator=generator),
         ]

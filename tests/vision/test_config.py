@@ -73,3 +73,16 @@ def test_build_model_wires_the_config():
     off = build_model(cfg.model_copy(update={"msfa": False, "intersection": False}))
     assert off.msfa is None and off.relation_head.intersection_branch is None
     assert "layer1" not in off.backbone.return_stages
+
+
+def test_train_scales_set_the_training_sizes():
+    """train_scales give the transform's training sizes with min_size last (eval); none: one size."""
+    cfg = ModelConfig(
+        backbone="resnet18", min_size=100, max_size=200, train_scales=(0.8, 1.0, 1.25)
+    )
+    assert build_model(cfg).transform.min_size == (80, 125, 100)
+    assert build_model(cfg.model_copy(update={"train_scales": ()})).transform.min_size == (100,)
+    assert ModelConfig.preset("cpu").train_scales == (0.8, 0.9, 1.0, 1.1, 1.2)
+    # A config saved before the field existed (the shipped model's) trains at one size.
+    saved = {k: v for k, v in ModelConfig.preset("cpu").model_dump().items() if k != "train_scales"}
+    assert ModelConfig.model_validate(saved).train_scales == ()

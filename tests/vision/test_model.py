@@ -229,3 +229,28 @@ def test_ablation_switches_build_and_run(msfa, intersection):
         out = model([torch.rand(3, 64, 64)])[0]
     k = out["boxes"].shape[0]
     assert out["relations"].shape == (k, k, 3)
+
+
+@pytest.mark.parametrize("preset", ["cpu", "vgg16"])
+def test_training_sees_objects_at_several_scales(preset):
+    """The preset's training pipeline (augmentation, then the model's resize) varies object size; eval does not."""
+    from relgraph_vision.datasets import train_transforms
+
+    cfg = ModelConfig.preset(preset, backbone="resnet18", norm_layer="group", msfa_stages=None)
+    model = build_model(cfg)
+    image = torch.rand(3, 240, 320)
+    target = {"boxes": torch.tensor([[40.0, 30, 139, 129]]), "labels": torch.tensor([1])}
+    augment = train_transforms(generator=torch.Generator().manual_seed(0))
+    torch.manual_seed(0)
+    widths = {"train": [], "eval": []}
+    for mode in widths:
+        model.train(mode == "train")
+        for _ in range(30):
+            img, tgt = augment(image, target)
+            _, out = model.transform([img], [tgt])
+            box = out[0]["boxes"][0]
+            widths[mode].append(float(box[2] - box[0]))
+    train = torch.tensor(widths["train"])
+    # Objects at 0.8x to 1.2x the evaluation scale: the largest at least 1.3x the smallest.
+    assert train.max() / train.min() > 1.3
+    assert max(widths["eval"]) - min(widths["eval"]) < 0.5
