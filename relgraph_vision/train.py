@@ -56,6 +56,9 @@ _DETECTOR_PREFIXES = tuple(f"{name}." for name in _STAGE_MODULES[1])
 
 PresetName = Literal["cpu", "vgg16", "resnet101"]
 
+#: Iterations of one epoch of VMRD's 4,233 trainval images at the paper's batch 8 (rounded down).
+_VMRD_EPOCH_ITERS = 4233 // 8
+
 #: Training settings per preset; the model part comes from ``ModelConfig``'s preset of that name.
 PRESETS: dict[str, dict[str, Any]] = {
     # This 2-core CPU: a small backbone at a small input, batch 2, no worker processes (the
@@ -73,13 +76,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "log_every": 10,
         "num_workers": 0,
     },
-    # The paper's GPU settings: batch 8, SGD lr 1e-3 divided by 10 every lr_step iterations;
-    # stage 2 uses AdamW instead (see TrainConfig.stage2_optimizer: with SGD the relation head
-    # of our CPU model stayed at the prior).
+    # The paper's schedule: batch 8, lr 1e-3 divided by 10 every 10,000 iterations, 100 epochs
+    # for the detector and 200 for the heads, here of VMRD's 4,233 trainval images
+    # (_VMRD_EPOCH_ITERS). The paper names no optimiser: stage 1 uses SGD with momentum (Faster
+    # R-CNN's), stage 2 AdamW (see TrainConfig.stage2_optimizer: with SGD the relation head of
+    # our CPU model stayed at the prior).
     "vgg16": {
         "batch_size": 8,
-        "stage1_iters": 20000,
-        "stage2_iters": 20000,
+        "stage1_iters": 100 * _VMRD_EPOCH_ITERS,
+        "stage2_iters": 200 * _VMRD_EPOCH_ITERS,
         "lr_step": 10000,
         "stage2_optimizer": "adamw",
         "stage2_lr": 1e-4,
@@ -90,8 +95,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "resnet101": {
         "batch_size": 8,
-        "stage1_iters": 20000,
-        "stage2_iters": 20000,
+        "stage1_iters": 100 * _VMRD_EPOCH_ITERS,
+        "stage2_iters": 200 * _VMRD_EPOCH_ITERS,
         "lr_step": 10000,
         "stage2_optimizer": "adamw",
         "stage2_lr": 1e-4,
@@ -117,7 +122,7 @@ class TrainConfig(BaseModel):
         Images per iteration over all processes (the paper's 8); under torchrun each of the
         ``WORLD_SIZE`` processes takes ``batch_size / WORLD_SIZE``.
     optimizer : {"sgd", "adamw"}
-        Stage 1's optimizer (the paper: SGD with momentum).
+        Stage 1's optimizer. The paper names none; SGD with momentum is Faster R-CNN's.
     lr, momentum, weight_decay : float
         Learning rate (it starts again at its value in each stage), SGD momentum (ignored by
         AdamW) and weight decay.
