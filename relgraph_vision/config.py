@@ -19,6 +19,11 @@ from .relation_head import RelationHead
 __all__ = ["PRESETS", "VMRD_CLASSES", "ModelConfig", "build_model"]
 
 
+#: IoU above which two detections are taken for one object and their pair answered no_rel
+#: (measured on held-out scenes, docs/vision.md "Relation head").
+SAME_OBJECT_IOU = 0.7
+
+
 class ModelConfig(BaseModel):
     """Everything needed to build a RelGraphNet; frozen and validated.
 
@@ -63,9 +68,13 @@ class ModelConfig(BaseModel):
     relation_hidden: int = Field(256, gt=0)
     relation_norm: bool = True
     skip_disjoint_pairs: bool = True
+    relation_same_object_iou: float | None = Field(SAME_OBJECT_IOU, ge=0.0, le=1.0)
     relation_train_proposals: int = Field(4, ge=0)
     relation_train_max_pairs: int = Field(64, gt=0)
     relation_match_iou: float = Field(0.5, ge=0.0, le=1.0)
+    relation_train_jitter: float = Field(0.0, ge=0.0, le=0.5)
+    relation_same_object_pairs: bool = False
+    relation_train_disjoint: bool = True
 
     # Loss weights: L = L_O + alpha L_G + beta L_R.
     alpha: float = Field(5.0, ge=0.0)
@@ -94,6 +103,7 @@ class ModelConfig(BaseModel):
     box_score_thresh: float = Field(0.05, ge=0.0, le=1.0)
     box_nms_thresh: float = Field(0.5, ge=0.0, le=1.0)
     box_detections_per_img: int = Field(20, gt=0)
+    box_agnostic_nms_thresh: float | None = Field(None, ge=0.0, le=1.0)
 
     # Grasp head.
     grasp_anchor_sizes: tuple[float, float, float] = (24.0, 48.0, 96.0)
@@ -318,6 +328,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         hidden=config.relation_hidden,
         intersection=config.intersection,
         skip_disjoint=config.skip_disjoint_pairs,
+        same_object_iou=config.relation_same_object_iou,
         norm=config.relation_norm,
     )
     model = RelGraphNet(
@@ -342,6 +353,10 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         relation_train_proposals=config.relation_train_proposals,
         relation_train_max_pairs=config.relation_train_max_pairs,
         relation_match_iou=config.relation_match_iou,
+        relation_train_jitter=config.relation_train_jitter,
+        relation_same_object_pairs=config.relation_same_object_pairs,
+        relation_train_disjoint=config.relation_train_disjoint,
+        agnostic_nms_thresh=config.box_agnostic_nms_thresh,
     )
     model.config = config
     return model

@@ -15,8 +15,9 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, resize_boxes
-from torchvision.ops import MultiScaleRoIAlign, box_iou
+from torchvision.ops import MultiScaleRoIAlign, box_iou, nms
 
+from ._boxes import intersection_boxes
 from .backbone import StagedBackbone
 from .grasp_head import GraspHead, attach_grasps
 from .losses import grasp_loss, relation_loss
@@ -163,6 +164,23 @@ class RelGraphNet(nn.Module):
         sample of the rest); each gives two ordered examples.
     relation_match_iou : float
         IoU above which a proposal stands for a ground-truth box.
+    relation_train_jitter : float
+        Training: when > 0, each ground-truth box also joins the relation-head inputs once
+        more with every side moved by a normal draw of this many box widths (heights), so
+        the head learns from boxes as imperfect as detections. 0: no jittered copies.
+    relation_same_object_pairs : bool
+        Training: also use pairs of two boxes of one object (a ground-truth box and a matched
+        proposal or jittered copy of it), labelled no_rel, so the head learns that a
+        duplicate detection is not a support. Off: such pairs are left out.
+    relation_train_disjoint : bool
+        Training: use pairs whose boxes do not overlap. Off: leave them out, as the
+        inference-time skip (``skip_disjoint_pairs``) answers them without the head, so
+        the loss goes to the overlapping pairs.
+    agnostic_nms_thresh : float or None
+        Eval: after the detector's per-class NMS, drop a detection whose IoU with a
+        higher-scoring one of *any* class is above this, so one object is not detected twice
+        under two labels (the relation head, never trained on a pair of one object, calls
+        such pairs on or under). None: per-class NMS only.
 
     Notes
     -----
@@ -207,6 +225,10 @@ class RelGraphNet(nn.Module):
         relation_train_proposals: int = 4,
         relation_train_max_pairs: int = 64,
         relation_match_iou: float = 0.5,
+        relation_train_jitter: float = 0.0,
+        relation_same_object_pairs: bool = False,
+        relation_train_disjoint: bool = True,
+        agnostic_nms_thresh: float | None = None,
     ) -> None:
         super().__init__()
         if num_classes < 2:
@@ -235,6 +257,10 @@ class RelGraphNet(nn.Module):
         self.relation_train_proposals = relation_train_proposals
         self.relation_train_max_pairs = relation_train_max_pairs
         self.relation_match_iou = relation_match_iou
+        self.relation_train_jitter = float(relation_train_jitter)
+        self.relation_same_object_pairs = relation_same_object_pairs
+        self.relation_train_disjoint = relation_train_disjoint
+        self.agnostic_nms_thresh = agnostic_nms_thresh
         channels = backbone.out_channels[detector_stage]
 
         # torchvision draws the training size from the tuple and evaluates at its last entry.
@@ -324,8 +350,15 @@ class RelGraphNet(nn.Module):
                 ]
                 boxes = torch.cat([gt, props[chosen].detach()])
                 owner = torch.cat([owner, index[chosen]])
+            if self.relation_train_jitter > 0:
+                boxes = torch.cat([boxes, _jitter(gt, self.relation_train_jitter)])
+                owner = torch.cat([owner, torch.arange(n, device=device)])
             i, j = torch.triu_indices(len(boxes), len(boxes), offset=1, device=device)
-            keep = owner[i] != owner[j]
+            keep = torch.ones_like(i, dtype=torch.bool)
+            if not self.relation_same_object_pairs:
+                keep &= owner[i] != owner[j]
+            if not self.relation_train_disjoint:
+                keep &= intersection_boxes(boxes[i], boxes[j])[1]
             i, j = i[keep], j[keep]
             if i.numel() > self.relation_train_max_pairs:
                 # Ground-truth pairs first (lowest indices), then a random sample of the rest.
@@ -335,9 +368,19 @@ class RelGraphNet(nn.Module):
                 i, j = i[sel], j[sel]
             boxes_out.append(boxes)
             pairs_out.append(torch.stack([i, j], dim=1))
-            labels_ij.append(relations[owner[i], owner[j]])
-            labels_ji.append(relations[owner[j], owner[i]])
+            # Two boxes of one object: no_rel (the diagonal of ``relations`` is not read).
+            same = owner[i] == owner[j]
+            no_rel = torch.full_like(i, 2)
+            labels_ij.append(torch.where(same, no_rel, relations[owner[i], owner[j]]))
+            labels_ji.append(torch.where(same, no_rel, relations[owner[j], owner[i]]))
         return boxes_out, pairs_out, labels_ij, labels_ji
+
+    def _suppress_across_labels(self, detection: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Class-agnostic NMS of one image's detections (``agnostic_nms_thresh``), by score."""
+        keep = nms(
+            detection["boxes"].float(), detection["scores"].float(), self.agnostic_nms_thresh
+        )
+        return {key: value[keep] for key, value in detection.items()}
 
     # -- forward -------------------------------------------------------------------------------
 
@@ -393,6 +436,8 @@ class RelGraphNet(nn.Module):
         if self.training and detector_only:
             losses = {**rpn_losses, **det_losses}
             return {key: losses[key] for key in LOSS_KEYS[:4]}
+        if not self.training and self.agnostic_nms_thresh is not None:
+            detections = [self._suppress_across_labels(d) for d in detections]
         grasp_pred = self.grasp_head(detector_map)
         feature_size = tuple(detector_map.shape[-2:])
         stride = self._stride(detector_map, batch)
@@ -466,6 +511,18 @@ class RelGraphNet(nn.Module):
                 }
             )
         return results
+
+
+def _jitter(boxes: Tensor, sigma: float) -> Tensor:
+    """Copies of ``boxes`` with each side moved by N(0, sigma) box widths (x) or heights (y).
+
+    Uses torch's global generator (seeded and checkpointed by training); a copy never inverts.
+    """
+    size = (boxes[:, 2:] - boxes[:, :2]).clamp(min=1.0).repeat(1, 2)
+    moved = boxes + torch.randn(boxes.shape, device=boxes.device) * sigma * size
+    top_left = torch.minimum(moved[:, :2], moved[:, 2:])
+    bottom_right = torch.maximum(moved[:, :2], moved[:, 2:])
+    return torch.cat([top_left, bottom_right], dim=1)
 
 
 def _expand(relations: Tensor, kept: Tensor) -> Tensor:

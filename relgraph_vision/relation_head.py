@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
-from torchvision.ops import roi_align
+from torchvision.ops import box_iou, roi_align
 
 from ._boxes import intersection_boxes, union_boxes
 
@@ -117,6 +117,11 @@ class RelationHead(nn.Module):
     skip_disjoint : bool
         At inference answer pairs whose boxes do not overlap with no_rel 1.0 without running
         the head, so the cost grows with touching pairs rather than all pairs.
+    same_object_iou : float or None
+        At inference answer pairs whose boxes have IoU above this with no_rel 1.0 without
+        running the head: two such detections are one object detected under two labels (the
+        detector's NMS is per class), and the head, never trained on a pair of one object,
+        would call them on or under. None: run the head on them.
     norm : bool
         GroupNorm after every conv (8 groups). Trained from scratch on a frozen detector, the
         head without it measured 62 % on/under accuracy on ground-truth boxes after 600
@@ -144,12 +149,14 @@ class RelationHead(nn.Module):
         skip_disjoint: bool = True,
         sampling_ratio: int = 2,
         norm: bool = True,
+        same_object_iou: float | None = None,
     ) -> None:
         super().__init__()
         self.pool_size = pool_size
         self.sampling_ratio = sampling_ratio
         self.intersection = intersection
         self.skip_disjoint = skip_disjoint
+        self.same_object_iou = same_object_iou
         self.reduce = nn.Sequential(*_conv(in_channels, channels, 1, 1, norm))
         self.subject_branch = _branch(channels, norm)
         self.object_branch = _branch(channels, norm)
@@ -232,15 +239,19 @@ class RelationHead(nn.Module):
         return logits_ij, logits_ji
 
     def candidate_pairs(self, boxes: Tensor) -> Tensor:
-        """Unordered pairs (i < j) the head is run on at inference: all, or only overlapping ones.
+        """Unordered pairs (i < j) the head is run on at inference.
 
-        Returns int64 [M, 2].
+        All pairs, less the disjoint ones (``skip_disjoint``) and those of one object
+        (``same_object_iou``). Returns int64 [M, 2].
         """
         k = boxes.shape[0]
         i, j = torch.triu_indices(k, k, offset=1, device=boxes.device)
         if self.skip_disjoint and i.numel():
             _, valid = intersection_boxes(boxes[i], boxes[j])
             i, j = i[valid], j[valid]
+        if self.same_object_iou is not None and i.numel():
+            distinct = box_iou(boxes, boxes)[i, j] <= self.same_object_iou
+            i, j = i[distinct], j[distinct]
         return torch.stack([i, j], dim=1)
 
     def forward(

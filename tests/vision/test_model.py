@@ -254,3 +254,82 @@ def test_training_sees_objects_at_several_scales(preset):
     # Objects at 0.8x to 1.2x the evaluation scale: the largest at least 1.3x the smallest.
     assert train.max() / train.min() > 1.3
     assert max(widths["eval"]) - min(widths["eval"]) < 0.5
+
+
+def _relation_examples(**options):
+    """Relation-head training examples of _target() with two proposals of object 0."""
+    torch.manual_seed(0)
+    net = build_model(CFG.model_copy(update=options))
+    proposals = [torch.tensor([[11.0, 9, 61, 59], [12.0, 11, 59, 62], [200.0, 200, 220, 220]])]
+    return net._relation_examples(proposals, [_target()])
+
+
+def test_relation_examples_leave_same_object_pairs_out_by_default():
+    """By default no pair joins two boxes of one object; labels follow the ground truth."""
+    boxes, pairs, labels_ij, labels_ji = _relation_examples()
+    assert boxes[0].shape[0] == 5  # 3 ground-truth boxes + 2 matched proposals
+    owner = torch.tensor([0, 1, 2, 0, 0])
+    i, j = pairs[0].T
+    assert (owner[i] != owner[j]).all()
+    relations = _target()["relations"]
+    assert torch.equal(labels_ij[0], relations[owner[i], owner[j]])
+    assert torch.equal(labels_ji[0], relations[owner[j], owner[i]])
+
+
+def test_same_object_pairs_are_trained_as_no_rel():
+    """relation_same_object_pairs adds the pairs of one object's boxes, labelled no_rel both ways."""
+    _, pairs, labels_ij, labels_ji = _relation_examples(relation_same_object_pairs=True)
+    owner = torch.tensor([0, 1, 2, 0, 0])
+    i, j = pairs[0].T
+    same = owner[i] == owner[j]
+    assert int(same.sum()) == 3  # (gt 0, proposal), (gt 0, proposal'), (proposal, proposal')
+    assert (labels_ij[0][same] == 2).all() and (labels_ji[0][same] == 2).all()
+    relations = _target()["relations"]
+    assert torch.equal(labels_ij[0][~same], relations[owner[i], owner[j]][~same])
+
+
+def test_jittered_copies_join_the_relation_examples():
+    """relation_train_jitter adds one moved, valid copy of each ground-truth box, labelled as its object."""
+    boxes, pairs, labels_ij, _ = _relation_examples(relation_train_jitter=0.1)
+    gt = _target()["boxes"]
+    copies = boxes[0][5:]
+    assert copies.shape == gt.shape and not torch.equal(copies, gt)
+    assert (copies[:, 2:] >= copies[:, :2]).all()
+    assert ((copies - gt).abs() < 0.5 * (gt[:, 2:] - gt[:, :2]).repeat(1, 2)).all()
+    owner = torch.tensor([0, 1, 2, 0, 0, 0, 1, 2])
+    i, j = pairs[0].T
+    assert torch.equal(labels_ij[0], _target()["relations"][owner[i], owner[j]])
+
+
+def test_disjoint_pairs_can_be_left_out_of_relation_training():
+    """relation_train_disjoint=False keeps only pairs whose boxes overlap (the ones the skip does not answer)."""
+    from relgraph_vision._boxes import intersection_boxes
+
+    boxes, pairs, _, _ = _relation_examples()
+    i, j = pairs[0].T
+    assert not intersection_boxes(boxes[0][i], boxes[0][j])[1].all()  # box 2 touches no other
+    boxes, pairs, _, _ = _relation_examples(relation_train_disjoint=False)
+    i, j = pairs[0].T
+    assert i.numel() and intersection_boxes(boxes[0][i], boxes[0][j])[1].all()
+
+
+def test_one_object_under_two_labels_is_no_support(model, monkeypatch):
+    """Two detections of one box under two labels: their pair is no_rel; agnostic NMS (option) keeps one."""
+    box = torch.tensor([[10.0, 10, 50, 50]])
+    fake = {
+        "boxes": torch.cat([box, box + 1, box + 100]),
+        "labels": torch.tensor([1, 2, 3]),
+        "scores": torch.tensor([0.9, 0.8, 0.7]),
+    }
+    monkeypatch.setattr(model.roi_heads, "forward", lambda *args, **kwargs: ([dict(fake)], {}))
+    model.eval()
+    outputs = {}
+    for thresh in (0.7, None):
+        monkeypatch.setattr(model, "agnostic_nms_thresh", thresh)
+        with torch.no_grad():
+            outputs[thresh] = model([torch.rand(3, 64, 64)])[0]
+    assert outputs[0.7]["labels"].tolist() == [1, 3]
+    assert outputs[0.7]["relations"].shape == (2, 2, 3)
+    assert outputs[None]["labels"].tolist() == [1, 2, 3]
+    # Kept, the duplicate pair is answered no_rel (relation_same_object_iou), never on/under.
+    assert outputs[None]["relations"][0, 1].tolist() == [0.0, 0.0, 1.0]

@@ -84,6 +84,19 @@ def test_skip_keeps_edge_adjacent_supports(feature):
     assert m[1, 2].tolist() == [0.0, 0.0, 1.0]
 
 
+def test_pairs_of_one_object_are_answered_no_rel(feature):
+    """Boxes with IoU above same_object_iou (one object, two labels) skip the head; the shipped config sets 0.7."""
+    from relgraph_vision.config import ModelConfig
+
+    boxes = torch.tensor([[10.0, 10, 50, 50], [11.0, 10, 51, 52], [30.0, 30, 80, 80]])
+    head = _head(same_object_iou=0.7)
+    assert head.candidate_pairs(boxes).tolist() == [[0, 2], [1, 2]]
+    assert _head().candidate_pairs(boxes).tolist() == [[0, 1], [0, 2], [1, 2]]
+    with torch.no_grad():
+        assert head(feature, [boxes], 1 / 8)[0][0, 1].tolist() == [0.0, 0.0, 1.0]
+    assert ModelConfig().relation_same_object_iou == 0.7
+
+
 def test_pair_logits_batches_images_and_handles_no_pairs(feature):
     """pair_logits concatenates pairs of several images; none at all gives empty logits."""
     head = _head()
