@@ -193,6 +193,12 @@ class ModelConfig(BaseModel):
         return cls(**{**PRESETS[name], **overrides})
 
 
+# The box head: torchvision's TwoMLPHead (two hidden FC layers of 1,024, as Faster R-CNN's
+# fc6/fc7) under the predictor; on the cpu preset it beat the Linear on the pooled features
+# by 3.8 and 9.2 mAP points on two held-out sets after the same 1,200 stage-1 iterations
+# (docs/vision.md, "Box head").
+_BOX_HIDDEN = 1024
+
 # Multi-scale training: 0.8x to 1.2x the evaluation size in five steps (256 to 384 px for the
 # cpu preset, 480 to 720 px for the GPU ones), the range the datasets' RandomScale was meant
 # to give before the model's own resizing was found to undo it.
@@ -206,6 +212,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "min_size": 320,
         "max_size": 544,
         "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
         "msfa_channels": 16,
         "relation_channels": 32,
         "relation_hidden": 128,
@@ -228,12 +235,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "norm_layer": "none",
         "msfa_stages": ("conv3", "conv4", "conv5"),
         "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
     },
     "resnet101": {
         "backbone": "resnet101",
         "norm_layer": "frozen",
         "msfa_stages": ("layer1", "layer2", "layer3"),
         "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
     },
 }
 

@@ -78,8 +78,11 @@ def default_box_head(
 ) -> tuple[nn.Module, int]:
     """The box head before the predictor and its output width.
 
-    ``hidden=None`` is the paper's predictor without a hidden layer (the pooled features go
-    straight to the classifier and regressor); an int gives torchvision's two-layer MLP.
+    An int gives torchvision's ``TwoMLPHead`` (two hidden FC layers of that width, Faster
+    R-CNN's fc6/fc7), the presets' head: the predictor on it has no hidden layer of its own,
+    the reading of the paper the project takes (docs/vision.md, "Box head"). ``hidden=None``
+    puts the classifier and regressor straight on the flattened pooled features, the head of
+    models saved before the presets changed (the shipped one).
     """
     flat = in_channels * pool_size * pool_size
     if hidden is None:
