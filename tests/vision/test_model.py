@@ -333,3 +333,24 @@ def test_one_object_under_two_labels_is_no_support(model, monkeypatch):
     assert outputs[None]["labels"].tolist() == [1, 2, 3]
     # Kept, the duplicate pair is answered no_rel (relation_same_object_iou), never on/under.
     assert outputs[None]["relations"][0, 1].tolist() == [0.0, 0.0, 1.0]
+
+
+def test_relation_levers_train_with_finite_losses():
+    """All three relation levers on, a training step gives finite losses, also for a batch of only disjoint boxes."""
+    torch.manual_seed(0)
+    options = {
+        "relation_train_jitter": 0.1,
+        "relation_same_object_pairs": True,
+        "relation_train_disjoint": False,
+    }
+    net = build_model(CFG.model_copy(update=options)).train()
+    losses = net([torch.rand(3, 90, 120)], [_target()])
+    assert all(torch.isfinite(v) for v in losses.values())
+    apart = _target()
+    apart["boxes"] = torch.tensor([[0.0, 0, 10, 10], [40, 40, 50, 50], [80, 80, 90, 89]])
+    apart["grasps"] = torch.tensor([[5.0, 5, 6, 3, 0], [45, 45, 6, 3, 0], [85, 85, 6, 3, 0]])
+    net.relation_train_jitter, net.relation_train_proposals = 0.0, 0  # no second box per object
+    losses = net([torch.rand(3, 90, 120)], [apart])
+    assert (
+        torch.isfinite(losses["loss_relation"]) and float(losses["loss_relation"].detach()) == 0.0
+    )
