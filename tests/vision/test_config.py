@@ -86,3 +86,15 @@ def test_train_scales_set_the_training_sizes():
     # A config saved before the field existed (the shipped model's) trains at one size.
     saved = {k: v for k, v in ModelConfig.preset("cpu").model_dump().items() if k != "train_scales"}
     assert ModelConfig.model_validate(saved).train_scales == ()
+
+
+def test_presets_put_the_predictor_on_a_hidden_head_and_old_configs_keep_theirs():
+    """The presets' box head is TwoMLPHead(1024); a config without the key keeps the Linear head."""
+    from torchvision.models.detection.faster_rcnn import TwoMLPHead
+
+    cfg = ModelConfig.preset("cpu", min_size=64, max_size=64)
+    assert cfg.box_predictor_hidden == 1024
+    assert isinstance(build_model(cfg).roi_heads.box_head, TwoMLPHead)
+    saved = {k: v for k, v in cfg.model_dump().items() if k != "box_predictor_hidden"}
+    old = build_model(ModelConfig.model_validate(saved))
+    assert isinstance(old.roi_heads.box_head, torch.nn.Flatten)
