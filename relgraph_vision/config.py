@@ -5,7 +5,7 @@ Presets: "cpu" (ResNet-18, small input), "vgg16" and "resnet101" (the paper's tw
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -17,6 +17,11 @@ from .msfa import MSFA
 from .relation_head import RelationHead
 
 __all__ = ["PRESETS", "VMRD_CLASSES", "ModelConfig", "build_model"]
+
+
+#: IoU above which two detections are taken for one object and their pair answered no_rel
+#: (measured on held-out scenes, docs/vision.md "Relation head").
+SAME_OBJECT_IOU = 0.7
 
 
 class ModelConfig(BaseModel):
@@ -45,6 +50,7 @@ class ModelConfig(BaseModel):
     norm_layer: Literal["batch", "group", "frozen", "none"] = "batch"
     min_size: int = Field(600, gt=0)
     max_size: int = Field(1000, gt=0)
+    train_scales: tuple[Annotated[float, Field(gt=0)], ...] = ()
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     detector_stage: str | None = None
@@ -62,9 +68,13 @@ class ModelConfig(BaseModel):
     relation_hidden: int = Field(256, gt=0)
     relation_norm: bool = True
     skip_disjoint_pairs: bool = True
+    relation_same_object_iou: float | None = Field(SAME_OBJECT_IOU, ge=0.0, le=1.0)
     relation_train_proposals: int = Field(4, ge=0)
     relation_train_max_pairs: int = Field(64, gt=0)
     relation_match_iou: float = Field(0.5, ge=0.0, le=1.0)
+    relation_train_jitter: float = Field(0.0, ge=0.0, le=0.5)
+    relation_same_object_pairs: bool = False
+    relation_train_disjoint: bool = True
 
     # Loss weights: L = L_O + alpha L_G + beta L_R.
     alpha: float = Field(5.0, ge=0.0)
@@ -93,6 +103,7 @@ class ModelConfig(BaseModel):
     box_score_thresh: float = Field(0.05, ge=0.0, le=1.0)
     box_nms_thresh: float = Field(0.5, ge=0.0, le=1.0)
     box_detections_per_img: int = Field(20, gt=0)
+    box_agnostic_nms_thresh: float | None = Field(None, ge=0.0, le=1.0)
 
     # Grasp head.
     grasp_anchor_sizes: tuple[float, float, float] = (24.0, 48.0, 96.0)
@@ -182,6 +193,17 @@ class ModelConfig(BaseModel):
         return cls(**{**PRESETS[name], **overrides})
 
 
+# The box head: torchvision's TwoMLPHead (two hidden FC layers of 1,024, as Faster R-CNN's
+# fc6/fc7) under the predictor; on the cpu preset it beat the Linear on the pooled features
+# by 3.8 and 9.2 mAP points on two held-out sets after the same 1,200 stage-1 iterations
+# (docs/vision.md, "Box head").
+_BOX_HIDDEN = 1024
+
+# Multi-scale training: 0.8x to 1.2x the evaluation size in five steps (256 to 384 px for the
+# cpu preset, 480 to 720 px for the GPU ones), the range the datasets' RandomScale was meant
+# to give before the model's own resizing was found to undo it.
+_TRAIN_SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
+
 #: Field values of each preset.
 PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {
@@ -189,6 +211,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "norm_layer": "group",
         "min_size": 320,
         "max_size": 544,
+        "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
         "msfa_channels": 16,
         "relation_channels": 32,
         "relation_hidden": 128,
@@ -210,11 +234,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "backbone": "vgg16",
         "norm_layer": "none",
         "msfa_stages": ("conv3", "conv4", "conv5"),
+        "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
     },
     "resnet101": {
         "backbone": "resnet101",
         "norm_layer": "frozen",
         "msfa_stages": ("layer1", "layer2", "layer3"),
+        "train_scales": _TRAIN_SCALES,
+        "box_predictor_hidden": _BOX_HIDDEN,
     },
 }
 
@@ -309,6 +337,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         hidden=config.relation_hidden,
         intersection=config.intersection,
         skip_disjoint=config.skip_disjoint_pairs,
+        same_object_iou=config.relation_same_object_iou,
         norm=config.relation_norm,
     )
     model = RelGraphNet(
@@ -322,6 +351,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         beta=config.beta,
         min_size=config.min_size,
         max_size=config.max_size,
+        train_scales=config.train_scales,
         image_mean=config.image_mean,
         image_std=config.image_std,
         rpn=rpn,
@@ -332,6 +362,10 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         relation_train_proposals=config.relation_train_proposals,
         relation_train_max_pairs=config.relation_train_max_pairs,
         relation_match_iou=config.relation_match_iou,
+        relation_train_jitter=config.relation_train_jitter,
+        relation_same_object_pairs=config.relation_same_object_pairs,
+        relation_train_disjoint=config.relation_train_disjoint,
+        agnostic_nms_thresh=config.box_agnostic_nms_thresh,
     )
     model.config = config
     return model
