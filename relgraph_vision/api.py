@@ -19,7 +19,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import relgraph
+<<<<<<< HEAD
 from relgraph_vision._image import ImageLike, _describe, _write_rgb, load_image
+=======
+from relgraph._guard import InputError, check_output_path, debug_enabled, quiet_stderr
+>>>>>>> main
 
 if TYPE_CHECKING:
     import torch
@@ -37,6 +41,95 @@ __all__ = [
 _RESULT_KEYS = ("boxes", "labels", "scores", "relations")
 
 
+<<<<<<< HEAD
+=======
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"a {value.dtype} array of shape {value.shape}"
+    return f"a {type(value).__module__}.{type(value).__qualname__}".replace("builtins.", "")
+
+
+def load_image(image: ImageLike) -> np.ndarray:
+    """Return ``image`` as a contiguous uint8 RGB array of shape (H, W, 3).
+
+    Parameters
+    ----------
+    image : str, os.PathLike or numpy.ndarray
+        A path to an image file OpenCV can decode (PNG, JPEG, ...; read as RGB), or a uint8
+        array in RGB channel order: (H, W, 3). Grayscale (H, W) or (H, W, 1) is repeated to
+        three channels; RGBA (H, W, 4) drops its alpha channel. Arrays are not copied when
+        already in this form.
+
+    Returns
+    -------
+    numpy.ndarray
+        uint8, shape (H, W, 3), RGB.
+
+    Raises
+    ------
+    TypeError
+        If ``image`` is neither a path nor an array, or the array is not uint8.
+    ValueError
+        If the array is empty or has another shape.
+    FileNotFoundError, OSError
+        If the file is missing, empty, a folder, or not an image OpenCV can decode.
+
+    Examples
+    --------
+    >>> load_image(np.zeros((4, 6), np.uint8)).shape
+    (4, 6, 3)
+    >>> load_image(np.zeros((4, 6, 4), np.uint8)).shape
+    (4, 6, 3)
+    >>> load_image(np.zeros((4, 6, 3), np.float32))
+    Traceback (most recent call last):
+    ...
+    TypeError: image array must have dtype uint8 (RGB, 0-255); got a float32 array of shape (4, 6, 3)
+    """
+    if isinstance(image, (str, os.PathLike)):
+        return _read_image(Path(image))
+    if not isinstance(image, np.ndarray):
+        hint = " (convert it with numpy.asarray first)" if hasattr(image, "__array__") else ""
+        raise TypeError(
+            "image must be a file path or a numpy uint8 array (H, W, 3) in RGB; "
+            f"got {_describe(image)}{hint}"
+        )
+    if image.dtype != np.uint8:
+        raise TypeError(f"image array must have dtype uint8 (RGB, 0-255); got {_describe(image)}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise ValueError(
+            "image array must have shape (H, W, 3) RGB, (H, W, 4) RGBA, or (H, W) / (H, W, 1) "
+            f"grayscale; got {_describe(image)}"
+        )
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise ValueError(f"image is empty: got {_describe(image)}")
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    elif image.shape[2] == 4:
+        image = image[:, :, :3]
+    return np.ascontiguousarray(image)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    if not path.exists():
+        raise FileNotFoundError(f"no image file at '{path}'")
+    if path.is_dir():
+        raise IsADirectoryError(f"'{path}' is a folder, not an image file")
+    # np.fromfile + imdecode (not imread) so non-ASCII paths work on every platform
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0:
+        raise OSError(f"image file '{path}' is empty")
+    with quiet_stderr(show=debug_enabled()):  # libpng and OpenCV warn on fd 2, not sys.stderr
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise OSError(f"cannot read '{path}': not an image file OpenCV can decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+>>>>>>> main
 def _to_tensor(image: np.ndarray) -> torch.Tensor:
     """uint8 (H, W, 3) -> float [3, H, W] in [0, 1], the network's input."""
     import torch
@@ -189,18 +282,45 @@ def _grasps_per_object(result: Mapping[str, Any], keep: np.ndarray) -> list[list
 
 
 def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -> nn.Module:
+    from relgraph_vision._device import check_device
+
+    # Checked before anything moves: model.to("meta") would throw the weights away.
+    checked = None if device is None else check_device(device)
     if model is None:
         from relgraph_vision.io import load_model
 
-        return _default_model(str(device or "cpu"), load_model)
+        return _default_model(str(checked or "cpu"), load_model)
     if not hasattr(model, "config") or not callable(model):
         raise TypeError(
             "model must be a relgraph_vision network (as build_model or load_model return); "
             f"got {_describe(model)}"
         )
-    if device is not None:
-        model.to(device)
+    if checked is not None:
+        model.to(checked)
     return model
+
+
+def _check_resizable(image: np.ndarray, model: nn.Module) -> None:
+    """Refuse an image so elongated that the model's resize would make it 0 pixels wide or tall.
+
+    The network's transform scales the short side to ``min_size`` unless the long side would
+    then pass ``max_size``; a 10000 x 10 image at ``max_size`` 1000 would be 1 x 0 pixels.
+    """
+    transform = getattr(model, "transform", None)
+    min_size, max_size = getattr(transform, "min_size", None), getattr(transform, "max_size", None)
+    if min_size is None or max_size is None:
+        return  # another transform: it knows its own limits
+    target = min(min_size) if isinstance(min_size, (tuple, list)) else min_size
+    h, w = image.shape[:2]
+    short, long = min(h, w), max(h, w)
+    # As torchvision's GeneralizedRCNNTransform: a float32 scale, then floor(side * scale).
+    scale = min(np.float32(target) / np.float32(short), np.float32(max_size) / np.float32(long))
+    if math.floor(short * float(scale)) < 1:
+        raise ValueError(
+            f"image of {w}x{h} pixels is too elongated for this model: resized to at most "
+            f"{max_size} pixels on its long side it would be under 1 pixel on its short side; "
+            f"crop or pad it to an aspect ratio below {max_size}:1"
+        )
 
 
 _DEFAULT_CACHE: dict[tuple[str, str, int], nn.Module] = {}
@@ -282,6 +402,11 @@ def detect_batch(
     from relgraph_vision.model import RelGraphNet
 
     model = _resolve_model(model, device)
+    for index, array in enumerate(arrays):
+        try:
+            _check_resizable(array, model)
+        except ValueError as err:
+            raise ValueError(f"images[{index}]: {err}") from err
     target = _model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
@@ -337,7 +462,10 @@ def detect(
     TypeError
         If ``image`` is neither a path nor a uint8 array, or ``model`` is not a network.
     ValueError
-        If the array is empty or wrongly shaped, or ``score_threshold`` is outside [0, 1].
+        If the array is empty or wrongly shaped, too elongated for the model's resize (its
+        short side would shrink below one pixel, e.g. 10000 x 10), ``score_threshold`` is
+        outside [0, 1], or ``device`` is no device this machine has (``"bogus"``, ``"meta"``,
+        ``"cuda:7"`` on a machine without it); ``model`` is not moved then.
     OSError
         If the file is missing or unreadable (``FileNotFoundError`` when missing).
     relgraph_vision.ModelFileError
@@ -353,9 +481,14 @@ def detect(
     True
     """
     image = load_image(image)  # here, so errors do not carry detect_batch's "images[0]:"
-    return detect_batch(
-        [image], model, score_threshold=score_threshold, device=device, batch_size=1
-    )[0]
+    try:
+        return detect_batch(
+            [image], model, score_threshold=score_threshold, device=device, batch_size=1
+        )[0]
+    except ValueError as err:
+        if str(err).startswith("images[0]: "):
+            raise ValueError(str(err).removeprefix("images[0]: ")) from err
+        raise
 
 
 # ---------------------------------------------------------------------------------------------
@@ -376,6 +509,50 @@ def _add_model_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+<<<<<<< HEAD
+=======
+def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
+    """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
+    import cv2
+
+    with quiet_stderr(show=debug_enabled()):
+        written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not written:
+        raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
+
+
+def check_image_output(path: str | os.PathLike, option: str) -> Path:
+    """Check, before any work, that an image can be written at ``path``; ``option`` names it.
+
+    The extension must be one OpenCV has a writer for (``.png``, ``.jpg``, ``.bmp``, ...) and
+    the folder must exist and be writable.
+
+    Raises
+    ------
+    relgraph._guard.InputError
+        A ``ValueError`` whose one-line message starts with ``option`` and the path.
+
+    Examples
+    --------
+    >>> check_image_output("annotated.png", "--out").name
+    'annotated.png'
+    >>> check_image_output("annotated.svg", "--out")
+    Traceback (most recent call last):
+    ...
+    relgraph._guard.InputError: --out annotated.svg: OpenCV has no writer for '.svg' files; use .png or .jpg
+    """
+    import cv2
+
+    out = check_output_path(path, option)
+    if not out.suffix or not cv2.haveImageWriter(str(out)):
+        what = f"{out.suffix!r} files" if out.suffix else "a name without an extension"
+        raise InputError(
+            f"{option} {os.fspath(path)}: OpenCV has no writer for {what}; use .png or .jpg"
+        )
+    return out
+
+
+>>>>>>> main
 def configure_detect(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``relgraph-vision detect`` to ``parser``.
 
@@ -468,21 +645,14 @@ def run_detect(args: argparse.Namespace) -> int:
     """
     image = load_image(args.image)
     for option in ("out", "tree"):  # fail before the slow part, not after it
-        value = getattr(args, option)
-        if value is not None and not Path(value).resolve().parent.is_dir():
-            raise FileNotFoundError(
-                f"--{option} {value}: folder '{Path(value).parent}' does not exist"
-            )
-    import torch
-
+        if getattr(args, option) is not None:
+            check_image_output(getattr(args, option), f"--{option}")
+    if args.out is not None and args.out == args.tree:
+        raise InputError("--out and --tree name the same file")
+    from relgraph_vision._device import check_device
     from relgraph_vision.io import load_model  # imports torch: only once the input is good
 
-    try:
-        device = torch.device(args.device)
-    except RuntimeError as err:
-        raise ValueError(f"--device {args.device!r}: not a torch device ({err})") from err
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {args.device}: CUDA is not available on this machine")
+    device = check_device(args.device, what="--device")
     model = load_model(args.model, device=device)
     scene = detect(image, model, score_threshold=args.score_threshold)
     plan = relgraph.plan(scene, target=args.target) if args.target is not None else None

@@ -15,8 +15,9 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, resize_boxes
-from torchvision.ops import MultiScaleRoIAlign, box_iou
+from torchvision.ops import MultiScaleRoIAlign, box_iou, nms
 
+from ._boxes import intersection_boxes
 from .backbone import StagedBackbone
 from .grasp_head import GraspHead, attach_grasps
 from .losses import grasp_loss, relation_loss
@@ -77,8 +78,11 @@ def default_box_head(
 ) -> tuple[nn.Module, int]:
     """The box head before the predictor and its output width.
 
-    ``hidden=None`` is the paper's predictor without a hidden layer (the pooled features go
-    straight to the classifier and regressor); an int gives torchvision's two-layer MLP.
+    An int gives torchvision's ``TwoMLPHead`` (two hidden FC layers of that width, Faster
+    R-CNN's fc6/fc7), the presets' head: the predictor on it has no hidden layer of its own,
+    the reading of the paper the project takes (docs/vision.md, "Box head"). ``hidden=None``
+    puts the classifier and regressor straight on the flattened pooled features, the head of
+    models saved before the presets changed (the shipped one).
     """
     flat = in_channels * pool_size * pool_size
     if hidden is None:
@@ -140,7 +144,15 @@ class RelGraphNet(nn.Module):
     alpha, beta : float
         Weights of the grasp and relation losses: L = L_O + alpha L_G + beta L_R.
     min_size, max_size : int
-        Input resizing (torchvision's ``GeneralizedRCNNTransform``).
+        Input resizing (torchvision's ``GeneralizedRCNNTransform``): the shorter side goes to
+        ``min_size`` unless the longer would pass ``max_size``.
+    train_scales : sequence of float, optional
+        Multi-scale training: in training mode each batch is resized so the shorter sides go
+        to ``round(min_size * s)`` for an ``s`` drawn uniformly from these factors (1.0 is
+        always among them); evaluation uses ``min_size``. Still capped by ``max_size``. None or
+        empty: every image at ``min_size``. This is the network's scale augmentation: the
+        transform resizes every input, so a resize done before it (``datasets.RandomScale``)
+        is undone.
     image_mean, image_std : sequence of float
         Input normalisation.
     transform, rpn, roi_heads, grasp_head, msfa_module, relation_head : nn.Module, optional
@@ -155,6 +167,23 @@ class RelGraphNet(nn.Module):
         sample of the rest); each gives two ordered examples.
     relation_match_iou : float
         IoU above which a proposal stands for a ground-truth box.
+    relation_train_jitter : float
+        Training: when > 0, each ground-truth box also joins the relation-head inputs once
+        more with every side moved by a normal draw of this many box widths (heights), so
+        the head learns from boxes as imperfect as detections. 0: no jittered copies.
+    relation_same_object_pairs : bool
+        Training: also use pairs of two boxes of one object (a ground-truth box and a matched
+        proposal or jittered copy of it), labelled no_rel, so the head learns that a
+        duplicate detection is not a support. Off: such pairs are left out.
+    relation_train_disjoint : bool
+        Training: use pairs whose boxes do not overlap. Off: leave them out, as the
+        inference-time skip (``skip_disjoint_pairs``) answers them without the head, so
+        the loss goes to the overlapping pairs.
+    agnostic_nms_thresh : float or None
+        Eval: after the detector's per-class NMS, drop a detection whose IoU with a
+        higher-scoring one of *any* class is above this, so one object is not detected twice
+        under two labels (the relation head, never trained on a pair of one object, calls
+        such pairs on or under). None: per-class NMS only.
 
     Notes
     -----
@@ -187,6 +216,7 @@ class RelGraphNet(nn.Module):
         beta: float = 5.0,
         min_size: int = 600,
         max_size: int = 1000,
+        train_scales: Sequence[float] | None = None,
         image_mean: Sequence[float] = (0.485, 0.456, 0.406),
         image_std: Sequence[float] = (0.229, 0.224, 0.225),
         transform: nn.Module | None = None,
@@ -198,6 +228,10 @@ class RelGraphNet(nn.Module):
         relation_train_proposals: int = 4,
         relation_train_max_pairs: int = 64,
         relation_match_iou: float = 0.5,
+        relation_train_jitter: float = 0.0,
+        relation_same_object_pairs: bool = False,
+        relation_train_disjoint: bool = True,
+        agnostic_nms_thresh: float | None = None,
     ) -> None:
         super().__init__()
         if num_classes < 2:
@@ -226,10 +260,17 @@ class RelGraphNet(nn.Module):
         self.relation_train_proposals = relation_train_proposals
         self.relation_train_max_pairs = relation_train_max_pairs
         self.relation_match_iou = relation_match_iou
+        self.relation_train_jitter = float(relation_train_jitter)
+        self.relation_same_object_pairs = relation_same_object_pairs
+        self.relation_train_disjoint = relation_train_disjoint
+        self.agnostic_nms_thresh = agnostic_nms_thresh
         channels = backbone.out_channels[detector_stage]
 
+        # torchvision draws the training size from the tuple and evaluates at its last entry.
+        sizes = dict.fromkeys(round(min_size * float(f)) for f in train_scales or ())
+        sizes = tuple(s for s in sizes if s != min_size)
         self.transform = transform or GeneralizedRCNNTransform(
-            min_size, max_size, list(image_mean), list(image_std)
+            (*sizes, min_size), max_size, list(image_mean), list(image_std)
         )
         self.backbone = backbone
         self.rpn = rpn or default_rpn(channels)
@@ -312,8 +353,15 @@ class RelGraphNet(nn.Module):
                 ]
                 boxes = torch.cat([gt, props[chosen].detach()])
                 owner = torch.cat([owner, index[chosen]])
+            if self.relation_train_jitter > 0:
+                boxes = torch.cat([boxes, _jitter(gt, self.relation_train_jitter)])
+                owner = torch.cat([owner, torch.arange(n, device=device)])
             i, j = torch.triu_indices(len(boxes), len(boxes), offset=1, device=device)
-            keep = owner[i] != owner[j]
+            keep = torch.ones_like(i, dtype=torch.bool)
+            if not self.relation_same_object_pairs:
+                keep &= owner[i] != owner[j]
+            if not self.relation_train_disjoint:
+                keep &= intersection_boxes(boxes[i], boxes[j])[1]
             i, j = i[keep], j[keep]
             if i.numel() > self.relation_train_max_pairs:
                 # Ground-truth pairs first (lowest indices), then a random sample of the rest.
@@ -323,9 +371,95 @@ class RelGraphNet(nn.Module):
                 i, j = i[sel], j[sel]
             boxes_out.append(boxes)
             pairs_out.append(torch.stack([i, j], dim=1))
-            labels_ij.append(relations[owner[i], owner[j]])
-            labels_ji.append(relations[owner[j], owner[i]])
+            # Two boxes of one object: no_rel (the diagonal of ``relations`` is not read).
+            same = owner[i] == owner[j]
+            no_rel = torch.full_like(i, 2)
+            labels_ij.append(torch.where(same, no_rel, relations[owner[i], owner[j]]))
+            labels_ji.append(torch.where(same, no_rel, relations[owner[j], owner[i]]))
         return boxes_out, pairs_out, labels_ij, labels_ji
+
+    def box_relation_logits(
+        self, images: list[Tensor], boxes: Sequence[Tensor]
+    ) -> list[dict[str, Tensor | float]]:
+        """Run the relation head alone on given boxes (e.g. the ground truth), skipping detection.
+
+        The images go through the transform, the backbone and MSFA as in ``forward``; the
+        boxes are resized with the images. The pairs scored are those the head scores at
+        inference (``RelationHead.candidate_pairs``: every pair, or only overlapping ones with
+        ``skip_disjoint``); every other pair's output is (0, 0, 1). The head's ``temperature``
+        is not applied: these are logits (:func:`~relgraph_vision.relation_head.pair_probabilities`
+        turns them into the output's probabilities).
+
+        Parameters
+        ----------
+        images : list of Tensor
+            float [3, H, W] RGB images in [0, 1].
+        boxes : sequence of Tensor
+            Per image float [K, 4] boxes (x1, y1, x2, y2) in that image's pixels.
+
+        Returns
+        -------
+        list of dict
+            Per image: ``pairs`` int64 [M, 2] (i < j), ``logits_ij`` and ``logits_ji`` float32
+            [M, 3] (on, under, no_rel) of "i ... j" and of "j ... i", and ``cells_per_pixel``
+            (float): relation-map cells per pixel of this image, for sizes on the map.
+
+        Raises
+        ------
+        ValueError
+            If the numbers of images and box tensors differ, or a box tensor is not [K, 4].
+
+        Examples
+        --------
+        >>> from relgraph_vision import ModelConfig, build_model
+        >>> net = build_model(ModelConfig.preset("cpu", min_size=64, max_size=64)).eval()
+        >>> boxes = torch.tensor([[0.0, 0, 30, 30], [20, 20, 50, 60], [55, 0, 60, 10]])
+        >>> with torch.no_grad():
+        ...     out = net.box_relation_logits([torch.rand(3, 64, 64)], [boxes])[0]
+        >>> out["pairs"].tolist(), tuple(out["logits_ij"].shape), out["cells_per_pixel"]
+        ([[0, 1]], (1, 3), 0.125)
+        """
+        if len(images) != len(boxes):
+            raise ValueError(f"got {len(images)} images but {len(boxes)} box tensors")
+        for k, b in enumerate(boxes):
+            if b.ndim != 2 or b.shape[-1] != 4:
+                raise ValueError(f"boxes[{k}] has shape {tuple(b.shape)}, expected [K, 4]")
+        original_sizes = [tuple(img.shape[-2:]) for img in images]
+        image_list, _ = self.transform(images)
+        batch = image_list.tensors
+        relation_map = self._relation_map(self.backbone(batch))
+        spatial_scale = relation_map.shape[-1] / batch.shape[-1]
+        resized = [
+            resize_boxes(b.to(batch.device, torch.float32), old, new)
+            for b, old, new in zip(boxes, original_sizes, image_list.image_sizes, strict=True)
+        ]
+        pairs = [self.relation_head.candidate_pairs(b) for b in resized]
+        counts = [p.shape[0] for p in pairs]
+        if sum(counts):
+            logits_ij, logits_ji = self.relation_head.pair_logits(
+                relation_map, resized, pairs, spatial_scale
+            )
+        else:
+            logits_ij = logits_ji = batch.new_zeros((0, 3))
+        out = []
+        for p, l_ij, l_ji, old, new in zip(
+            pairs,
+            logits_ij.float().split(counts),
+            logits_ji.float().split(counts),
+            original_sizes,
+            image_list.image_sizes,
+            strict=True,
+        ):
+            scale = math.sqrt(new[0] / old[0] * new[1] / old[1]) * spatial_scale
+            out.append({"pairs": p, "logits_ij": l_ij, "logits_ji": l_ji, "cells_per_pixel": scale})
+        return out
+
+    def _suppress_across_labels(self, detection: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Class-agnostic NMS of one image's detections (``agnostic_nms_thresh``), by score."""
+        keep = nms(
+            detection["boxes"].float(), detection["scores"].float(), self.agnostic_nms_thresh
+        )
+        return {key: value[keep] for key, value in detection.items()}
 
     # -- forward -------------------------------------------------------------------------------
 
@@ -381,6 +515,8 @@ class RelGraphNet(nn.Module):
         if self.training and detector_only:
             losses = {**rpn_losses, **det_losses}
             return {key: losses[key] for key in LOSS_KEYS[:4]}
+        if not self.training and self.agnostic_nms_thresh is not None:
+            detections = [self._suppress_across_labels(d) for d in detections]
         grasp_pred = self.grasp_head(detector_map)
         feature_size = tuple(detector_map.shape[-2:])
         stride = self._stride(detector_map, batch)
@@ -454,6 +590,18 @@ class RelGraphNet(nn.Module):
                 }
             )
         return results
+
+
+def _jitter(boxes: Tensor, sigma: float) -> Tensor:
+    """Copies of ``boxes`` with each side moved by N(0, sigma) box widths (x) or heights (y).
+
+    Uses torch's global generator (seeded and checkpointed by training); a copy never inverts.
+    """
+    size = (boxes[:, 2:] - boxes[:, :2]).clamp(min=1.0).repeat(1, 2)
+    moved = boxes + torch.randn(boxes.shape, device=boxes.device) * sigma * size
+    top_left = torch.minimum(moved[:, :2], moved[:, 2:])
+    bottom_right = torch.maximum(moved[:, :2], moved[:, 2:])
+    return torch.cat([top_left, bottom_right], dim=1)
 
 
 def _expand(relations: Tensor, kept: Tensor) -> Tensor:

@@ -56,6 +56,9 @@ _DETECTOR_PREFIXES = tuple(f"{name}." for name in _STAGE_MODULES[1])
 
 PresetName = Literal["cpu", "vgg16", "resnet101"]
 
+#: Iterations of one epoch of VMRD's 4,233 trainval images at the paper's batch 8 (rounded down).
+_VMRD_EPOCH_ITERS = 4233 // 8
+
 #: Training settings per preset; the model part comes from ``ModelConfig``'s preset of that name.
 PRESETS: dict[str, dict[str, Any]] = {
     # This 2-core CPU: a small backbone at a small input, batch 2, no worker processes (the
@@ -73,13 +76,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "log_every": 10,
         "num_workers": 0,
     },
-    # The paper's GPU settings: batch 8, SGD lr 1e-3 divided by 10 every lr_step iterations;
-    # stage 2 uses AdamW instead (see TrainConfig.stage2_optimizer: with SGD the relation head
-    # of our CPU model stayed at the prior).
+    # The paper's schedule: batch 8, lr 1e-3 divided by 10 every 10,000 iterations, 100 epochs
+    # for the detector and 200 for the heads, here of VMRD's 4,233 trainval images
+    # (_VMRD_EPOCH_ITERS). The paper names no optimiser: stage 1 uses SGD with momentum (Faster
+    # R-CNN's), stage 2 AdamW (see TrainConfig.stage2_optimizer: with SGD the relation head of
+    # our CPU model stayed at the prior).
     "vgg16": {
         "batch_size": 8,
-        "stage1_iters": 20000,
-        "stage2_iters": 20000,
+        "stage1_iters": 100 * _VMRD_EPOCH_ITERS,
+        "stage2_iters": 200 * _VMRD_EPOCH_ITERS,
         "lr_step": 10000,
         "stage2_optimizer": "adamw",
         "stage2_lr": 1e-4,
@@ -90,8 +95,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "resnet101": {
         "batch_size": 8,
-        "stage1_iters": 20000,
-        "stage2_iters": 20000,
+        "stage1_iters": 100 * _VMRD_EPOCH_ITERS,
+        "stage2_iters": 200 * _VMRD_EPOCH_ITERS,
         "lr_step": 10000,
         "stage2_optimizer": "adamw",
         "stage2_lr": 1e-4,
@@ -117,7 +122,7 @@ class TrainConfig(BaseModel):
         Images per iteration over all processes (the paper's 8); under torchrun each of the
         ``WORLD_SIZE`` processes takes ``batch_size / WORLD_SIZE``.
     optimizer : {"sgd", "adamw"}
-        Stage 1's optimizer (the paper: SGD with momentum).
+        Stage 1's optimizer. The paper names none; SGD with momentum is Faster R-CNN's.
     lr, momentum, weight_decay : float
         Learning rate (it starts again at its value in each stage), SGD momentum (ignored by
         AdamW) and weight decay.
@@ -454,11 +459,71 @@ class _Run:
         tu.barrier(self.ctx)
 
 
+#: What a resumable checkpoint holds (``_train``'s ``checkpoint()``), and the type of each.
+_CHECKPOINT_FIELDS: dict[str, tuple[type, ...]] = {
+    "model_config": (str,),
+    "model": (dict,),
+    "optimizer": (dict, type(None)),
+    "scheduler": (dict, type(None)),
+    "scaler": (dict,),
+    "stage": (int,),
+    "stage_iteration": (int,),
+    "iteration": (int,),
+    "batches": (int,),
+    "rng": (list, tuple),
+}
+
+
 def _load_checkpoint(path: Path, model_config: ModelConfig) -> dict[str, Any]:
+    """The checkpoint at ``path``, checked: readable, ours, complete, and for ``model_config``.
+
+    Every problem is a ``ValueError`` (``FileNotFoundError`` when absent) whose one line names
+    the file and what is wrong, so ``train --resume`` exits 2 instead of failing mid-run.
+    """
+    from pydantic import ValidationError
+
+    from relgraph_vision.io import ModelFileError, _check_crc
+
     if not path.exists():
         raise FileNotFoundError(f"cannot resume: no checkpoint at '{path}'")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    saved = ModelConfig.model_validate_json(ckpt["model_config"])
+    if path.is_dir():
+        raise ValueError(f"cannot resume: '{path}' is a folder, not a checkpoint")
+    try:
+        _check_crc(path, what="checkpoint")
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except ModelFileError as err:
+        raise ValueError(f"cannot resume: {err}") from err
+    except Exception as err:  # truncated zip, pickle or weights_only errors: not readable
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ValueError(
+            f"cannot resume: '{path}' is not a readable checkpoint (truncated or corrupt): {first}"
+        ) from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != "relgraph-vision-checkpoint":
+        held = "a dict of other fields" if isinstance(ckpt, dict) else f"a {type(ckpt).__name__}"
+        raise ValueError(
+            f"cannot resume: '{path}' is not a relgraph-vision training checkpoint (it holds "
+            f"{held}); a run directory's checkpoint.pt is written by `relgraph-vision train`"
+        )
+    missing = [k for k in _CHECKPOINT_FIELDS if k not in ckpt]
+    if missing:
+        raise ValueError(
+            f"cannot resume: '{path}' is an incomplete checkpoint: no {', '.join(missing)}"
+        )
+    for key, kinds in _CHECKPOINT_FIELDS.items():
+        value = ckpt[key]
+        if not isinstance(value, kinds) or (int in kinds and isinstance(value, bool)):
+            want = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
+            raise ValueError(
+                f"cannot resume: '{path}': field {key!r} must be {want}, got {type(value).__name__}"
+            )
+    try:
+        saved = ModelConfig.model_validate_json(ckpt["model_config"])
+    except ValidationError as err:
+        problem = err.errors()[0]
+        where = ".".join(map(str, problem["loc"])) or "model_config"
+        raise ValueError(
+            f"cannot resume: '{path}': its model config is not valid ({where}: {problem['msg']})"
+        ) from err
     if saved != model_config:
         changed = sorted(
             k for k in type(saved).model_fields if getattr(saved, k) != getattr(model_config, k)
@@ -613,6 +678,9 @@ def _train(config, out, ctx, *, resume, until, time_limit) -> dict[str, Any]:
     window = _Window()
     last_metrics: dict[str, Any] = {}
     if ckpt is not None:
+        from relgraph_vision.io import _check_state
+
+        _check_state(run.ckpt_path, model, ckpt["model"])  # ModelFileError naming the weights
         model.load_state_dict(ckpt["model"])
         iteration, batches = ckpt["iteration"], ckpt["batches"]
         stage, stage_iter = ckpt["stage"], ckpt["stage_iteration"]
@@ -1013,15 +1081,23 @@ def _config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> 
     if args.preset is not None or args.config is None:
         saved = run_dir / "config.json" if run_dir is not None else None
         if args.preset is None and saved is not None and saved.exists():
-            values = json.loads(saved.read_text(encoding="utf-8"))
+            from relgraph._guard import read_json
+
+            values = read_json(saved, what="TrainConfig JSON object")
+            if not isinstance(values, dict):
+                raise ValueError(f"{saved}: expected a JSON object of TrainConfig fields")
         else:
             values = {"model": args.preset or "cpu", **PRESETS[args.preset or "cpu"]}
     if args.config is not None:
-        path = Path(args.config)
-        try:
-            values.update(json.loads(path.read_text(encoding="utf-8")))
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--config '{path}' is not JSON: {err}") from err
+        from relgraph._guard import InputError, read_json
+
+        loaded = read_json(args.config, what="TrainConfig JSON object")  # one-line errors
+        if not isinstance(loaded, dict):
+            raise InputError(
+                f"{args.config}: expected a JSON object of TrainConfig fields (as a run's "
+                f"config.json), got {type(loaded).__name__}"
+            )
+        values.update(loaded)
     for _, field, _, _ in _OVERRIDES:
         if getattr(args, field) is not None:
             values[field] = getattr(args, field)
