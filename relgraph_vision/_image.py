@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from relgraph._guard import debug_enabled, quiet_stderr
+
 __all__ = ["ImageLike", "load_image"]
 
 #: What ``detect`` accepts as one image.
@@ -96,7 +98,8 @@ def _read_image(path: Path) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8)
     if data.size == 0:
         raise OSError(f"image file '{path}' is empty")
-    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    with quiet_stderr(show=debug_enabled()):  # libpng and OpenCV warn on fd 2, not sys.stderr
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
     if bgr is None:
         raise OSError(f"cannot read '{path}': not an image file OpenCV can decode")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -106,5 +109,7 @@ def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
     """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
     import cv2
 
-    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
+    with quiet_stderr(show=debug_enabled()):
+        written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not written:
         raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")

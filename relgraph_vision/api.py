@@ -19,11 +19,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import relgraph
-<<<<<<< HEAD
+from relgraph._guard import InputError, check_output_path
 from relgraph_vision._image import ImageLike, _describe, _write_rgb, load_image
-=======
-from relgraph._guard import InputError, check_output_path, debug_enabled, quiet_stderr
->>>>>>> main
 
 if TYPE_CHECKING:
     import torch
@@ -41,95 +38,6 @@ __all__ = [
 _RESULT_KEYS = ("boxes", "labels", "scores", "relations")
 
 
-<<<<<<< HEAD
-=======
-def _describe(value: Any) -> str:
-    if isinstance(value, np.ndarray):
-        return f"a {value.dtype} array of shape {value.shape}"
-    return f"a {type(value).__module__}.{type(value).__qualname__}".replace("builtins.", "")
-
-
-def load_image(image: ImageLike) -> np.ndarray:
-    """Return ``image`` as a contiguous uint8 RGB array of shape (H, W, 3).
-
-    Parameters
-    ----------
-    image : str, os.PathLike or numpy.ndarray
-        A path to an image file OpenCV can decode (PNG, JPEG, ...; read as RGB), or a uint8
-        array in RGB channel order: (H, W, 3). Grayscale (H, W) or (H, W, 1) is repeated to
-        three channels; RGBA (H, W, 4) drops its alpha channel. Arrays are not copied when
-        already in this form.
-
-    Returns
-    -------
-    numpy.ndarray
-        uint8, shape (H, W, 3), RGB.
-
-    Raises
-    ------
-    TypeError
-        If ``image`` is neither a path nor an array, or the array is not uint8.
-    ValueError
-        If the array is empty or has another shape.
-    FileNotFoundError, OSError
-        If the file is missing, empty, a folder, or not an image OpenCV can decode.
-
-    Examples
-    --------
-    >>> load_image(np.zeros((4, 6), np.uint8)).shape
-    (4, 6, 3)
-    >>> load_image(np.zeros((4, 6, 4), np.uint8)).shape
-    (4, 6, 3)
-    >>> load_image(np.zeros((4, 6, 3), np.float32))
-    Traceback (most recent call last):
-    ...
-    TypeError: image array must have dtype uint8 (RGB, 0-255); got a float32 array of shape (4, 6, 3)
-    """
-    if isinstance(image, (str, os.PathLike)):
-        return _read_image(Path(image))
-    if not isinstance(image, np.ndarray):
-        hint = " (convert it with numpy.asarray first)" if hasattr(image, "__array__") else ""
-        raise TypeError(
-            "image must be a file path or a numpy uint8 array (H, W, 3) in RGB; "
-            f"got {_describe(image)}{hint}"
-        )
-    if image.dtype != np.uint8:
-        raise TypeError(f"image array must have dtype uint8 (RGB, 0-255); got {_describe(image)}")
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
-        raise ValueError(
-            "image array must have shape (H, W, 3) RGB, (H, W, 4) RGBA, or (H, W) / (H, W, 1) "
-            f"grayscale; got {_describe(image)}"
-        )
-    if image.shape[0] == 0 or image.shape[1] == 0:
-        raise ValueError(f"image is empty: got {_describe(image)}")
-    if image.ndim == 2:
-        image = np.repeat(image[:, :, None], 3, axis=2)
-    elif image.shape[2] == 4:
-        image = image[:, :, :3]
-    return np.ascontiguousarray(image)
-
-
-def _read_image(path: Path) -> np.ndarray:
-    import cv2
-
-    if not path.exists():
-        raise FileNotFoundError(f"no image file at '{path}'")
-    if path.is_dir():
-        raise IsADirectoryError(f"'{path}' is a folder, not an image file")
-    # np.fromfile + imdecode (not imread) so non-ASCII paths work on every platform
-    data = np.fromfile(path, dtype=np.uint8)
-    if data.size == 0:
-        raise OSError(f"image file '{path}' is empty")
-    with quiet_stderr(show=debug_enabled()):  # libpng and OpenCV warn on fd 2, not sys.stderr
-        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise OSError(f"cannot read '{path}': not an image file OpenCV can decode")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
->>>>>>> main
 def _to_tensor(image: np.ndarray) -> torch.Tensor:
     """uint8 (H, W, 3) -> float [3, H, W] in [0, 1], the network's input."""
     import torch
@@ -509,18 +417,6 @@ def _add_model_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-<<<<<<< HEAD
-=======
-def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
-    """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
-    import cv2
-
-    with quiet_stderr(show=debug_enabled()):
-        written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    if not written:
-        raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
-
-
 def check_image_output(path: str | os.PathLike, option: str) -> Path:
     """Check, before any work, that an image can be written at ``path``; ``option`` names it.
 
@@ -552,7 +448,6 @@ def check_image_output(path: str | os.PathLike, option: str) -> Path:
     return out
 
 
->>>>>>> main
 def configure_detect(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``relgraph-vision detect`` to ``parser``.
 
