@@ -23,6 +23,7 @@ __all__ = [
     "GENERATOR_VERSION",
     "MAX_OCCLUSION",
     "SYNTHETIC_CLASSES",
+    "WORLDS",
     "configure_synth",
     "generate_scene",
     "generate_synthetic",
@@ -151,12 +152,20 @@ def _try_place(
     return obj, supports
 
 
-def _layout(rng: np.random.Generator, size: tuple[int, int], require_under: str | None):
-    """Choose classes and poses: returns placed objects, visible masks and on-pairs."""
+def _layout(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    require_under: str | None,
+    n: int | None = None,
+):
+    """Choose classes and poses: returns placed objects, visible masks and on-pairs.
+
+    ``n`` objects are tried (default: 2 to 5, drawn); one with no room is left out.
+    """
     height, width = size
     short = min(height, width)
     scale = (short / 320.0) ** 2
-    n = int(rng.integers(2, 6))
+    n = int(rng.integers(2, 6)) if n is None else int(n)
     labels = [str(c) for c in rng.choice(SYNTHETIC_CLASSES, size=n, replace=False)]
     if n > 2 and rng.random() < 0.15:  # VMRD scenes sometimes hold two of a kind
         labels[-1] = labels[0]
@@ -207,16 +216,29 @@ def _layout(rng: np.random.Generator, size: tuple[int, int], require_under: str 
     return placed, visible, on_pairs
 
 
-def _render(rng: np.random.Generator, placed: list[_Placed], size: tuple[int, int]) -> np.ndarray:
-    """Background, then each object bottom-up with its shadow, then sensor noise and blur."""
+def _render(
+    rng: np.random.Generator,
+    placed: list[_Placed],
+    size: tuple[int, int],
+    hidden: frozenset[int] = frozenset(),
+) -> np.ndarray:
+    """Background, then each object bottom-up with its shadow, then sensor noise and blur.
+
+    Objects whose index is in ``hidden`` are left out (picked ones, in the flat world); their
+    random draws are still made, so from the same ``rng`` state the table, the light and every
+    other object look exactly as they did with them.
+    """
     height, width = size
     image = _background(rng, height, width)
     t = rng.uniform(0, 2 * np.pi)
     light = np.array([np.cos(t), np.sin(t)], np.float32)
     strength = rng.uniform(0.25, 0.5)
     unit = min(height, width) / 320.0
-    for obj in placed:
+    for k, obj in enumerate(placed):
         h, w = obj.mask.shape
+        if k in hidden:
+            paint_shape(rng, obj.shape, obj.cx, obj.cy, obj.angle, obj.y0, obj.x0, (h, w), light)
+            continue
         # Shadow: the mask pushed away from the light, blurred; higher objects cast it further.
         offset = (2.0 + 3.0 * obj.level) * unit
         dx, dy = int(round(-light[0] * offset)), int(round(-light[1] * offset))
@@ -291,14 +313,28 @@ def _grasps_of(rng: np.random.Generator, vis: np.ndarray) -> list[list[float]]:
     return grasps
 
 
-def _scene(
-    rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
-) -> tuple[np.ndarray, ImageRecord]:
+def _exact_grasps(grasps: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Grasps ``x, y, w, h, theta`` as a reader decodes them from the grasp file's two-decimal
+    corners: (decoded float32 [G, 5], corners float64 [G, 8]). Truth then survives a file trip."""
+    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
+    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
+        -1, 8
+    )
+    return corners_to_grasps(corners), corners
+
+
+def _check_class(require_under: str | None) -> None:
     if require_under is not None and require_under not in SHAPES:
         raise ValueError(
             f"require_under={require_under!r} is not a synthetic class; expected one of "
             + ", ".join(SYNTHETIC_CLASSES)
         )
+
+
+def _scene(
+    rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
+) -> tuple[np.ndarray, ImageRecord]:
+    _check_class(require_under)
     for _ in range(50):
         placed, visible, on_pairs = _layout(rng, size, require_under)
         if len(placed) >= 2 and (
@@ -306,6 +342,23 @@ def _scene(
         ):
             break
     image = _render(rng, placed, size)
+    return image, _record(rng, placed, visible, on_pairs, size, image_id)
+
+
+def _record(
+    rng: np.random.Generator,
+    placed: list[_Placed],
+    visible: list[np.ndarray],
+    on_pairs: list[tuple[int, int]],
+    size: tuple[int, int],
+    image_id: str,
+    indices: Sequence[int] | None = None,
+) -> ImageRecord:
+    """The ground truth of a layout: boxes of the visible masks, grasps, on-pairs.
+
+    ``indices`` (1-based, default ``1..N``) name the objects; the flat world passes the
+    original ones of the objects still on the table, so ids stay stable as objects go.
+    """
     boxes, grasps, owners = [], [], []
     for k, vis in enumerate(visible):
         rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
@@ -313,17 +366,12 @@ def _scene(
         for g in _grasps_of(rng, vis):
             grasps.append(g)
             owners.append(k)
-    # Hold exactly what a reader decodes from the grasp file's two-decimal corners.
-    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
-    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
-        -1, 8
-    )
-    g = corners_to_grasps(corners)
-    record = ImageRecord(
+    g, corners = _exact_grasps(grasps)
+    return ImageRecord(
         image_id=image_id,
         width=size[1],
         height=size[0],
-        indices=tuple(range(1, len(placed) + 1)),
+        indices=tuple(range(1, len(placed) + 1)) if indices is None else tuple(indices),
         names=tuple(o.label for o in placed),
         boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
         on_pairs=tuple(sorted(on_pairs)),
@@ -332,7 +380,6 @@ def _scene(
         grasp_corners=corners,
         difficult=(False,) * len(placed),
     )
-    return image, record
 
 
 def _size(size: int | Sequence[int]) -> tuple[int, int]:
@@ -416,9 +463,19 @@ def _image_id(index: int, n: int) -> str:
     return f"{index:0{max(6, len(str(n - 1)))}d}"
 
 
-def _write_one(job: tuple[str, int, int, int, tuple[int, int]]) -> dict:
-    out, seed, index, n, size = job
-    image, record = _scene(_scene_rng(seed, index), size, None, _image_id(index, n))
+#: The worlds ``generate_synthetic`` draws scenes from: the flat drawings of this module, or the
+#: PyBullet piles of :mod:`relgraph_vision.sim.physics` (the ``sim`` extra).
+WORLDS = ("flat", "physics")
+
+
+def _write_one(job: tuple[str, int, int, int, tuple[int, int], str]) -> dict:
+    out, seed, index, n, size, world = job
+    if world == "physics":
+        from relgraph_vision.sim.physics import physics_scene
+
+        image, record = physics_scene(seed, index, size, _image_id(index, n))
+    else:
+        image, record = _scene(_scene_rng(seed, index), size, None, _image_id(index, n))
     write_record(Path(out), record, image)
     return {"objects": len(record.indices), "relations": len(record.on_pairs)}
 
@@ -432,11 +489,13 @@ def generate_synthetic(
     test_fraction: float = 0.1,
     jobs: int = 1,
     progress: bool = True,
+    world: str = "flat",
 ) -> Path:
     """Write ``n`` synthetic scenes under ``out`` in the VMRD layout.
 
     Scene ``i`` is drawn from a generator seeded with ``(seed, i)``, so the same arguments give
-    byte-identical files whatever ``jobs`` is. The last ``round(n * test_fraction)`` images form
+    byte-identical files whatever ``jobs`` is (for ``world="physics"``: on one machine, as
+    PyBullet is deterministic there). The last ``round(n * test_fraction)`` images form
     the ``test`` split (at least one when ``test_fraction > 0`` and ``n > 1``), the others
     ``trainval``. ``synthetic.json`` records the generator
     version, arguments and counts.
@@ -457,6 +516,10 @@ def generate_synthetic(
         Worker processes (1 = this process).
     progress : bool
         Show a tqdm progress bar.
+    world : {"flat", "physics"}
+        ``flat``: this module's drawings. ``physics``: PyBullet piles
+        (:class:`relgraph_vision.sim.PhysicsWorld`, even scenes in ``stack`` mode, odd ones in
+        ``pile`` mode; needs the ``sim`` extra).
 
     Returns
     -------
@@ -480,10 +543,16 @@ def generate_synthetic(
         raise ValueError(f"test_fraction must be in [0, 1); got {test_fraction!r}")
     if int(jobs) < 1:
         raise ValueError(f"jobs must be at least 1; got {jobs!r}")
+    if world not in WORLDS:
+        raise ValueError(f"world must be one of {', '.join(WORLDS)}; got {world!r}")
+    if world == "physics":
+        from relgraph_vision.sim.physics import _pybullet
+
+        _pybullet()  # a missing extra fails here, with its name, not inside a worker
     n, seed, hw = int(n), int(seed), _size(size)
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    work = [(str(root), seed, i, n, hw) for i in range(n)]
+    work = [(str(root), seed, i, n, hw, world) for i in range(n)]
     bar = tqdm(total=n, desc="synth", unit="scene", disable=not progress)
     stats: list[dict] = []
     if jobs == 1:
@@ -506,9 +575,21 @@ def generate_synthetic(
         n_test = 1  # a requested test split is never silently empty
     write_image_sets(root, {"trainval": ids[: n - n_test], "test": ids[n - n_test :]})
     objects = [s["objects"] for s in stats]
+    if world == "physics":
+        from relgraph_vision.sim.physics import PHYSICS_VERSION
+
+        generator = {
+            "generator": "relgraph_vision.sim.physics",
+            "generator_version": PHYSICS_VERSION,
+            "world": "physics",
+        }
+    else:
+        generator = {
+            "generator": "relgraph_vision.datasets.synthetic",
+            "generator_version": GENERATOR_VERSION,
+        }
     meta = {
-        "generator": "relgraph_vision.datasets.synthetic",
-        "generator_version": GENERATOR_VERSION,
+        **generator,
         "seed": seed,
         "n": n,
         "size": list(hw),
@@ -536,6 +617,12 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         help="share of scenes in the test split (default 0.1)",
     )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="flat",
+        help="flat drawings (default) or PyBullet piles (needs the 'sim' extra)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -549,6 +636,7 @@ def run_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         jobs=args.jobs,
         progress=not args.no_progress,
+        world=getattr(args, "world", "flat"),
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")
