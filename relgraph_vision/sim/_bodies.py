@@ -70,6 +70,9 @@ class BodySpec:
     grasps: list[GraspSpec]
     rolling: float = 0.0005
     decals: list[tuple] = field(default_factory=list)  # (kind, xy points (m), colour, thickness)
+    # Built once per spec (a placement tried again reuses them).
+    mesh: tuple | None = field(default=None, repr=False, compare=False)
+    texture: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 #: Size ranges per class, metres: (length x, width y, height z) at the small and large end.
@@ -626,7 +629,9 @@ def part_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def body_mesh(spec: BodySpec):
     """The body's merged visual mesh: vertices, normals, uvs (planar from above), triangles,
     the xy extent ``(x0, y0, x1, y1)`` the uvs span, and each drawn part's vertices (for
-    silhouettes and painting, in the order of the drawn parts)."""
+    silhouettes and painting, in the order of the drawn parts). Cached on the spec."""
+    if spec.mesh is not None:
+        return spec.mesh
     vs, ns, ts, pieces = [], [], [], []
     base = 0
     for part in spec.parts:
@@ -642,7 +647,8 @@ def body_mesh(spec: BodySpec):
     x0, y0 = v[:, :2].min(axis=0) - 1e-4
     x1, y1 = v[:, :2].max(axis=0) + 1e-4
     uv = np.stack([(v[:, 0] - x0) / (x1 - x0), (v[:, 1] - y0) / (y1 - y0)], axis=1)
-    return v, n, uv, t, (x0, y0, x1, y1), pieces
+    spec.mesh = (v, n, uv, t, (x0, y0, x1, y1), pieces)
+    return spec.mesh
 
 
 def paint_texture(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -63,6 +64,11 @@ class Camera:
 
     def matrices(self) -> tuple[list[float], list[float]]:
         """PyBullet view and projection matrices (column-major, 16 floats each)."""
+        view, proj = self._matrices
+        return view.T.reshape(-1).tolist(), proj.T.reshape(-1).tolist()
+
+    @cached_property
+    def _matrices(self) -> tuple[np.ndarray, np.ndarray]:
         eye = self.eye
         forward = np.asarray(self.target) - eye
         forward /= np.linalg.norm(forward)
@@ -80,13 +86,13 @@ class Camera:
         proj[0, 0], proj[1, 1] = f / aspect, f
         proj[2, 2], proj[2, 3] = (far + near) / (near - far), 2 * far * near / (near - far)
         proj[3, 2] = -1.0
-        return view.T.reshape(-1).tolist(), proj.T.reshape(-1).tolist()
+        return view, proj
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points float [N, 3] -> pixel coordinates float [N, 2] (x right, y down)."""
-        view, proj = (np.asarray(m).reshape(4, 4).T for m in self.matrices())
+        view, proj = self._matrices
         pts = np.asarray(points, np.float64).reshape(-1, 3)
-        clip = (proj @ view @ np.c_[pts, np.ones(len(pts))].T).T
+        clip = pts @ (proj @ view)[:, :3].T + (proj @ view)[:, 3]
         ndc = clip[:, :2] / clip[:, 3:4]
         x = (ndc[:, 0] + 1) / 2 * self.width - 0.5
         y = (1 - ndc[:, 1]) / 2 * self.height - 0.5

@@ -64,6 +64,7 @@ REMOVAL_METRES = 0.003
 REMOVAL_SECONDS = 0.2
 
 _DT = 1.0 / 240.0
+_SOLVER_ITERATIONS = 15  # PyBullet's default 50 costs 1.6x the time for resting piles
 _SETTLE_CHECK = 12  # steps between rest checks
 _SETTLE_MAX = 720  # 3 s at most
 _REST_LINEAR = 0.005  # m/s
@@ -449,7 +450,10 @@ class PhysicsWorld:
         pb, c = self._pb, self._client
         pb.resetSimulation(physicsClientId=c)
         pb.setPhysicsEngineParameter(
-            fixedTimeStep=_DT, deterministicOverlappingPairs=1, physicsClientId=c
+            fixedTimeStep=_DT,
+            numSolverIterations=_SOLVER_ITERATIONS,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         self._bodies = []
@@ -469,11 +473,11 @@ class PhysicsWorld:
             0, col, vis, basePosition=[0, 0, -0.025], physicsClientId=c
         )
         pb.changeDynamics(self._table, -1, lateralFriction=0.6, physicsClientId=c)
-        image = np.clip(_background(rng, 384, 384), 0, 255).astype(np.uint8)
+        image = np.clip(_background(rng, 256, 256), 0, 255).astype(np.uint8)
         self._texture(self._table, image)
 
     def _texture(self, uid: int, image: np.ndarray) -> None:
-        path = self._tmp / f"t{self._textures}.png"
+        path = self._tmp / f"t{self._textures}.bmp"  # uncompressed: quick to write and read
         self._textures += 1
         cv2.imwrite(str(path), np.ascontiguousarray(image[..., ::-1]))
         tex = self._pb.loadTexture(str(path), physicsClientId=self._client)
@@ -535,7 +539,9 @@ class PhysicsWorld:
             activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
             physicsClientId=c,
         )
-        self._texture(uid, paint_texture(rng, spec, extent, pieces))
+        if spec.texture is None:
+            spec.texture = paint_texture(rng, spec, extent, pieces)
+        self._texture(uid, spec.texture)
         info = pb.getDynamicsInfo(uid, -1, physicsClientId=c)
         radius = float(np.linalg.norm(verts, axis=1).max())
         return _Body(str(self._next_id), uid, spec, pieces, radius, float(info[0]), tuple(info[2]))
@@ -724,7 +730,7 @@ class PhysicsWorld:
 
     # --- seeing -----------------------------------------------------------------------------
 
-    def _render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def _render(self, camera: Camera, shadow: bool = True) -> tuple[np.ndarray, np.ndarray]:
         view, proj = camera.matrices()
         _, _, rgba, _, seg = self._pb.getCameraImage(
             camera.width,
@@ -735,7 +741,7 @@ class PhysicsWorld:
             lightAmbientCoeff=camera.ambient,
             lightDiffuseCoeff=camera.diffuse,
             lightSpecularCoeff=camera.specular,
-            shadow=1,
+            shadow=int(shadow),
             renderer=self._pb.ER_TINY_RENDERER,
             physicsClientId=self._client,
         )
@@ -748,17 +754,21 @@ class PhysicsWorld:
         """Pixels of the body's whole silhouette, counting those beyond the image border."""
         pos, orn = self._pb.getBasePositionAndOrientation(body.uid, physicsClientId=self._client)
         rot = quat_matrix(orn)
-        h, w = camera.height, camera.width
-        pad_y, pad_x = h, w  # a canvas three times the image: parts outside count as hidden
-        canvas = np.zeros((h + 2 * pad_y, w + 2 * pad_x), np.uint8)
-        for piece in body.pieces:
-            px = camera.project(piece @ rot.T + pos) + (pad_x, pad_y)
-            hull = cv2.convexHull(np.round(px * 8).astype(np.int32))
-            cv2.fillConvexPoly(canvas, hull, 1, cv2.LINE_8, 3)
-        return int(canvas.sum())
+        hulls = [
+            cv2.convexHull(np.round(camera.project(piece @ rot.T + pos) * 8).astype(np.int32))
+            for piece in body.pieces
+        ]
+        pts = np.concatenate(hulls).reshape(-1, 2)
+        x0, y0 = pts.min(axis=0) // 8 - 1
+        x1, y1 = pts.max(axis=0) // 8 + 2
+        # A canvas just around the silhouette: parts outside the image count as hidden.
+        canvas = np.zeros((int(y1 - y0), int(x1 - x0)), np.uint8)
+        for hull in hulls:
+            cv2.fillConvexPoly(canvas, hull - (x0 * 8, y0 * 8), 1, cv2.LINE_8, 3)
+        return int(np.count_nonzero(canvas))
 
     def _visible_enough(self, camera: Camera, min_area: float) -> bool:
-        _, seg = self._render(camera)
+        _, seg = self._render(camera, shadow=False)  # the mask only: shadows change nothing
         counts = np.bincount(seg[seg >= 0].reshape(-1), minlength=1)
         for b in self._bodies:
             visible = int(counts[b.uid]) if b.uid < len(counts) else 0
