@@ -58,7 +58,8 @@ PHYSICS_VERSION = "1.0"
 #: ``stack`` lays them down flat, most onto an earlier object, the ``under`` class first.
 MODES = ("pile", "stack")
 #: Removal test: ``a`` is on ``b`` when, with ``b`` removed and everything but ``a`` held
-#: still, ``a`` moves farther than this (metres, a point on its bounding sphere) ...
+#: still, ``a`` moves farther than this (metres, a point on its bounding sphere; or than a quarter of
+#: ``b``'s height, when that is less: what lies on a 2 mm card drops 1-2 mm) ...
 REMOVAL_METRES = 0.003
 #: ... within this much simulated time (seconds).
 REMOVAL_SECONDS = 0.2
@@ -341,7 +342,8 @@ class PhysicsWorld:
         """The pile now: visible boxes and grasps in ``observe()``'s pixels, and ``on`` records.
 
         ``a on b`` when b directly supports a: with everything but ``a`` held still and ``b``
-        removed, ``a`` moves more than ``REMOVAL_METRES`` within ``REMOVAL_SECONDS`` (tested
+        removed, ``a`` moves more than ``REMOVAL_METRES`` (or a quarter of ``b``'s height, if less)
+        within ``REMOVAL_SECONDS`` (tested
         for pairs in contact only). Boxes are the visible part (segmentation mask); grasps
         are the object's geometric grasps projected into the image, kept where a gripper
         closing there would take this object (else grasps fitted to the visible part). A
@@ -652,6 +654,11 @@ class PhysicsWorld:
                     if onto is None:
                         r, t = spread * math.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
                         xy = (r * math.cos(t), r * math.sin(t))
+                    elif under is not None and rank == 1:
+                        # Off-centre, so that the one underneath stays partly visible.
+                        pos, _ = pb.getBasePositionAndOrientation(onto.uid, physicsClientId=c)
+                        r, t = onto.radius * rng.uniform(0.2, 0.7), rng.uniform(0, 2 * np.pi)
+                        xy = (pos[0] + r * math.cos(t), pos[1] + r * math.sin(t))
                     else:
                         pos, _ = pb.getBasePositionAndOrientation(onto.uid, physicsClientId=c)
                         xy = tuple(np.asarray(pos[:2]) + rng.normal(0, 0.3 * onto.radius, 2))
@@ -672,7 +679,7 @@ class PhysicsWorld:
         if any(self._lost(b) for b in self._bodies):
             return False
         self._ensure_truth()
-        min_area = 20 * (min(self._hw) / 320.0) ** 2
+        min_area = _min_area(self._hw)
         if any(occ > MAX_OCCLUSION or area < min_area for occ, area in self._occlusion.values()):
             return False
         if under is not None:
@@ -791,6 +798,7 @@ class PhysicsWorld:
         on_pairs = self._support()
         rng = np.random.default_rng([*self._seed, self._picks, 7])
         uids = self._uids
+        min_area = _min_area(self._hw)
         boxes, grasps, owners, shown = [], [], [], []
         for k, b in enumerate(self._bodies):
             vis = seg == b.uid
@@ -799,9 +807,13 @@ class PhysicsWorld:
             shown.append(k)
             rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
             boxes.append([cols[0], rows[0], max(cols[-1], cols[0] + 1), max(rows[-1], rows[0] + 1)])
-            own = self._grasps(b, seg) or [
-                g for g in _grasps_of(rng, vis) if _grasp_target(seg, g, uids) == b.uid
-            ]
+            own = self._grasps(b, seg)
+            if not own and int(vis.sum()) >= min_area:  # the flat generator's smallest object
+                own = [
+                    g
+                    for g in _grasps_of(rng, vis)
+                    if np.isfinite(g).all() and _grasp_target(seg, g, uids) == b.uid
+                ]
             grasps += own
             owners += [len(shown) - 1] * len(own)
         g, corners = _exact_grasps(grasps)
@@ -919,6 +931,10 @@ class PhysicsWorld:
                     pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
             for j in supports:
                 pb.restoreState(state, physicsClientId=c)
+                low, high = pb.getAABB(bodies[j].uid, physicsClientId=c)
+                # A card is 2 mm thick, and bodies sink into their supports by about half a mm:
+                # what lay on it drops by 1-2 mm.
+                threshold = min(REMOVAL_METRES, 0.25 * (high[2] - low[2]))
                 pb.resetBasePositionAndOrientation(
                     bodies[j].uid, _FAR, (0, 0, 0, 1), physicsClientId=c
                 )
@@ -930,7 +946,7 @@ class PhysicsWorld:
                     float(np.linalg.norm(np.subtract(p1, p0)))
                     + math.radians(_angle(q0, q1)) * a.radius
                 )
-                if moved > REMOVAL_METRES:
+                if moved > threshold:
                     found[(i, j)] = moved
             for o in bodies:
                 if o is not a:
@@ -952,6 +968,11 @@ class PhysicsWorld:
             if (j, i) in found and (i, j) in found and height[i] < height[j]:
                 del found[(i, j)]
         return _acyclic(found)
+
+
+def _min_area(hw: tuple[int, int]) -> float:
+    """Fewest visible pixels of a placed object, the flat generator's limit for this size."""
+    return 20 * (min(hw) / 320.0) ** 2
 
 
 def _acyclic(found: dict[tuple[int, int], float]) -> list[tuple[int, int]]:
