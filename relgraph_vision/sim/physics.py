@@ -631,6 +631,7 @@ class PhysicsWorld:
                     quat = tuple((q / np.linalg.norm(q)).tolist())
                     r, t = 0.5 * spread * math.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
                     xy = (r * math.cos(t), r * math.sin(t))
+                    drop = float(rng.uniform(0.03, 0.12))
                     if under is not None and rank == 1:  # dropped onto the one to lie under
                         pos, _ = pb.getBasePositionAndOrientation(
                             self._bodies[0].uid, physicsClientId=c
@@ -638,7 +639,7 @@ class PhysicsWorld:
                         xy = tuple(
                             np.asarray(pos[:2]) + rng.normal(0, 0.3 * self._bodies[0].radius, 2)
                         )
-                    drop = float(rng.uniform(0.03, 0.12))
+                        drop = float(rng.uniform(0.01, 0.05))  # lower, so it stays on top
                 else:
                     quat = _yaw_quat(rng.uniform(-180, 180))
                     drop = 0.002
