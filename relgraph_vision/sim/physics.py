@@ -690,46 +690,52 @@ class PhysicsWorld:
         return self._unloads_cleanly()
 
     def _unloads_cleanly(self) -> bool:
-        """True when lifting any object that rests on another disturbs nothing else.
+        """True when the pile is at rest and lifting any object that rests on another disturbs
+        nothing else.
 
-        A support held in place only by its load (a screwdriver on a pen, pinned by a box on
-        top; a mouse rocked onto its edge by a leaning box) springs back when the load goes:
-        no pick order is then safe and the on/under truth cannot say so, so such piles are
-        drawn again.
+        A pile that still creeps (a wallet slowly rolling the pen it lies on) would "disturb"
+        objects during any later pick. A support held in place only by its load (a screwdriver
+        on a pen, pinned by a box on top; a mouse rocked onto its edge by a leaning box) springs
+        back when the load goes: no pick order is then safe and the on/under truth cannot say
+        so. Such piles are drawn again.
         """
         pb, c = self._pb, self._client
-        loaded = sorted({r.subject for r in self._scene.relations}, key=int)
-        if not loaded:
-            return True
+        loaded: list[str | None] = [None]  # first: nothing lifted, the pile must stay put
+        loaded += sorted({r.subject for r in self._scene.relations}, key=int)
         state = pb.saveState(physicsClientId=c)
         try:
             for oid in loaded:
                 pb.restoreState(state, physicsClientId=c)
-                body = next(b for b in self._bodies if b.id == oid)
+                body = next((b for b in self._bodies if b.id == oid), None)
                 before = {
                     b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
                     for b in self._bodies
                 }
-                pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
-                pb.resetBasePositionAndOrientation(body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c)
+                if body is not None:
+                    pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
+                    pb.resetBasePositionAndOrientation(
+                        body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c
+                    )
                 for _ in range(_UNLOAD_STEPS):
                     pb.stepSimulation(physicsClientId=c)
-                pb.changeDynamics(
-                    body.uid,
-                    -1,
-                    mass=body.mass,
-                    localInertiaDiagonal=list(body.inertia),
-                    physicsClientId=c,
+                if body is not None:
+                    pb.changeDynamics(
+                        body.uid,
+                        -1,
+                        mass=body.mass,
+                        localInertiaDiagonal=list(body.inertia),
+                        physicsClientId=c,
+                    )
+                # Creep is slow: at rest means within 1 mm and 2 degrees in 0.5 s.
+                metres, degrees = (
+                    (0.001, 2.0) if body is None else (DISTURB_METRES / 2, DISTURB_DEGREES / 2)
                 )
                 for b in self._bodies:
                     if b is body:
                         continue
                     pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
                     p0, q0 = before[b.id]
-                    if (
-                        np.linalg.norm(np.subtract(pos, p0)) > DISTURB_METRES / 2
-                        or _angle(q0, orn) > DISTURB_DEGREES / 2
-                    ):
+                    if np.linalg.norm(np.subtract(pos, p0)) > metres or _angle(q0, orn) > degrees:
                         return False
             return True
         finally:
@@ -923,13 +929,14 @@ class PhysicsWorld:
         state = pb.saveState(physicsClientId=c)
         steps = int(round(REMOVAL_SECONDS / _DT))
         found: dict[tuple[int, int], float] = {}
-        for i, supports in touching.items():
-            if not supports:
-                continue
+
+        def test(i: int, supports: list[int], free: set[int]) -> None:
+            """Remove each of ``supports`` in turn, bodies outside ``free`` held still; record
+            (i, j) when body i moves."""
             a = bodies[i]
-            for o in bodies:
-                if o is not a:
-                    pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
+            held = [o for k, o in enumerate(bodies) if k not in free]
+            for o in held:
+                pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
             for j in supports:
                 pb.restoreState(state, physicsClientId=c)
                 low, high = pb.getAABB(bodies[j].uid, physicsClientId=c)
@@ -949,25 +956,48 @@ class PhysicsWorld:
                 )
                 if moved > threshold:
                     found[(i, j)] = moved
-            for o in bodies:
-                if o is not a:
-                    pb.changeDynamics(
-                        o.uid,
-                        -1,
-                        mass=o.mass,
-                        localInertiaDiagonal=list(o.inertia),
-                        physicsClientId=c,
-                    )
-        pb.restoreState(state, physicsClientId=c)
-        pb.removeState(state)
-        # Two bodies can each fall without the other (leaning together): keep the upper one on.
+            for o in held:
+                pb.changeDynamics(
+                    o.uid,
+                    -1,
+                    mass=o.mass,
+                    localInertiaDiagonal=list(o.inertia),
+                    physicsClientId=c,
+                )
+
         height = {
             i: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)[0][2]
             for i, b in enumerate(bodies)
         }
-        for i, j in list(found):
-            if (j, i) in found and (i, j) in found and height[i] < height[j]:
-                del found[(i, j)]
+
+        def untangle() -> None:
+            # Two bodies can each fall without the other (leaning together): keep the upper one.
+            for i, j in list(found):
+                if (j, i) in found and (i, j) in found and height[i] < height[j]:
+                    del found[(i, j)]
+
+        for i, supports in touching.items():
+            if supports:
+                test(i, supports, {i})
+        untangle()
+        # A body held still pins what it rests on: a can lying against a chock, with a wallet
+        # on it, cannot roll while the wallet is held. Test again with the load free.
+        loads: dict[int, set[int]] = {i: set() for i in range(len(bodies))}
+        for i, j in found:
+            loads[j].add(i)
+        for i, supports in touching.items():
+            free, todo = {i}, list(loads[i])
+            while todo:
+                k = todo.pop()
+                if k not in free:
+                    free.add(k)
+                    todo.extend(loads[k])
+            again = [j for j in supports if j not in free and (i, j) not in found]
+            if len(free) > 1 and again:
+                test(i, again, free)
+        pb.restoreState(state, physicsClientId=c)
+        pb.removeState(state)
+        untangle()
         return _acyclic(found)
 
 
