@@ -90,7 +90,7 @@ def _pybullet():
     C-level build banner off stderr, where a CLI's one-line errors go."""
     import sys
 
-    if "pybullet" in sys.modules:
+    if sys.modules.get("pybullet") is not None:
         return sys.modules["pybullet"]
     try:
         sys.stderr.flush()

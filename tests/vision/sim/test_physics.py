@@ -261,3 +261,21 @@ def test_synth_bad_arguments_exit_2_with_one_line(argv, word, tmp_path, capsys):
     assert main(["synth", "--out", str(tmp_path / "d"), *argv, "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and word in err, err
+
+
+def test_missing_pybullet_names_the_extra(monkeypatch):
+    """Without PyBullet, building a world raises ImportError naming the 'sim' extra."""
+    from relgraph_vision.sim import physics
+
+    monkeypatch.setitem(sys.modules, "pybullet", None)
+    with pytest.raises(ImportError, match=r"relgraph\[sim\]"):
+        physics.PhysicsWorld(0, size=64)
+
+
+def test_truth_is_cached_until_a_pick():
+    """truth() returns the same object until a pick changes the pile."""
+    with _stack() as world:
+        first = world.truth()
+        assert world.truth() is first
+        world.pick(_by_id(first, "2"))
+        assert world.truth() is not first
