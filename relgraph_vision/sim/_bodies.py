@@ -70,6 +70,9 @@ class BodySpec:
     grasps: list[GraspSpec]
     rolling: float = 0.0005
     decals: list[tuple] = field(default_factory=list)  # (kind, xy points (m), colour, thickness)
+    # Built once per spec (a placement tried again reuses them).
+    mesh: tuple | None = field(default=None, repr=False, compare=False)
+    texture: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 #: Size ranges per class, metres: (length x, width y, height z) at the small and large end.
@@ -78,7 +81,7 @@ SIZE_RANGES: dict[str, tuple[tuple[float, float, float], tuple[float, float, flo
     "banana": ((0.160, 0.030, 0.030), (0.220, 0.040, 0.040)),
     "box": ((0.080, 0.060, 0.040), (0.180, 0.120, 0.090)),
     "cans": ((0.064, 0.064, 0.100), (0.068, 0.068, 0.125)),
-    "card": ((0.083, 0.052, 0.002), (0.088, 0.056, 0.002)),
+    "card": ((0.083, 0.052, 0.003), (0.088, 0.056, 0.003)),
     "cup": ((0.070, 0.070, 0.080), (0.090, 0.090, 0.100)),
     "knife": ((0.190, 0.018, 0.014), (0.250, 0.024, 0.018)),
     "mobile phone": ((0.138, 0.066, 0.007), (0.162, 0.078, 0.009)),
@@ -93,7 +96,7 @@ SIZE_RANGES: dict[str, tuple[tuple[float, float, float], tuple[float, float, flo
 
 _MASS: dict[str, tuple[float, float]] = {
     "apple": (0.12, 0.22), "banana": (0.12, 0.20), "box": (0.10, 0.40), "cans": (0.25, 0.38),
-    "card": (0.004, 0.006), "cup": (0.18, 0.30), "knife": (0.05, 0.10),
+    "card": (0.04, 0.05), "cup": (0.18, 0.30), "knife": (0.05, 0.10),
     "mobile phone": (0.14, 0.20), "mouse": (0.07, 0.12), "notebook": (0.15, 0.45),
     "pen": (0.010, 0.020), "screwdriver": (0.05, 0.12), "tape": (0.08, 0.15),
     "toothpaste": (0.10, 0.16), "wallet": (0.08, 0.20),
@@ -626,7 +629,9 @@ def part_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def body_mesh(spec: BodySpec):
     """The body's merged visual mesh: vertices, normals, uvs (planar from above), triangles,
     the xy extent ``(x0, y0, x1, y1)`` the uvs span, and each drawn part's vertices (for
-    silhouettes and painting, in the order of the drawn parts)."""
+    silhouettes and painting, in the order of the drawn parts). Cached on the spec."""
+    if spec.mesh is not None:
+        return spec.mesh
     vs, ns, ts, pieces = [], [], [], []
     base = 0
     for part in spec.parts:
@@ -642,7 +647,8 @@ def body_mesh(spec: BodySpec):
     x0, y0 = v[:, :2].min(axis=0) - 1e-4
     x1, y1 = v[:, :2].max(axis=0) + 1e-4
     uv = np.stack([(v[:, 0] - x0) / (x1 - x0), (v[:, 1] - y0) / (y1 - y0)], axis=1)
-    return v, n, uv, t, (x0, y0, x1, y1), pieces
+    spec.mesh = (v, n, uv, t, (x0, y0, x1, y1), pieces)
+    return spec.mesh
 
 
 def paint_texture(

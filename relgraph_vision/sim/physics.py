@@ -58,12 +58,14 @@ PHYSICS_VERSION = "1.0"
 #: ``stack`` lays them down flat, most onto an earlier object, the ``under`` class first.
 MODES = ("pile", "stack")
 #: Removal test: ``a`` is on ``b`` when, with ``b`` removed and everything but ``a`` held
-#: still, ``a`` moves farther than this (metres, a point on its bounding sphere) ...
+#: still, ``a`` moves farther than this (metres, a point on its bounding sphere; or than a quarter of
+#: ``b``'s height, when that is less: what lies on a 2 mm card drops 1-2 mm) ...
 REMOVAL_METRES = 0.003
 #: ... within this much simulated time (seconds).
 REMOVAL_SECONDS = 0.2
 
 _DT = 1.0 / 240.0
+_SOLVER_ITERATIONS = 15  # PyBullet's default 50 costs 1.6x the time for resting piles
 _SETTLE_CHECK = 12  # steps between rest checks
 _SETTLE_MAX = 720  # 3 s at most
 _REST_LINEAR = 0.005  # m/s
@@ -88,7 +90,7 @@ def _pybullet():
     C-level build banner off stderr, where a CLI's one-line errors go."""
     import sys
 
-    if "pybullet" in sys.modules:
+    if sys.modules.get("pybullet") is not None:
         return sys.modules["pybullet"]
     try:
         sys.stderr.flush()
@@ -340,7 +342,8 @@ class PhysicsWorld:
         """The pile now: visible boxes and grasps in ``observe()``'s pixels, and ``on`` records.
 
         ``a on b`` when b directly supports a: with everything but ``a`` held still and ``b``
-        removed, ``a`` moves more than ``REMOVAL_METRES`` within ``REMOVAL_SECONDS`` (tested
+        removed, ``a`` moves more than ``REMOVAL_METRES`` (or a quarter of ``b``'s height, if less)
+        within ``REMOVAL_SECONDS`` (tested
         for pairs in contact only). Boxes are the visible part (segmentation mask); grasps
         are the object's geometric grasps projected into the image, kept where a gripper
         closing there would take this object (else grasps fitted to the visible part). A
@@ -449,7 +452,10 @@ class PhysicsWorld:
         pb, c = self._pb, self._client
         pb.resetSimulation(physicsClientId=c)
         pb.setPhysicsEngineParameter(
-            fixedTimeStep=_DT, deterministicOverlappingPairs=1, physicsClientId=c
+            fixedTimeStep=_DT,
+            numSolverIterations=_SOLVER_ITERATIONS,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         self._bodies = []
@@ -469,11 +475,11 @@ class PhysicsWorld:
             0, col, vis, basePosition=[0, 0, -0.025], physicsClientId=c
         )
         pb.changeDynamics(self._table, -1, lateralFriction=0.6, physicsClientId=c)
-        image = np.clip(_background(rng, 384, 384), 0, 255).astype(np.uint8)
+        image = np.clip(_background(rng, 256, 256), 0, 255).astype(np.uint8)
         self._texture(self._table, image)
 
     def _texture(self, uid: int, image: np.ndarray) -> None:
-        path = self._tmp / f"t{self._textures}.png"
+        path = self._tmp / f"t{self._textures}.bmp"  # uncompressed: quick to write and read
         self._textures += 1
         cv2.imwrite(str(path), np.ascontiguousarray(image[..., ::-1]))
         tex = self._pb.loadTexture(str(path), physicsClientId=self._client)
@@ -535,7 +541,9 @@ class PhysicsWorld:
             activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
             physicsClientId=c,
         )
-        self._texture(uid, paint_texture(rng, spec, extent, pieces))
+        if spec.texture is None:
+            spec.texture = paint_texture(rng, spec, extent, pieces)
+        self._texture(uid, spec.texture)
         info = pb.getDynamicsInfo(uid, -1, physicsClientId=c)
         radius = float(np.linalg.norm(verts, axis=1).max())
         return _Body(str(self._next_id), uid, spec, pieces, radius, float(info[0]), tuple(info[2]))
@@ -623,6 +631,7 @@ class PhysicsWorld:
                     quat = tuple((q / np.linalg.norm(q)).tolist())
                     r, t = 0.5 * spread * math.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
                     xy = (r * math.cos(t), r * math.sin(t))
+                    drop = float(rng.uniform(0.03, 0.12))
                     if under is not None and rank == 1:  # dropped onto the one to lie under
                         pos, _ = pb.getBasePositionAndOrientation(
                             self._bodies[0].uid, physicsClientId=c
@@ -630,7 +639,7 @@ class PhysicsWorld:
                         xy = tuple(
                             np.asarray(pos[:2]) + rng.normal(0, 0.3 * self._bodies[0].radius, 2)
                         )
-                    drop = float(rng.uniform(0.03, 0.12))
+                        drop = float(rng.uniform(0.01, 0.05))  # lower, so it stays on top
                 else:
                     quat = _yaw_quat(rng.uniform(-180, 180))
                     drop = 0.002
@@ -646,6 +655,11 @@ class PhysicsWorld:
                     if onto is None:
                         r, t = spread * math.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
                         xy = (r * math.cos(t), r * math.sin(t))
+                    elif under is not None and rank == 1:
+                        # Off-centre, so that the one underneath stays partly visible.
+                        pos, _ = pb.getBasePositionAndOrientation(onto.uid, physicsClientId=c)
+                        r, t = onto.radius * rng.uniform(0.2, 0.7), rng.uniform(0, 2 * np.pi)
+                        xy = (pos[0] + r * math.cos(t), pos[1] + r * math.sin(t))
                     else:
                         pos, _ = pb.getBasePositionAndOrientation(onto.uid, physicsClientId=c)
                         xy = tuple(np.asarray(pos[:2]) + rng.normal(0, 0.3 * onto.radius, 2))
@@ -666,7 +680,7 @@ class PhysicsWorld:
         if any(self._lost(b) for b in self._bodies):
             return False
         self._ensure_truth()
-        min_area = 20 * (min(self._hw) / 320.0) ** 2
+        min_area = _min_area(self._hw)
         if any(occ > MAX_OCCLUSION or area < min_area for occ, area in self._occlusion.values()):
             return False
         if under is not None:
@@ -676,46 +690,52 @@ class PhysicsWorld:
         return self._unloads_cleanly()
 
     def _unloads_cleanly(self) -> bool:
-        """True when lifting any object that rests on another disturbs nothing else.
+        """True when the pile is at rest and lifting any object that rests on another disturbs
+        nothing else.
 
-        A support held in place only by its load (a screwdriver on a pen, pinned by a box on
-        top; a mouse rocked onto its edge by a leaning box) springs back when the load goes:
-        no pick order is then safe and the on/under truth cannot say so, so such piles are
-        drawn again.
+        A pile that still creeps (a wallet slowly rolling the pen it lies on) would "disturb"
+        objects during any later pick. A support held in place only by its load (a screwdriver
+        on a pen, pinned by a box on top; a mouse rocked onto its edge by a leaning box) springs
+        back when the load goes: no pick order is then safe and the on/under truth cannot say
+        so. Such piles are drawn again.
         """
         pb, c = self._pb, self._client
-        loaded = sorted({r.subject for r in self._scene.relations}, key=int)
-        if not loaded:
-            return True
+        loaded: list[str | None] = [None]  # first: nothing lifted, the pile must stay put
+        loaded += sorted({r.subject for r in self._scene.relations}, key=int)
         state = pb.saveState(physicsClientId=c)
         try:
             for oid in loaded:
                 pb.restoreState(state, physicsClientId=c)
-                body = next(b for b in self._bodies if b.id == oid)
+                body = next((b for b in self._bodies if b.id == oid), None)
                 before = {
                     b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
                     for b in self._bodies
                 }
-                pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
-                pb.resetBasePositionAndOrientation(body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c)
+                if body is not None:
+                    pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
+                    pb.resetBasePositionAndOrientation(
+                        body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c
+                    )
                 for _ in range(_UNLOAD_STEPS):
                     pb.stepSimulation(physicsClientId=c)
-                pb.changeDynamics(
-                    body.uid,
-                    -1,
-                    mass=body.mass,
-                    localInertiaDiagonal=list(body.inertia),
-                    physicsClientId=c,
+                if body is not None:
+                    pb.changeDynamics(
+                        body.uid,
+                        -1,
+                        mass=body.mass,
+                        localInertiaDiagonal=list(body.inertia),
+                        physicsClientId=c,
+                    )
+                # Creep is slow: at rest means within 1 mm and 2 degrees in 0.5 s.
+                metres, degrees = (
+                    (0.001, 2.0) if body is None else (DISTURB_METRES / 2, DISTURB_DEGREES / 2)
                 )
                 for b in self._bodies:
                     if b is body:
                         continue
                     pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
                     p0, q0 = before[b.id]
-                    if (
-                        np.linalg.norm(np.subtract(pos, p0)) > DISTURB_METRES / 2
-                        or _angle(q0, orn) > DISTURB_DEGREES / 2
-                    ):
+                    if np.linalg.norm(np.subtract(pos, p0)) > metres or _angle(q0, orn) > degrees:
                         return False
             return True
         finally:
@@ -724,7 +744,7 @@ class PhysicsWorld:
 
     # --- seeing -----------------------------------------------------------------------------
 
-    def _render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def _render(self, camera: Camera, shadow: bool = True) -> tuple[np.ndarray, np.ndarray]:
         view, proj = camera.matrices()
         _, _, rgba, _, seg = self._pb.getCameraImage(
             camera.width,
@@ -735,7 +755,7 @@ class PhysicsWorld:
             lightAmbientCoeff=camera.ambient,
             lightDiffuseCoeff=camera.diffuse,
             lightSpecularCoeff=camera.specular,
-            shadow=1,
+            shadow=int(shadow),
             renderer=self._pb.ER_TINY_RENDERER,
             physicsClientId=self._client,
         )
@@ -748,17 +768,21 @@ class PhysicsWorld:
         """Pixels of the body's whole silhouette, counting those beyond the image border."""
         pos, orn = self._pb.getBasePositionAndOrientation(body.uid, physicsClientId=self._client)
         rot = quat_matrix(orn)
-        h, w = camera.height, camera.width
-        pad_y, pad_x = h, w  # a canvas three times the image: parts outside count as hidden
-        canvas = np.zeros((h + 2 * pad_y, w + 2 * pad_x), np.uint8)
-        for piece in body.pieces:
-            px = camera.project(piece @ rot.T + pos) + (pad_x, pad_y)
-            hull = cv2.convexHull(np.round(px * 8).astype(np.int32))
-            cv2.fillConvexPoly(canvas, hull, 1, cv2.LINE_8, 3)
-        return int(canvas.sum())
+        hulls = [
+            cv2.convexHull(np.round(camera.project(piece @ rot.T + pos) * 8).astype(np.int32))
+            for piece in body.pieces
+        ]
+        pts = np.concatenate(hulls).reshape(-1, 2)
+        x0, y0 = pts.min(axis=0) // 8 - 1
+        x1, y1 = pts.max(axis=0) // 8 + 2
+        # A canvas just around the silhouette: parts outside the image count as hidden.
+        canvas = np.zeros((int(y1 - y0), int(x1 - x0)), np.uint8)
+        for hull in hulls:
+            cv2.fillConvexPoly(canvas, hull - (x0 * 8, y0 * 8), 1, cv2.LINE_8, 3)
+        return int(np.count_nonzero(canvas))
 
     def _visible_enough(self, camera: Camera, min_area: float) -> bool:
-        _, seg = self._render(camera)
+        _, seg = self._render(camera, shadow=False)  # the mask only: shadows change nothing
         counts = np.bincount(seg[seg >= 0].reshape(-1), minlength=1)
         for b in self._bodies:
             visible = int(counts[b.uid]) if b.uid < len(counts) else 0
@@ -781,6 +805,7 @@ class PhysicsWorld:
         on_pairs = self._support()
         rng = np.random.default_rng([*self._seed, self._picks, 7])
         uids = self._uids
+        min_area = _min_area(self._hw)
         boxes, grasps, owners, shown = [], [], [], []
         for k, b in enumerate(self._bodies):
             vis = seg == b.uid
@@ -789,9 +814,13 @@ class PhysicsWorld:
             shown.append(k)
             rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
             boxes.append([cols[0], rows[0], max(cols[-1], cols[0] + 1), max(rows[-1], rows[0] + 1)])
-            own = self._grasps(b, seg) or [
-                g for g in _grasps_of(rng, vis) if _grasp_target(seg, g, uids) == b.uid
-            ]
+            own = self._grasps(b, seg)
+            if not own and int(vis.sum()) >= min_area:  # the flat generator's smallest object
+                own = [
+                    g
+                    for g in _grasps_of(rng, vis)
+                    if np.isfinite(g).all() and _grasp_target(seg, g, uids) == b.uid
+                ]
             grasps += own
             owners += [len(shown) - 1] * len(own)
         g, corners = _exact_grasps(grasps)
@@ -900,15 +929,20 @@ class PhysicsWorld:
         state = pb.saveState(physicsClientId=c)
         steps = int(round(REMOVAL_SECONDS / _DT))
         found: dict[tuple[int, int], float] = {}
-        for i, supports in touching.items():
-            if not supports:
-                continue
+
+        def test(i: int, supports: list[int], free: set[int]) -> None:
+            """Remove each of ``supports`` in turn, bodies outside ``free`` held still; record
+            (i, j) when body i moves."""
             a = bodies[i]
-            for o in bodies:
-                if o is not a:
-                    pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
+            held = [o for k, o in enumerate(bodies) if k not in free]
+            for o in held:
+                pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
             for j in supports:
                 pb.restoreState(state, physicsClientId=c)
+                low, high = pb.getAABB(bodies[j].uid, physicsClientId=c)
+                # A card is 2 mm thick, and bodies sink into their supports by about half a mm:
+                # what lay on it drops by 1-2 mm.
+                threshold = min(REMOVAL_METRES, 0.25 * (high[2] - low[2]))
                 pb.resetBasePositionAndOrientation(
                     bodies[j].uid, _FAR, (0, 0, 0, 1), physicsClientId=c
                 )
@@ -920,28 +954,56 @@ class PhysicsWorld:
                     float(np.linalg.norm(np.subtract(p1, p0)))
                     + math.radians(_angle(q0, q1)) * a.radius
                 )
-                if moved > REMOVAL_METRES:
+                if moved > threshold:
                     found[(i, j)] = moved
-            for o in bodies:
-                if o is not a:
-                    pb.changeDynamics(
-                        o.uid,
-                        -1,
-                        mass=o.mass,
-                        localInertiaDiagonal=list(o.inertia),
-                        physicsClientId=c,
-                    )
-        pb.restoreState(state, physicsClientId=c)
-        pb.removeState(state)
-        # Two bodies can each fall without the other (leaning together): keep the upper one on.
+            for o in held:
+                pb.changeDynamics(
+                    o.uid,
+                    -1,
+                    mass=o.mass,
+                    localInertiaDiagonal=list(o.inertia),
+                    physicsClientId=c,
+                )
+
         height = {
             i: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)[0][2]
             for i, b in enumerate(bodies)
         }
-        for i, j in list(found):
-            if (j, i) in found and (i, j) in found and height[i] < height[j]:
-                del found[(i, j)]
+
+        def untangle() -> None:
+            # Two bodies can each fall without the other (leaning together): keep the upper one.
+            for i, j in list(found):
+                if (j, i) in found and (i, j) in found and height[i] < height[j]:
+                    del found[(i, j)]
+
+        for i, supports in touching.items():
+            if supports:
+                test(i, supports, {i})
+        untangle()
+        # A body held still pins what it rests on: a can lying against a chock, with a wallet
+        # on it, cannot roll while the wallet is held. Test again with the load free.
+        loads: dict[int, set[int]] = {i: set() for i in range(len(bodies))}
+        for i, j in found:
+            loads[j].add(i)
+        for i, supports in touching.items():
+            free, todo = {i}, list(loads[i])
+            while todo:
+                k = todo.pop()
+                if k not in free:
+                    free.add(k)
+                    todo.extend(loads[k])
+            again = [j for j in supports if j not in free and (i, j) not in found]
+            if len(free) > 1 and again:
+                test(i, again, free)
+        pb.restoreState(state, physicsClientId=c)
+        pb.removeState(state)
+        untangle()
         return _acyclic(found)
+
+
+def _min_area(hw: tuple[int, int]) -> float:
+    """Fewest visible pixels of a placed object, the flat generator's limit for this size."""
+    return 20 * (min(hw) / 320.0) ** 2
 
 
 def _acyclic(found: dict[tuple[int, int], float]) -> list[tuple[int, int]]:
