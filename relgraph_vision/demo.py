@@ -1,12 +1,17 @@
-"""The end-to-end demo: one synthetic pile → detection → a safe plan to a target → pictures.
+"""The end-to-end demo: a closed-loop task episode in the physics world, step by step, with pictures.
 
-``relgraph-vision demo`` is the README's main job; :func:`run_demo` is the same from Python.
+A pile is built with the target under at least one object; before every pick the robot looks,
+detects with the shipped model, plans to the detected target and picks the plan's first step in
+the world, which reports what moved. ``relgraph-vision demo`` is the README's main job;
+:func:`demo` is the same from Python. The episode is :func:`relgraph_vision.sim.run_episode`
+(the loop ``relgraph-vision task`` measures), kept with its frames for the printout and pictures.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,7 +20,12 @@ import numpy as np
 
 import relgraph
 
-__all__ = ["DemoResult", "configure_demo", "run_demo", "demo"]
+__all__ = ["DemoResult", "configure_demo", "demo", "demo_report", "run_demo"]
+
+#: Height in pixels of the strip's and the animation's pictures (captions come below).
+PANEL_HEIGHT = 240
+#: How long each frame of the animation shows, and the last one (milliseconds).
+GIF_FRAME_MS, GIF_LAST_MS = 1600, 3200
 
 
 @dataclass(frozen=True)
@@ -24,29 +34,38 @@ class DemoResult:
 
     Attributes
     ----------
-    image : numpy.ndarray
-        uint8 [H, W, 3] RGB, the rendered scene.
+    world : str
+        ``"physics"``, ``"flat"``, or the name of a world constructor passed in.
+    policy : str
+        The policy that picked (``"closed"`` by default).
+    seed : int
+        Seed of the pile (it is episode 0 of ``relgraph-vision task --seed S --target LABEL``).
     truth : relgraph.Scene
-        The scene's ground truth, as the generator drew it.
-    scene : relgraph.Scene
-        What the model detected.
-    plan : relgraph.Plan
-        The safe plan to the target in the detected scene.
-    truth_plan : relgraph.Plan or None
-        The plan to the target in the ground truth (None if the truth has no such object).
+        The pile at the start, as the world knows it (truth ids, true relations).
+    truth_plan : relgraph.Plan
+        The oracle's plan at the start: the plan to the target on the true pile.
+    episode : relgraph_vision.sim.Episode
+        The episode, with its frames (image, decision, pick result per step; the pile at the end).
     files : dict of str to pathlib.Path
-        ``"annotated"`` and ``"tree"`` PNGs written.
+        ``"strip"`` (PNG) and, when Pillow is installed, ``"gif"`` (animated GIF).
     seconds : float
-        Wall time of detection and planning (model loading excluded).
+        Wall time of the episode (looks, detections, plans and picks; model loading and
+        building the pile excluded).
     """
 
-    image: np.ndarray
+    world: str
+    policy: str
+    seed: int
     truth: relgraph.Scene
-    scene: relgraph.Scene
-    plan: relgraph.Plan
-    truth_plan: relgraph.Plan | None
+    truth_plan: relgraph.Plan
+    episode: Any
     files: dict[str, Path]
     seconds: float
+
+    @property
+    def image(self) -> np.ndarray:
+        """The first image the robot saw (uint8 RGB)."""
+        return self.episode.frames[0][0]
 
 
 def _check_target(target: str) -> None:
@@ -59,32 +78,77 @@ def _check_target(target: str) -> None:
         )
 
 
+def _check_out(out: str | Path, option: str = "out") -> Path:
+    """The output folder, refused before any work if it cannot hold the pictures."""
+    from relgraph._guard import check_output_path
+
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise NotADirectoryError(f"{option} {folder}: exists and is not a folder")
+    check_output_path(folder / "episode.png", option, (".png",), create_parents=True)
+    return folder
+
+
+def _write_gif(path: Path, panels: list[np.ndarray]) -> bool:
+    """Write ``panels`` as a looping animated GIF; False (nothing written) without Pillow."""
+    try:
+        from PIL import Image
+    except ImportError:
+        return False
+    frames = [Image.fromarray(p) for p in panels]
+    durations = [GIF_FRAME_MS] * (len(frames) - 1) + [GIF_LAST_MS]
+    frames[0].save(
+        path, save_all=True, append_images=frames[1:], duration=durations, loop=0, optimize=False
+    )
+    return True
+
+
 def demo(
     *,
     target: str = "tape",
     seed: int = 0,
     out: str | Path = "demo-out",
     model: Any = None,
-    size: int | None = None,
+    world: str | Callable[..., Any] = "physics",
+    policy: str = "closed",
+    min_success: float | None = None,
     score_threshold: float = 0.5,
+    size: int = 320,
+    gif: bool = True,
 ) -> DemoResult:
-    """Render a synthetic pile where ``target`` lies under other objects, detect, plan, draw.
+    """Build a pile with ``target`` under other objects and run one episode of ``policy`` on it.
+
+    The pile is ``world(seed, 0, mode="stack", under=target, size=size)``, the same as episode
+    0 of ``relgraph-vision task --world W --seed S --target LABEL``; the episode is
+    :func:`relgraph_vision.sim.run_episode` with its frames kept. Whatever happens (the target
+    out safely, a collapse, failed grasps, the target never detected) is the result: the
+    outcome is in ``result.episode.outcome`` and :func:`demo_report` states it.
 
     Parameters
     ----------
     target : str
-        A class the synthetic generator draws (e.g. ``"tape"``); it is placed under at least one
-        other object, and the plan is the safe way to reach it.
+        A class the synthetic generator draws (e.g. ``"tape"``); it lies under at least one
+        other object at the start.
     seed : int
-        Seed of the scene.
+        Seed of the pile (non-negative).
     out : str or pathlib.Path
-        Folder for ``annotated.png`` and ``tree.png`` (created).
+        Folder for ``episode.png`` (the picture strip) and ``episode.gif`` (created).
     model : torch.nn.Module, optional
-        A RelGraphNet; default the shipped model (:func:`relgraph_vision.load_model`).
-    size : int, optional
-        Image side in pixels; default the model's ``min_size`` (the size it was trained at).
+        A RelGraphNet; default the shipped model (:func:`relgraph_vision.load_model`). Not
+        loaded for the ``oracle`` policy.
+    world : {"physics", "flat"} or callable
+        The world, by name or as a constructor with PhysicsWorld's signature.
+    policy : str
+        One of :data:`relgraph_vision.sim.POLICIES`; ``closed`` looks and re-plans before
+        every pick.
+    min_success : float, optional
+        The success floor passed to ``relgraph.plan`` (by the policy and the oracle's plan).
     score_threshold : float
         Minimum detection score.
+    size : int
+        Camera image side in pixels (320, as the measured episodes of ``docs/sim.md``).
+    gif : bool
+        Also write the animated GIF (needs Pillow; skipped without it).
 
     Returns
     -------
@@ -93,43 +157,225 @@ def demo(
     Raises
     ------
     ValueError
-        If ``target`` is not a class the generator draws.
-    relgraph.TargetNotFoundError
-        If the model does not detect ``target`` in the scene (the message lists what it saw).
+        A bad argument: a target the generator never draws, a negative seed, an unknown
+        policy or world, a success floor outside [0, 1] (the message names it).
+    NotADirectoryError
+        If ``out`` exists and is not a folder.
+    ImportError
+        The physics world without PyBullet (the ``sim`` extra); ``world="flat"`` needs none.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> result = demo(world="flat", policy="oracle", size=96, out=tempfile.mkdtemp(), gif=False)
+    >>> result.episode.outcome, result.episode.success, sorted(result.files)
+    ('target', True, ['strip'])
     """
     from relgraph_vision._image import _write_rgb
-    from relgraph_vision.api import detect
-    from relgraph_vision.datasets import render_scene
-    from relgraph_vision.draw import draw, draw_tree
-    from relgraph_vision.io import load_model
+    from relgraph_vision.sim.episodes import (
+        POLICIES,
+        _check_min_success,
+        _plan,
+        _world_factory,
+        make_policy,
+        run_episode,
+    )
+    from relgraph_vision.sim.strip import episode_panels, episode_strip
 
     _check_target(target)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out}: exists and is not a folder")
-    if model is None:
-        model = load_model()
-    side = int(size if size is not None else model.config.min_size)
-    image, truth = render_scene(seed, size=side, require_under=target)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
+    _check_min_success(min_success)
+    out = _check_out(out)
+    world_name, make_world = _world_factory(world)
+    if policy != "oracle" and model is None:
+        from relgraph_vision.io import load_model
 
-    start = time.perf_counter()
-    scene = detect(image, model, score_threshold=score_threshold)
-    truth_plan = relgraph.plan(truth, target=target)
+        model = load_model()
+    chosen = make_policy(
+        policy, model=model, min_success=min_success, score_threshold=score_threshold
+    )
+
+    pile = make_world(int(seed), 0, mode="stack", under=target, size=size)
     try:
-        plan = relgraph.plan(scene, target=target)
-    except relgraph.TargetNotFoundError as err:
-        raise relgraph.TargetNotFoundError(
-            f"the model found no {target!r} in scene seed {seed} ({err}); try another --seed"
-        ) from err
-    seconds = time.perf_counter() - start
+        truth = pile.truth()
+        goal = next(o for o in truth.objects if o.label == target)
+        truth_plan = _plan(truth, goal.id, min_success)
+        start = time.perf_counter()
+        episode = run_episode(pile, chosen, target=target, frames=True)
+        seconds = time.perf_counter() - start
+    finally:
+        close = getattr(pile, "close", None)
+        if callable(close):
+            close()
 
     out.mkdir(parents=True, exist_ok=True)
-    files = {"annotated": out / "annotated.png", "tree": out / "tree.png"}
-    for name, picture in (("annotated", draw(image, scene, plan)), ("tree", draw_tree(plan))):
-        _write_rgb(files[name], picture, str(files[name]))
-    return DemoResult(image, truth, scene, plan, truth_plan, files, seconds)
+    files = {"strip": out / "episode.png"}
+    _write_rgb(files["strip"], episode_strip(episode, height=PANEL_HEIGHT), str(files["strip"]))
+    if gif and _write_gif(out / "episode.gif", episode_panels(episode, height=PANEL_HEIGHT)):
+        files["gif"] = out / "episode.gif"
+    return DemoResult(world_name, policy, int(seed), truth, truth_plan, episode, files, seconds)
 
 
+# -- the printout ------------------------------------------------------------------------------
+def _order(steps: Any) -> str:
+    return " -> ".join(f"{s.label} (risk {s.risk:.2f})" for s in steps)
+
+
+def _names(labels: dict[str, str], ids: Any) -> str:
+    return ", ".join(f"{labels.get(i, '?')} #{i}" for i in ids)
+
+
+def _moved(labels: dict[str, str], step: dict[str, Any], result: Any) -> str:
+    """What a pick did to the rest of the pile, from its PickResult."""
+    moved = dict(getattr(result, "moved", {}) or {})
+
+    def amount(i: str) -> str:
+        if i not in moved:
+            return f"{labels.get(i, '?')} #{i}"
+        metres, degrees = moved[i]
+        return f"{labels.get(i, '?')} #{i} {metres * 100:.1f} cm, {degrees:.0f}°"
+
+    if step["disturbed"]:
+        return "MOVED: " + ", ".join(amount(i) for i in step["disturbed"])
+    text = "nothing else moved"
+    if moved:
+        most = max(moved, key=lambda i: moved[i])
+        metres, degrees = moved[most]
+        text += f" (most: {labels.get(most, '?')} #{most} {metres * 1000:.1f} mm, {degrees:.1f}°)"
+    return text
+
+
+def _seen(scene: relgraph.Scene) -> str:
+    if not scene.objects:
+        return "nothing"
+    return ", ".join(f"{o.label} {o.score:.2f}" for o in scene.objects)
+
+
+def _outcome(result: DemoResult, labels: dict[str, str], never_seen: bool) -> str:
+    from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES
+
+    episode = result.episode
+    target = episode.target
+    if episode.success:
+        return (
+            f"outcome: target retrieved safely: the {target} came out at pick {episode.picks} "
+            f"and nothing else moved more than {DISTURB_METRES * 100:.0f} cm or "
+            f"{DISTURB_DEGREES:.0f}°"
+        )
+    if episode.outcome == "collapse":
+        last = episode.steps[-1]
+        what = last["picked_label"] or last["label"]
+        fate = (
+            f"the {target} came out with it"
+            if last["picked"] == episode.target_id
+            else f"the {target} was not retrieved"
+        )
+        return (
+            f"outcome: COLLAPSE at pick {episode.picks}: taking the {what} moved "
+            f"{_names(labels, last['disturbed'])}; {fate}"
+        )
+    unseen = f" (the {target} was never detected)" if never_seen else ""
+    if episode.outcome == "failed_grasps":
+        return (
+            f"outcome: failed grasps: 2 grasps in a row found no object; the {target} is "
+            f"still in the pile{unseen}"
+        )
+    if episode.outcome == "pick_limit":
+        return (
+            f"outcome: pick limit: {episode.picks} picks (2 x {episode.objects} objects) and "
+            f"the {target} is still in the pile{unseen}"
+        )
+    if never_seen:
+        return (
+            f"outcome: target never detected: the {target} was not seen at any look, and at "
+            f"the end nothing was left to pick"
+        )
+    note = episode.frames[-2][1].note if len(episode.frames) > 1 else "nothing to pick"
+    return f"outcome: gave up ({note}); the {target} is still in the pile"
+
+
+def demo_report(result: DemoResult) -> list[str]:
+    """The demo's printout as lines: the pile, each step (detections, plan with risks, the pick
+    and what moved), the outcome, and the oracle's plan for comparison.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> result = demo(world="flat", policy="oracle", size=96, out=tempfile.mkdtemp(), gif=False)
+    >>> [line for line in demo_report(result) if line.startswith("outcome")]  # doctest: +ELLIPSIS
+    ['outcome: target retrieved safely: the tape came out at pick ... and nothing else moved ...']
+    """
+    episode = result.episode
+    truth = result.truth
+    labels = {o.id: o.label for o in truth.objects}
+    target = episode.target
+    p_on = truth.to_matrix()[:, truth.ids.index(episode.target_id), 0]
+    covers = [truth.ids[k] for k in np.flatnonzero(p_on > 0.5)]
+    lines = [
+        f"{result.world} pile, seed {result.seed}: {len(truth.objects)} objects "
+        f"({', '.join(o.label for o in truth.objects)}); the {target} lies under "
+        + (", ".join(f"the {_names(labels, [i])}" for i in covers) or "nothing"),
+        f"policy {result.policy}: "
+        + (
+            "plans on the true pile before every pick"
+            if result.policy == "oracle"
+            else "look, detect, plan, pick"
+            + (" the plan's first step, and again" if result.policy == "closed" else "")
+        ),
+    ]
+    never_seen = True
+    steps = iter(episode.steps)
+    for number, (_, decision, pick) in enumerate(episode.frames, 1):
+        if decision is None:
+            continue
+        if any(o.label == target for o in decision.scene.objects):
+            never_seen = False
+        seen = "the truth" if result.policy == "oracle" else "detected"
+        lines.append(f"step {number}: {seen}: {_seen(decision.scene)}")
+        if decision.plan is not None:
+            plan = decision.plan
+            lines.append(
+                f"  plan to the {target}: {_order(plan.steps)}; success probability "
+                f"{plan.success_probability:.2f}"
+                + (f"; {len(plan.repairs)} relations dropped" if plan.repairs else "")
+            )
+        else:
+            lines.append(f"  no plan: {decision.note}")
+        if pick is None:
+            lines.append("  no pick")
+            continue
+        step = next(steps)
+        if step["picked"] is None:
+            lines.append(f"  pick {step['label']}: the grasp found no object (nothing removed)")
+            continue
+        got = step["picked_label"]
+        took = f"took the {got} #{step['picked']}" + (
+            f" (not a {step['label']})" if got != step["label"] else ""
+        )
+        lines.append(f"  pick {step['label']}: {took}; {_moved(labels, step, pick)}")
+    lines.append(_outcome(result, labels, never_seen and result.policy != "oracle"))
+    removed = [s["picked"] for s in episode.steps if s["picked"] is not None]
+    oracle = [s.object_id for s in result.truth_plan.steps]
+    verdict = ""
+    if episode.outcome == "target":
+        verdict = " (the same objects)" if sorted(removed) == sorted(oracle) else " (other objects)"
+    lines.append(
+        f"ground truth: the oracle's plan at the start was {_order(result.truth_plan.steps)}; "
+        f"the {result.policy} policy took {_names(labels, removed) or 'nothing'}{verdict}"
+    )
+    decisions = episode.decision_ms
+    lines.append(
+        f"the episode took {result.seconds:.1f} s ({len(decisions)} "
+        f"decision{'s' if len(decisions) != 1 else ''}, "
+        f"{np.mean(decisions):.0f} ms each on average: observe, detect, plan)"
+    )
+    return lines
+
+
+# -- `relgraph-vision demo` --------------------------------------------------------------------
 def configure_demo(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``relgraph-vision demo`` to ``parser``.
 
@@ -138,55 +384,84 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     >>> parser = argparse.ArgumentParser()
     >>> configure_demo(parser)
     >>> args = parser.parse_args(["--seed", "3"])
-    >>> args.target, args.seed, args.out
-    ('tape', 3, 'demo-out')
+    >>> args.target, args.seed, args.out, args.world, args.policy, args.min_success
+    ('tape', 3, 'demo-out', 'physics', 'closed', None)
     """
-    parser.add_argument(
-        "--target", default="tape", metavar="LABEL", help="object to reach (default tape)"
-    )
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="scene seed (default 0)")
-    parser.add_argument(
-        "--out", default="demo-out", metavar="DIR", help="folder for the PNGs (default demo-out)"
-    )
     from relgraph_vision.api import _add_model_options
+    from relgraph_vision.sim.episodes import POLICIES, WORLDS
 
+    parser.add_argument(
+        "--target", default="tape", metavar="LABEL", help="object to retrieve (default tape)"
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="pile seed (default 0)")
+    parser.add_argument(
+        "--out",
+        default="demo-out",
+        metavar="DIR",
+        help="folder for episode.png and episode.gif (default demo-out)",
+    )
+    parser.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="physics",
+        help="physics (PyBullet, the sim extra) or flat (no extra) (default physics)",
+    )
+    parser.add_argument(
+        "--policy", choices=POLICIES, default="closed", help="who picks (default closed)"
+    )
+    parser.add_argument(
+        "--min-success",
+        type=float,
+        metavar="P",
+        help="success floor for the plans, in [0, 1] (default none)",
+    )
     _add_model_options(parser)
 
 
-def _order(plan: relgraph.Plan) -> str:
-    return " -> ".join(step.label for step in plan.steps)
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad arguments before the slow model load; the message names the option."""
+    from relgraph_vision.cli import UsageError
+    from relgraph_vision.sim.episodes import _world_factory
+
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be 0 or more")
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
+    if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
+        raise UsageError(f"--min-success {args.min_success}: must be in [0, 1]")
+    if args.model is not None and not Path(args.model).is_file():
+        raise UsageError(f"--model {args.model}: no such file")
+    _check_target(args.target)
+    _check_out(args.out, "--out")
+    try:
+        _world_factory(args.world)
+    except ImportError as err:
+        raise UsageError(f"--world {args.world}: {err}; or run with --world flat") from err
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision demo`` with parsed ``args``; return the exit status."""
-    from relgraph_vision.api import plan_text, scene_text
-    from relgraph_vision.io import load_model
+    """Run ``relgraph-vision demo`` with parsed ``args``: print the episode; 0 whatever its outcome."""
+    _check_args(args)
+    model = None
+    if args.policy != "oracle":
+        from relgraph_vision.io import load_model
 
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise ValueError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
-    if args.seed < 0:
-        raise ValueError(f"--seed {args.seed}: must be 0 or more")
-    _check_target(args.target)  # before the slow model load
-    model = load_model(args.model)
+        model = load_model(args.model)
     result = demo(
         target=args.target,
         seed=args.seed,
         out=args.out,
         model=model,
+        world=args.world,
+        policy=args.policy,
+        min_success=args.min_success,
         score_threshold=args.score_threshold,
     )
-    h, w = result.image.shape[:2]
-    print(f"synthetic scene seed {args.seed} ({w}x{h} px), a {args.target} under other objects")
-    print("detected " + scene_text(result.scene))
-    print(plan_text(result.plan))
-    if result.truth_plan is not None:
-        # Compare what is picked, not the order: equal-risk steps may be ordered either way.
-        same = sorted(s.label for s in result.plan.steps) == sorted(
-            s.label for s in result.truth_plan.steps
-        )
-        verdict = "picks the same objects" if same else "picks other objects"
-        print(f"ground truth plan: {_order(result.truth_plan)} (the plan {verdict})")
-    print(f"detection and planning took {result.seconds * 1000:.0f} ms")
+    for line in demo_report(result):
+        print(line)
+    names = {"strip": "picture strip", "gif": "animation"}
     for name, path in result.files.items():
-        print(f"wrote {path} ({name})")
+        print(f"wrote {path} ({names[name]})")
+    if "gif" not in result.files:
+        print("no animation: Pillow is not installed (pip install pillow)")
     return 0

@@ -11,7 +11,7 @@ import numpy as np
 from relgraph_vision.draw import draw
 from relgraph_vision.sim.episodes import Episode
 
-__all__ = ["episode_strip"]
+__all__ = ["episode_panels", "episode_strip"]
 
 _CHOSEN = (255, 0, 255)  # the object the policy picks: magenta, unlike draw()'s palette
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -54,6 +54,69 @@ def _panel(picture: np.ndarray, lines: list[str], height: int) -> np.ndarray:
     return np.vstack([scaled, caption])
 
 
+def episode_panels(episode: Episode, *, height: int = 180) -> list[np.ndarray]:
+    """The panels of :func:`episode_strip`, one per decision and the pile at the end.
+
+    Each is uint8 RGB, the picture ``height`` pixels high with its caption below; all have the
+    same height (shorter ones are padded with white), so they can also be frames of an
+    animation.
+
+    Parameters
+    ----------
+    episode : Episode
+        From :func:`relgraph_vision.sim.episodes.run_episode` with ``frames=True``.
+    height : int, default 180
+        Height of each panel's picture in pixels (the captions come below).
+
+    Returns
+    -------
+    list of numpy.ndarray
+
+    Raises
+    ------
+    ValueError
+        If the episode kept no frames, or ``height`` is below 32.
+
+    Examples
+    --------
+    >>> from relgraph_vision.sim import FlatWorld
+    >>> from relgraph_vision.sim.episodes import run_episode
+    >>> episode = run_episode(FlatWorld(3, under="tape", size=96), "oracle", frames=True)
+    >>> panels = episode_panels(episode, height=64)
+    >>> len(panels) == episode.picks + 1, len({p.shape for p in panels})
+    (True, 1)
+    """
+    if not episode.frames:
+        raise ValueError("the episode kept no frames: run it with run_episode(..., frames=True)")
+    if int(height) < 32:
+        raise ValueError(f"height must be at least 32; got {height!r}")
+    panels = []
+    steps = iter(episode.steps)
+    for number, (image, decision, result) in enumerate(episode.frames, 1):
+        if decision is None:  # the pile at the end
+            lines = ["end", _end_text(episode), ""]
+            panels.append(_panel(image, lines, int(height)))
+            continue
+        picture = draw(image, decision.scene, decision.plan)
+        if decision.obj is not None and decision.obj.bbox is not None:
+            x1, y1, x2, y2 = (round(c) for c in decision.obj.bbox)
+            thick = max(2, round(max(image.shape[:2]) / 160))
+            cv2.rectangle(picture, (x1, y1), (x2, y2), _CHOSEN, thick, cv2.LINE_AA)
+        if result is None:
+            lines = [f"{number}. {decision.note}", "no pick", ""]
+        else:
+            step = next(steps)
+            lines = [f"{number}. {decision.note}", f"pick {step['label']}", _outcome_text(step)]
+        panels.append(_panel(picture, lines, int(height)))
+    tallest = max(p.shape[0] for p in panels)
+    return [
+        p
+        if p.shape[0] == tallest
+        else np.vstack([p, np.full((tallest - p.shape[0], p.shape[1], 3), 255, np.uint8)])
+        for p in panels
+    ]
+
+
 def episode_strip(episode: Episode, *, height: int = 180, gap: int = 6) -> np.ndarray:
     """Draw an episode run with ``frames=True`` as one strip of panels, left to right.
 
@@ -90,34 +153,10 @@ def episode_strip(episode: Episode, *, height: int = 180, gap: int = 6) -> np.nd
     >>> strip.dtype, strip.shape[1] > 3 * 64
     (dtype('uint8'), True)
     """
-    if not episode.frames:
-        raise ValueError("the episode kept no frames: run it with run_episode(..., frames=True)")
-    if int(height) < 32:
-        raise ValueError(f"height must be at least 32; got {height!r}")
-    panels = []
-    steps = iter(episode.steps)
-    for number, (image, decision, result) in enumerate(episode.frames, 1):
-        if decision is None:  # the pile at the end
-            lines = ["end", _end_text(episode), ""]
-            panels.append(_panel(image, lines, int(height)))
-            continue
-        picture = draw(image, decision.scene, decision.plan)
-        if decision.obj is not None and decision.obj.bbox is not None:
-            x1, y1, x2, y2 = (round(c) for c in decision.obj.bbox)
-            thick = max(2, round(max(image.shape[:2]) / 160))
-            cv2.rectangle(picture, (x1, y1), (x2, y2), _CHOSEN, thick, cv2.LINE_AA)
-        if result is None:
-            lines = [f"{number}. {decision.note}", "no pick", ""]
-        else:
-            step = next(steps)
-            lines = [f"{number}. {decision.note}", f"pick {step['label']}", _outcome_text(step)]
-        panels.append(_panel(picture, lines, int(height)))
-    tallest = max(p.shape[0] for p in panels)
+    panels = episode_panels(episode, height=height)
     padded = []
     for k, p in enumerate(panels):
-        if p.shape[0] < tallest:
-            p = np.vstack([p, np.full((tallest - p.shape[0], p.shape[1], 3), 255, np.uint8)])
         padded.append(p)
         if k < len(panels) - 1:
-            padded.append(np.full((tallest, int(gap), 3), 255, np.uint8))
+            padded.append(np.full((p.shape[0], int(gap), 3), 255, np.uint8))
     return np.hstack(padded)
