@@ -343,7 +343,10 @@ def demo_report(result: DemoResult) -> list[str]:
                 + (f"; {len(plan.repairs)} relations dropped" if plan.repairs else "")
             )
         else:
-            lines.append(f"  no plan: {decision.note}")
+            note = decision.note.replace(
+                ": safest", ": picks the safest detection (least likely to carry another)"
+            )
+            lines.append(f"  no plan: {note}")
         if pick is None:
             lines.append("  no pick")
             continue
