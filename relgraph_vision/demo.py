@@ -221,7 +221,18 @@ def demo(
 
 # -- the printout ------------------------------------------------------------------------------
 def _order(steps: Any) -> str:
-    return " -> ".join(f"{s.label} (risk {s.risk:.2f})" for s in steps)
+    """Labels in pick order with each step's risk; steps a success floor added are marked."""
+    added = ", added for the floor"
+    return " -> ".join(
+        f"{s.label} (risk {s.risk:.2f}{added if getattr(s, 'added', False) else ''})" for s in steps
+    )
+
+
+def _floor(plan: relgraph.Plan) -> str:
+    floor = getattr(plan, "min_success", None)
+    if floor is None:
+        return ""
+    return f"; floor {floor:.2f} {'met' if plan.min_success_met else 'NOT met'}"
 
 
 def _names(labels: dict[str, str], ids: Any) -> str:
@@ -339,7 +350,7 @@ def demo_report(result: DemoResult) -> list[str]:
             plan = decision.plan
             lines.append(
                 f"  plan to the {target}: {_order(plan.steps)}; success probability "
-                f"{plan.success_probability:.2f}"
+                f"{plan.success_probability:.2f}{_floor(plan)}"
                 + (f"; {len(plan.repairs)} relations dropped" if plan.repairs else "")
             )
         else:

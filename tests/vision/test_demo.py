@@ -98,12 +98,16 @@ def test_flat_episode_with_a_perfect_detector_retrieves_the_target_safely(
 def test_a_pick_that_disturbs_an_object_is_reported_as_a_collapse(truthful_detect, tmp_path):
     """A pick that moves another object ends the episode, and the report names it with how far."""
     result = demo_module.demo(
-        world=_recording(truthful_detect, CollapsingWorld), out=tmp_path, model=object()
+        world=_recording(truthful_detect, CollapsingWorld),
+        out=tmp_path,
+        model=object(),
+        min_success=0.9,
     )
     assert truthful_detect[-1].closed
     assert result.episode.outcome == "collapse" and not result.episode.success
     report = "\n".join(demo_module.demo_report(result))
     assert "plan to the tape: box (risk 0.00) -> tape (risk 0.00)" in report
+    assert "success probability 1.00; floor 0.90 met" in report
     assert "MOVED: cup #3 3.1 cm, 22°" in report
     assert "outcome: COLLAPSE at pick 1: taking the box moved cup #3" in report
     assert "the tape was not retrieved" in report
@@ -191,3 +195,15 @@ def test_cli_demo_bad_input_exits_2_with_one_line(argv, message, tmp_path, capsy
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_cli_demo_physics_without_pybullet_points_to_the_flat_world(monkeypatch, capsys):
+    """Without PyBullet, --world physics (the default) exits 2 naming the sim extra and --world flat."""
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "pybullet" else real(name, *a)
+    )
+    assert main(["demo"]) == 2
+    err = capsys.readouterr().err
+    assert "--world physics:" in err and "sim" in err and "--world flat" in err
+    assert err.count("\n") == 1
