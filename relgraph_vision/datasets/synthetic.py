@@ -382,10 +382,19 @@ def _record(
     )
 
 
+#: Image sides the generators accept, in pixels (both worlds, ``synth --size``, ``task --size``):
+#: below the lower bound the objects are a few pixels wide; above the upper one a single
+#: image no longer fits in memory comfortably (a 100,000 px side would need 30 GB).
+SIZE_RANGE = (64, 4096)
+
+
 def _size(size: int | Sequence[int]) -> tuple[int, int]:
     hw = (int(size), int(size)) if np.ndim(size) == 0 else tuple(int(s) for s in size)
-    if len(hw) != 2 or min(hw) < 64:
-        raise ValueError(f"size must be an int or (height, width), each >= 64; got {size!r}")
+    low, high = SIZE_RANGE
+    if len(hw) != 2 or min(hw) < low or max(hw) > high:
+        raise ValueError(
+            f"size must be an int or (height, width), each in [{low}, {high}]; got {size!r}"
+        )
     return hw  # type: ignore[return-value]
 
 
@@ -399,7 +408,7 @@ def generate_scene(
     rng : numpy.random.Generator
         Source of every random choice; the same state gives the same scene.
     size : int or (int, int)
-        Image size, square or ``(height, width)``, at least 64.
+        Image size, square or ``(height, width)``, each 64 to 4096 (``SIZE_RANGE``).
     require_under : str, optional
         A class (e.g. ``"tape"``) that must lie under at least one other object.
 
@@ -509,7 +518,7 @@ def generate_synthetic(
     seed : int
         Non-negative seed of the dataset.
     size : int or (int, int)
-        Image size, square or ``(height, width)``, at least 64.
+        Image size, square or ``(height, width)``, each 64 to 4096 (``SIZE_RANGE``).
     test_fraction : float
         Share of scenes in the test split, in [0, 1).
     jobs : int

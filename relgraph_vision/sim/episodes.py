@@ -789,7 +789,7 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
 def _check_args(args: argparse.Namespace) -> None:
     """Refuse bad arguments before anything slow starts; the message names the option."""
     from relgraph_vision.cli import UsageError
-    from relgraph_vision.datasets.synthetic import SYNTHETIC_CLASSES
+    from relgraph_vision.datasets.synthetic import SIZE_RANGE, SYNTHETIC_CLASSES
 
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: must be at least 1")
@@ -800,8 +800,9 @@ def _check_args(args: argparse.Namespace) -> None:
             f"--target {args.target!r}: not a synthetic class; choose one of "
             + ", ".join(SYNTHETIC_CLASSES)
         )
-    if args.size < 64:
-        raise UsageError(f"--size {args.size}: must be at least 64")
+    low, high = SIZE_RANGE
+    if not low <= args.size <= high:
+        raise UsageError(f"--size {args.size}: must be in [{low}, {high}]")
     if args.objects is not None and not 2 <= args.objects <= 15:
         raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
     if not 0.0 <= args.score_threshold <= 1.0:

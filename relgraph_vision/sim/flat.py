@@ -64,7 +64,7 @@ class FlatWorld:
     under : str, optional
         A synthetic class that must lie, once, under at least one other object.
     size : int or (int, int)
-        Image side, or (height, width), in pixels, at least 64.
+        Image side, or (height, width), in pixels, each in ``SIZE_RANGE`` (64 to 4096).
 
     Raises
     ------

@@ -181,7 +181,7 @@ class PhysicsWorld:
         A class that must end up, by the physics truth after settling, under at least one
         object; it is unique in the pile. Piles are redrawn (deterministically) until it holds.
     size : int or (int, int)
-        Image size, square or ``(height, width)``, at least 64 (as ``render_scene``).
+        Image size, square or ``(height, width)``, each 64 to 4096 (as ``render_scene``).
 
     Raises
     ------

@@ -350,6 +350,7 @@ def _one_line(capsys, *words):
         (["--json", "/no/such/folder/out.json"], ["--json", "does not exist"]),
         (["--min-success", "1.5"], ["--min-success"]),
         (["--size", "16"], ["--size"]),
+        (["--size", "100000"], ["--size", "4096"]),
         (["--objects", "1"], ["--objects"]),
         (["--score-threshold", "2"], ["--score-threshold"]),
         (["--model", "/no/such/model.pt"], ["--model"]),

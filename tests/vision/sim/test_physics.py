@@ -251,6 +251,8 @@ def test_physics_export_same_files_with_workers(physics_dataset, tmp_path):
         (["--world", "physics", "--n", "0"], "n must"),
         (["--world", "physics", "--jobs", "0"], "jobs must"),
         (["--world", "physics", "--size", "8"], "size"),
+        (["--world", "physics", "--size", "100000"], "4096"),
+        (["--world", "flat", "--size", "100000000"], "4096"),
         (["--world", "physics", "--n", "two"], "--n"),
     ],
 )
