@@ -14,12 +14,50 @@ import numpy as np
 
 import relgraph
 
-__all__ = ["DISTURB_DEGREES", "DISTURB_METRES", "PickResult", "World"]
+__all__ = ["DISTURB_DEGREES", "DISTURB_METRES", "MAX_OBJECTS", "MODES", "PickResult", "World"]
 
 #: An object that moves farther than this during a pick (metres) is disturbed.
 DISTURB_METRES = 0.01
 #: An object that turns by more than this during a pick (degrees) is disturbed.
 DISTURB_DEGREES = 15.0
+#: How a pile is built: dropped from above (``pile``) or placed so a class lies under others.
+MODES = ("pile", "stack")
+#: The most objects a pile may hold (one of each synthetic class).
+MAX_OBJECTS = 15
+
+
+def check_pile_arguments(
+    seed: object, index: object, n_objects: object, mode: object, under: object, classes
+) -> None:
+    """Refuse a world's constructor arguments that no pile can have; the message names them.
+
+    Shared by every world, so all of them accept and refuse the same arguments.
+
+    Examples
+    --------
+    >>> check_pile_arguments(0, 1, None, "stack", "tape", ("box", "tape"))
+    >>> check_pile_arguments(0, -1, None, "stack", None, ("box", "tape"))
+    Traceback (most recent call last):
+    ...
+    ValueError: index must be a non-negative integer; got -1
+    """
+    for name, value in (("seed", seed), ("index", index)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} must be a non-negative integer; got {value!r}")
+    if n_objects is not None and (
+        isinstance(n_objects, bool)
+        or not isinstance(n_objects, (int, np.integer))
+        or not 2 <= n_objects <= MAX_OBJECTS
+    ):
+        raise ValueError(
+            f"n_objects must be None or an integer from 2 to {MAX_OBJECTS}; got {n_objects!r}"
+        )
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
+    if under is not None and under not in classes:
+        raise ValueError(
+            f"under={under!r} is not a synthetic class; expected one of " + ", ".join(classes)
+        )
 
 
 @dataclass(frozen=True)

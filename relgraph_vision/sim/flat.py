@@ -13,7 +13,7 @@ import numpy as np
 
 import relgraph
 from relgraph_vision._geometry import grasps_to_corners
-from relgraph_vision.sim._world import PickResult
+from relgraph_vision.sim._world import MODES, PickResult, check_pile_arguments
 
 __all__ = ["BOX_COVER", "GRASP_COVER", "MODES", "FlatWorld"]
 
@@ -21,10 +21,6 @@ __all__ = ["BOX_COVER", "GRASP_COVER", "MODES", "FlatWorld"]
 GRASP_COVER = 0.25
 #: A detection without grasps is grasped in its box: the object covering at least this share.
 BOX_COVER = 0.1
-#: Pile modes a world accepts (the flat generator has one placement process; both draw it).
-MODES = ("pile", "stack")
-#: Most objects a pile may ask for (there are 15 synthetic classes).
-MAX_OBJECTS = 15
 _PILE_TRIES = 100
 
 
@@ -97,18 +93,7 @@ class FlatWorld:
         # The generator's package imports torch: only once a world is made.
         from relgraph_vision.datasets import synthetic
 
-        for name, value in (("seed", seed), ("index", index)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f"{name} must be a non-negative int; got {value!r}")
-        if n_objects is not None and not (
-            isinstance(n_objects, (int, np.integer)) and 2 <= n_objects <= MAX_OBJECTS
-        ):
-            raise ValueError(
-                f"n_objects must be None or an int in [2, {MAX_OBJECTS}]; got {n_objects!r}"
-            )
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
-        synthetic._check_class(under)
+        check_pile_arguments(seed, index, n_objects, mode, under, synthetic.SYNTHETIC_CLASSES)
         self.seed, self.index, self.mode, self.under = int(seed), int(index), mode, under
         self.size = synthetic._size(size)
 

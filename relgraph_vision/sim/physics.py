@@ -37,7 +37,13 @@ from relgraph_vision.sim._bodies import (
     quat_matrix,
 )
 from relgraph_vision.sim._camera import Camera, draw_camera
-from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES, PickResult
+from relgraph_vision.sim._world import (
+    DISTURB_DEGREES,
+    DISTURB_METRES,
+    MODES,
+    PickResult,
+    check_pile_arguments,
+)
 
 __all__ = [
     "FILL",
@@ -54,9 +60,9 @@ __all__ = [
 #: Bumped whenever the same seed would build a different pile; in ``synthetic.json``.
 PHYSICS_VERSION = "1.0"
 
-#: Pile modes: ``pile`` drops objects from above into a small area (as VGN's pile scenes);
-#: ``stack`` lays them down flat, most onto an earlier object, the ``under`` class first.
-MODES = ("pile", "stack")
+# Pile modes (``_world.MODES``): ``pile`` drops objects from above into a small area (as VGN's
+# pile scenes); ``stack`` lays them down flat, most onto an earlier object, the ``under`` class
+# first.
 #: Removal test: ``a`` is on ``b`` when, with ``b`` removed and everything but ``a`` held
 #: still, ``a`` moves farther than this (metres, a point on its bounding sphere; or than a quarter of
 #: ``b``'s height, when that is less: what lies on a 2 mm card drops 1-2 mm) ...
@@ -218,24 +224,7 @@ class PhysicsWorld:
         under: str | None = None,
         size: int | tuple[int, int] = 320,
     ) -> None:
-        for name, value in (("seed", seed), ("index", index)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f"{name} must be a non-negative integer; got {value!r}")
-        if n_objects is not None and (
-            isinstance(n_objects, bool)
-            or not isinstance(n_objects, (int, np.integer))
-            or not 2 <= n_objects <= len(SYNTHETIC_CLASSES)
-        ):
-            raise ValueError(
-                f"n_objects must be an integer from 2 to {len(SYNTHETIC_CLASSES)}; got {n_objects!r}"
-            )
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
-        if under is not None and under not in SYNTHETIC_CLASSES:
-            raise ValueError(
-                f"under={under!r} is not a synthetic class; expected one of "
-                + ", ".join(SYNTHETIC_CLASSES)
-            )
+        check_pile_arguments(seed, index, n_objects, mode, under, SYNTHETIC_CLASSES)
         self._open(size)
         self._seed = (int(seed), int(index))
         try:
