@@ -34,12 +34,8 @@ def _empty_target():
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One intra-op thread: on a small shared CPU, two threads per test process thrash."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def _one_thread(one_thread):
+    """Every test of this module on one intra-op thread (the shared ``one_thread`` fixture)."""
 
 
 @pytest.fixture(scope="module")
