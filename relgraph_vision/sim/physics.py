@@ -153,6 +153,17 @@ class _Body:
     mass: float
     inertia: tuple[float, float, float]
 
+    def hold(self, pb, client: int) -> None:
+        """Pin the body in place (mass 0: PyBullet treats it as static)."""
+        pb.changeDynamics(self.uid, -1, mass=0.0, physicsClientId=client)
+
+    def free(self, pb, client: int) -> None:
+        """Give a held body back its mass and inertia."""
+        pb.changeDynamics(
+            self.uid, -1, mass=self.mass, localInertiaDiagonal=list(self.inertia),
+            physicsClientId=client,
+        )  # fmt: skip
+
 
 def _yaw_quat(deg: float) -> tuple[float, float, float, float]:
     t = math.radians(deg) / 2
@@ -701,20 +712,14 @@ class PhysicsWorld:
                     for b in self._bodies
                 }
                 if body is not None:
-                    pb.changeDynamics(body.uid, -1, mass=0.0, physicsClientId=c)
+                    body.hold(pb, c)
                     pb.resetBasePositionAndOrientation(
                         body.uid, _FAR, (0, 0, 0, 1), physicsClientId=c
                     )
                 for _ in range(_UNLOAD_STEPS):
                     pb.stepSimulation(physicsClientId=c)
                 if body is not None:
-                    pb.changeDynamics(
-                        body.uid,
-                        -1,
-                        mass=body.mass,
-                        localInertiaDiagonal=list(body.inertia),
-                        physicsClientId=c,
-                    )
+                    body.free(pb, c)
                 # Creep is slow: at rest means within 1 mm and 2 degrees in 0.5 s.
                 metres, degrees = (
                     (0.001, 2.0) if body is None else (DISTURB_METRES / 2, DISTURB_DEGREES / 2)
@@ -925,7 +930,7 @@ class PhysicsWorld:
             a = bodies[i]
             held = [o for k, o in enumerate(bodies) if k not in free]
             for o in held:
-                pb.changeDynamics(o.uid, -1, mass=0.0, physicsClientId=c)
+                o.hold(pb, c)
             for j in supports:
                 pb.restoreState(state, physicsClientId=c)
                 low, high = pb.getAABB(bodies[j].uid, physicsClientId=c)
@@ -946,13 +951,7 @@ class PhysicsWorld:
                 if moved > threshold:
                     found[(i, j)] = moved
             for o in held:
-                pb.changeDynamics(
-                    o.uid,
-                    -1,
-                    mass=o.mass,
-                    localInertiaDiagonal=list(o.inertia),
-                    physicsClientId=c,
-                )
+                o.free(pb, c)
 
         height = {
             i: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)[0][2]
