@@ -11,31 +11,36 @@ from pathlib import Path
 
 import pytest
 
-from relgraph_vision.datasets import render_scene
 from relgraph_vision.evaluate import evaluate
 from relgraph_vision.io import DEFAULT_MODEL_PATH, load_model
 from relgraph_vision.train import TrainConfig
 
-#: The configs of the runs that made the shipped model, in training order (docs/model-card.md).
+#: The configs of the runs that made the shipped model, in training order (docs/model-card.md):
+#: v2's lineage on flat scenes, then v3's fine-tune of the v2 file on physics scenes.
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-LINEAGE = ["default-model-train.json"] + [f"default-model-finetune-{k}.json" for k in range(1, 7)]
+V2_LINEAGE = ["default-model-train.json"] + [
+    f"default-model-finetune-{k}.json" for k in range(1, 7)
+]
+LINEAGE = V2_LINEAGE + ["default-model-v3-1.json"]
 
-#: Scenes the floors were measured on: seed 7 was used neither for training (seed 1) nor for the
-#: model card's held-out set (seed 2).
-SEED, COUNT = 7, 24
+#: Physics-world scenes the floors were measured on: seed 103 was used neither for training
+#: (seed 100) nor for the model card's held-out set (seed 101).
+SEED, COUNT = 103, 48
 
-#: Measured on these 24 scenes when the model shipped (v2): mAP 0.842, OR 0.477, OP 0.418,
-#: mAP_G 0.540 (docs/model-card.md); each floor sits 0.04 to 0.09 below that. An untrained
-#: network scores near 0 on every one, and the previous v1 file (mAP 0.786, OP 0.308 here) fails
-#: the mAP and OP floors, v0 (mAP 0.632, OR 0.181, OP 0.304, mAP_G 0.230) all four.
-FLOORS = {"mAP": 0.80, "OR": 0.40, "OP": 0.33, "mAP_G": 0.45}
+#: Measured on these 48 scenes when the model shipped (v3, calibrated, float16): mAP 0.741,
+#: OR 0.400, OP 0.372, mAP_G 0.343 (docs/model-card.md); each floor sits 0.06 to 0.07 below
+#: that. The previous default, v2, scores mAP 0.469, OR 0.182, OP 0.146, mAP_G 0.191 here and
+#: fails all four; an untrained network scores near 0 on every one.
+FLOORS = {"mAP": 0.68, "OR": 0.33, "OP": 0.30, "mAP_G": 0.28}
 
 
 class _Rendered:
-    """The first ``n`` synthetic scenes of ``seed``, rendered in memory."""
+    """The first ``n`` physics-world scenes of ``seed``, rendered in memory."""
 
     def __init__(self, seed: int, n: int, size: int) -> None:
-        self.items = [render_scene(seed, index=i, size=size) for i in range(n)]
+        from relgraph_vision.sim.physics import physics_scene
+
+        self.items = [physics_scene(seed, i, size) for i in range(n)]
 
     def __len__(self) -> int:
         return len(self.items)
@@ -44,7 +49,7 @@ class _Rendered:
         return self.items[i][0]
 
     def scene(self, i: int):
-        return self.items[i][1]
+        return self.items[i][1].to_scene()
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +70,9 @@ def test_default_model_loads_without_a_path(model):
 
 
 @pytest.mark.slow
-def test_default_model_scores_above_its_floor(model):
-    """On fixed synthetic scenes the shipped model keeps mAP, OR, OP and mAP-G above floors."""
+def test_default_model_scores_above_its_floor(model, one_thread):
+    """On fixed physics-world scenes the shipped model keeps its figures above floors."""
+    pytest.importorskip("pybullet", reason="the floor scenes come from the physics world (sim extra)")
     scenes = _Rendered(SEED, COUNT, model.config.min_size)
     results = evaluate(model, scenes, progress=False)
     low = {k: results[k] for k, floor in FLOORS.items() if results[k] < floor}
@@ -75,10 +81,15 @@ def test_default_model_scores_above_its_floor(model):
 
 def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     """Every run config of the model card validates; each run starts from the one before it,
-    and the last one's network is the shipped model's."""
+    and the last one's network is the shipped model's.
+
+    v2's runs chain through their run folders (``runs/default...``); v3 starts from the v2 file
+    as it shipped in the package.
+    """
     configs = [TrainConfig.model_validate_json((EXAMPLES / f).read_text()) for f in LINEAGE]
     assert configs[0].init is None
-    for config in configs[1:]:
+    for config in configs[1 : len(V2_LINEAGE)]:
         assert config.init is not None and config.init.startswith("runs/default")
+    assert configs[-1].init == "relgraph_vision/weights/default.pt"
     assert configs[-1].resolved_model() == model.config
     assert all(config.data.startswith("data/") for config in configs)
