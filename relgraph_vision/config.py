@@ -16,6 +16,9 @@ from .model import RelGraphNet, default_roi_heads, default_rpn
 from .msfa import MSFA
 from .relation_head import RelationHead
 
+#: A finite, positive loss weight.
+_Weight = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
 __all__ = ["PRESETS", "VMRD_CLASSES", "ModelConfig", "build_model"]
 
 
@@ -75,6 +78,7 @@ class ModelConfig(BaseModel):
     relation_train_jitter: float = Field(0.0, ge=0.0, le=0.5)
     relation_same_object_pairs: bool = False
     relation_train_disjoint: bool = True
+    relation_class_weights: tuple[_Weight, _Weight, _Weight] | None = None
 
     # Loss weights: L = L_O + alpha L_G + beta L_R.
     alpha: float = Field(5.0, ge=0.0)
@@ -365,6 +369,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         relation_train_jitter=config.relation_train_jitter,
         relation_same_object_pairs=config.relation_same_object_pairs,
         relation_train_disjoint=config.relation_train_disjoint,
+        relation_class_weights=config.relation_class_weights,
         agnostic_nms_thresh=config.box_agnostic_nms_thresh,
     )
     model.config = config

@@ -90,7 +90,9 @@ def grasp_loss(
     return {"conf": conf, "angle": angle, "class": cls, "offset": offset}
 
 
-def relation_loss(logits: Tensor, targets: Tensor) -> Tensor:
+def relation_loss(
+    logits: Tensor, targets: Tensor, class_weights: Sequence[float] | None = None
+) -> Tensor:
     """Three-way cross-entropy over ordered pairs; an exact, graph-connected zero without pairs.
 
     Parameters
@@ -99,6 +101,9 @@ def relation_loss(logits: Tensor, targets: Tensor) -> Tensor:
         float [M, 3] (on, under, no_rel) logits of ordered pairs.
     targets : Tensor
         int64 [M] classes: 0 = i on j, 1 = i under j, 2 = none.
+    class_weights : sequence of 3 floats, optional
+        Weights of on, under and no_rel; the mean is then weighted (PyTorch's ``weight`` of
+        ``cross_entropy``: divided by the summed weights of the targets). None: all equal.
 
     Returns
     -------
@@ -111,7 +116,15 @@ def relation_loss(logits: Tensor, targets: Tensor) -> Tensor:
     1.0986
     >>> relation_loss(torch.zeros(0, 3), torch.zeros(0, dtype=torch.int64)).item()
     0.0
+    >>> logits = torch.tensor([[2.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    >>> plain = relation_loss(logits, torch.tensor([1, 2]))
+    >>> weighted = relation_loss(logits, torch.tensor([1, 2]), (3.0, 3.0, 1.0))
+    >>> bool(weighted > plain)  # the missed "under" counts three times the right no_rel
+    True
     """
     if logits.shape[0] == 0:
         return (logits.sum() * 0.0).abs()
-    return F.cross_entropy(logits, targets)
+    if class_weights is None:
+        return F.cross_entropy(logits, targets)
+    weight = torch.as_tensor(class_weights, dtype=logits.dtype, device=logits.device)
+    return F.cross_entropy(logits, targets, weight=weight)

@@ -179,6 +179,9 @@ class RelGraphNet(nn.Module):
         Training: use pairs whose boxes do not overlap. Off: leave them out, as the
         inference-time skip (``skip_disjoint_pairs``) answers them without the head, so
         the loss goes to the overlapping pairs.
+    relation_class_weights : tuple of 3 floats or None
+        Training: weights of on, under and no_rel in the relation loss, e.g. to count the
+        rarer supports more than the many unrelated overlapping pairs. None: equal weights.
     agnostic_nms_thresh : float or None
         Eval: after the detector's per-class NMS, drop a detection whose IoU with a
         higher-scoring one of *any* class is above this, so one object is not detected twice
@@ -231,6 +234,7 @@ class RelGraphNet(nn.Module):
         relation_train_jitter: float = 0.0,
         relation_same_object_pairs: bool = False,
         relation_train_disjoint: bool = True,
+        relation_class_weights: tuple[float, float, float] | None = None,
         agnostic_nms_thresh: float | None = None,
     ) -> None:
         super().__init__()
@@ -263,6 +267,9 @@ class RelGraphNet(nn.Module):
         self.relation_train_jitter = float(relation_train_jitter)
         self.relation_same_object_pairs = relation_same_object_pairs
         self.relation_train_disjoint = relation_train_disjoint
+        self.relation_class_weights = (
+            None if relation_class_weights is None else tuple(map(float, relation_class_weights))
+        )
         self.agnostic_nms_thresh = agnostic_nms_thresh
         channels = backbone.out_channels[detector_stage]
 
@@ -543,7 +550,9 @@ class RelGraphNet(nn.Module):
                 if labels_ij
                 else torch.zeros(0, dtype=torch.int64, device=device)
             )
-            l_rel = relation_loss(torch.cat([logits_ij, logits_ji]), rel_targets)
+            l_rel = relation_loss(
+                torch.cat([logits_ij, logits_ji]), rel_targets, self.relation_class_weights
+            )
             losses = {**rpn_losses, **det_losses}
             losses["loss_grasp_conf"] = self.alpha * g["conf"]
             losses["loss_grasp_angle"] = self.alpha * g["angle"]

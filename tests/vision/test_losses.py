@@ -1,5 +1,6 @@
 """Tests of relgraph_vision.losses: grasp and relation losses, empty cases, gradients."""
 
+import pytest
 import torch
 
 from relgraph_vision.grasp_head import grasp_targets
@@ -58,3 +59,30 @@ def test_relation_loss_values():
     empty = torch.zeros(0, 3, requires_grad=True)
     zero = relation_loss(empty, torch.zeros(0, dtype=torch.int64))
     assert zero.item() == 0.0 and zero.requires_grad
+
+
+def test_relation_class_weights_weight_the_mean():
+    """With class weights the loss is the weighted mean: sum w_t * nll / sum w_t."""
+    logits = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 3.0]])
+    targets = torch.tensor([0, 1, 2])
+    nll = -torch.log_softmax(logits, dim=1)[torch.arange(3), targets]
+    w = torch.tensor([2.0, 3.0, 1.0])
+    loss = relation_loss(logits, targets, (2.0, 3.0, 1.0))
+    assert torch.allclose(loss, (w * nll).sum() / w.sum())
+    assert torch.allclose(relation_loss(logits, targets, (1.0, 1.0, 1.0)), nll.mean())
+
+
+def test_relation_class_weights_reach_the_training_loss():
+    """ModelConfig.relation_class_weights is what the network's relation loss uses; bad weights
+    are refused by the config."""
+    import pydantic
+
+    from relgraph_vision.config import ModelConfig, build_model
+
+    config = ModelConfig(backbone="resnet18", min_size=64, max_size=64)
+    weighted = config.model_copy(update={"relation_class_weights": (2.0, 2.0, 1.0)})
+    assert build_model(weighted).relation_class_weights == (2.0, 2.0, 1.0)
+    assert build_model(config).relation_class_weights is None
+    for bad in ((1.0, 1.0), (0.0, 1.0, 1.0), (float("inf"), 1.0, 1.0), (-1.0, 1.0, 1.0)):
+        with pytest.raises(pydantic.ValidationError, match="relation_class_weights"):
+            ModelConfig(relation_class_weights=bad)
