@@ -124,7 +124,9 @@ def relation_loss(
     """
     if logits.shape[0] == 0:
         return (logits.sum() * 0.0).abs()
-    if class_weights is None:
-        return F.cross_entropy(logits, targets)
-    weight = torch.as_tensor(class_weights, dtype=logits.dtype, device=logits.device)
+    weight = (
+        None
+        if class_weights is None
+        else torch.as_tensor(class_weights, dtype=logits.dtype, device=logits.device)
+    )
     return F.cross_entropy(logits, targets, weight=weight)
