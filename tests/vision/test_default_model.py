@@ -73,7 +73,9 @@ def test_default_model_loads_without_a_path(model):
 @pytest.mark.slow
 def test_default_model_scores_above_its_floor(model, one_thread):
     """On fixed physics-world scenes the shipped model keeps its figures above floors."""
-    pytest.importorskip("pybullet", reason="the floor scenes come from the physics world (sim extra)")
+    pytest.importorskip(
+        "pybullet", reason="the floor scenes come from the physics world (sim extra)"
+    )
     scenes = _Rendered(SEED, COUNT, model.config.min_size)
     results = evaluate(model, scenes, progress=False)
     low = {k: results[k] for k, floor in FLOORS.items() if results[k] < floor}
