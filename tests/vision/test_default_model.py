@@ -1,7 +1,7 @@
 """Tests of the shipped default model: it loads with no path and still scores above a floor.
 
 A broken, truncated or swapped checkpoint fails here. The floors sit below the figures measured
-on the same scenes when the model was trained (docs/model-card.md), so they catch a wrong file,
+on the same scenes when the model was trained (docs/model-history.md), so they catch a wrong file,
 not noise.
 """
 
@@ -15,10 +15,10 @@ from relgraph_vision.evaluate import evaluate
 from relgraph_vision.io import DEFAULT_MODEL_PATH, load_model
 from relgraph_vision.train import TrainConfig
 
-#: The configs of the runs that made the shipped model, in training order (docs/model-card.md):
+#: The configs of the runs that made the shipped model, in training order (configs/default-model/README.md):
 #: v2's lineage on flat scenes, then v3's two runs on physics scenes: a fine-tune of the v2 file
 #: (both stages), then a class-weighted stage 2 from that run's calibrated file.
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "default-model"
 V2_LINEAGE = ["default-model-train.json"] + [
     f"default-model-finetune-{k}.json" for k in range(1, 7)
 ]
@@ -29,7 +29,7 @@ LINEAGE = V2_LINEAGE + ["default-model-v3-1.json", "default-model-v3-2.json"]
 SEED, COUNT = 103, 48
 
 #: Measured on these 48 scenes when the model shipped (v3, calibrated, float16): mAP 0.741,
-#: OR 0.396, OP 0.368, mAP_G 0.326 (docs/model-card.md); each floor sits 0.046 to 0.068 below
+#: OR 0.396, OP 0.368, mAP_G 0.326 (docs/model-history.md); each floor sits 0.046 to 0.068 below
 #: that. The previous default, v2, scores mAP 0.469, OR 0.182, OP 0.146, mAP_G 0.191 here and
 #: fails all four; an untrained network scores near 0 on every one.
 FLOORS = {"mAP": 0.68, "OR": 0.33, "OP": 0.30, "mAP_G": 0.28}
@@ -89,7 +89,8 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     v2's runs chain through their run folders (``runs/default...``); each v3 run starts from the
     package's default file of its time (v2, then the first v3 run's calibrated file).
     """
-    configs = [TrainConfig.model_validate_json((EXAMPLES / f).read_text()) for f in LINEAGE]
+    assert sorted(p.name for p in CONFIGS.glob("*.json")) == sorted(LINEAGE)
+    configs = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in LINEAGE]
     assert configs[0].init is None
     for config in configs[1 : len(V2_LINEAGE)]:
         assert config.init is not None and config.init.startswith("runs/default")
