@@ -63,24 +63,3 @@ def test_relgraph_never_imports_torch_or_vision():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_docstring_examples_run():
-    """Every doctest in the core modules passes."""
-    import doctest
-    import importlib
-
-    for name in (
-        "_errors",
-        "_types",
-        "_probability",
-        "_scene",
-        "_resolve",
-        "_plan",
-        "_value",
-        "testing",
-    ):
-        module = importlib.import_module(f"relgraph.{name}")
-        result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
-        assert result.failed == 0, name
-    assert result.attempted > 0

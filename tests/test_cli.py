@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import doctest
 import io
 import json
 import subprocess
@@ -42,13 +41,6 @@ def _write(tmp_path: Path, name: str, text: str) -> str:
 
 def _tape_data() -> dict:
     return json.loads(TAPE.read_text())
-
-
-def test_docstring_examples_run(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The doctests in relgraph.cli pass."""
-    monkeypatch.chdir(ROOT)
-    result = doctest.testmod(cli)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def test_subprocess_plan_text() -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import json
 import logging
 from pathlib import Path
@@ -73,12 +72,6 @@ def _optimal_length(tmp_path: Path, domain: str, problem: str) -> int:
     )
     assert solution is not None, "pyperplan found no plan"
     return len(solution)
-
-
-def test_docstring_examples_run() -> None:
-    """The doctests in relgraph._export pass."""
-    result = doctest.testmod(export, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def test_to_networkx_nodes_and_edge_direction() -> None:

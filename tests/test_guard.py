@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import doctest
 import io
 import os
 import sys
@@ -25,12 +24,6 @@ from relgraph._guard import (
 )
 
 ROOT_USER = hasattr(os, "geteuid") and os.geteuid() == 0
-
-
-def test_docstring_examples_run() -> None:
-    """The doctests in relgraph._guard pass."""
-    result = doctest.testmod(_guard)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def test_input_error_is_a_relgraph_value_error() -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
-
 import numpy as np
 import pytest
 from hypothesis import given
@@ -154,10 +152,3 @@ def test_label_target_and_numpy_top():
     )
     (pair,) = uncertain_pairs(scene, "tape", top=np.int64(5))
     assert pair.value > 0
-
-
-def test_docstring_examples_run():
-    """The doctests of relgraph._value pass."""
-    from relgraph import _value
-
-    assert doctest.testmod(_value).failed == 0

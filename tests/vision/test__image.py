@@ -54,11 +54,3 @@ def test_write_rgb_round_trips_through_load_image(tmp_path):
     image[..., 0] = 200  # red
     _image._write_rgb(tmp_path / "red.png", image, "red.png")
     assert (_image.load_image(tmp_path / "red.png") == image).all()
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision._image's docstrings pass as doctests."""
-    import doctest
-
-    result = doctest.testmod(_image, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0

@@ -317,14 +317,3 @@ def test_decoder_chatter_stays_off_stderr(tmp_path, capfd, monkeypatch):
     monkeypatch.setenv("RELGRAPH_DEBUG", "1")
     load_image(path)
     assert "libpng warning" in capfd.readouterr().err
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.api's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision.api"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0

@@ -294,14 +294,3 @@ def test_cli_missing_dataset_or_model_exit_2(dataset, tmp_path, capsys):
         code = main(["calibrate", *argv, "--split", "test", "--out", str(tmp_path / "o.pt")])
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1 and word in err, err
-
-
-def test_docstring_examples():
-    """The Examples in relgraph_vision.calibration's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision.calibration"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0

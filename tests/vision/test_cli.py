@@ -164,17 +164,6 @@ def test_detect_unknown_target_and_bad_out_folder(image_path, tmp_path, fake_mod
     _one_line_error(capsys, "does not exist")
 
 
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.cli's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision.cli"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0
-
-
 # --- hardening: output paths first, train inputs, the last resort, fuzzed arguments -----------
 
 

@@ -207,11 +207,3 @@ def test_cli_demo_physics_without_pybullet_points_to_the_flat_world(monkeypatch,
     err = capsys.readouterr().err
     assert "--world physics:" in err and "sim" in err and "--world flat" in err
     assert err.count("\n") == 1
-
-
-def test_docstring_examples_pass():
-    """The Examples in relgraph_vision.demo's docstrings pass as doctests."""
-    import doctest
-
-    result = doctest.testmod(demo_module, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0

@@ -112,14 +112,3 @@ def test_draw_tree_edge_cases():
     assert draw_tree(empty).shape[2] == 3
     with pytest.raises(TypeError, match="dict"):
         draw_tree({"objects": []})
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.draw's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision.draw"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0

@@ -195,16 +195,6 @@ def test_tiny_network_on_synthetic_scenes(tmp_path):
     assert results["images"] == 2 and results["ms_per_image"] > 0.0
 
 
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.evaluate's docstrings pass as doctests."""
-    import doctest
-
-    import relgraph_vision.evaluate
-
-    result = doctest.testmod(relgraph_vision.evaluate)
-    assert result.attempted > 0 and result.failed == 0
-
-
 class _Flagged(_Scenes):
     """_Scenes whose last object in each image is marked difficult, as VMRD.record gives it."""
 

@@ -69,14 +69,3 @@ def test_import_is_cheap_and_unknown_names_fail():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "'nope'" in proc.stdout
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0

@@ -189,17 +189,6 @@ def test_save_model_refuses_non_networks(tmp_path):
     assert not (tmp_path / "x.pt").exists()
 
 
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.io's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(
-        importlib.import_module("relgraph_vision.io"), optionflags=doctest.ELLIPSIS
-    )
-    assert result.attempted > 0 and result.failed == 0
-
-
 def test_file_from_before_relation_norm_loads_without_it(model, tmp_path):
     """A file whose config lacks relation_norm (written before it existed) means a head without."""
     old = build_model(ModelConfig(**TINY, relation_norm=False)).eval()

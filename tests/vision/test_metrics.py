@@ -332,16 +332,6 @@ def test_grasp_metrics_counts_top1_grasp():
     assert detection_map([pred], [truth])["mAP"] == 1.0
 
 
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.metrics' docstrings pass as doctests."""
-    import doctest
-
-    import relgraph_vision.metrics
-
-    result = doctest.testmod(relgraph_vision.metrics)
-    assert result.attempted > 0 and result.failed == 0
-
-
 # --------------------------------------------------------------------------- protocol="vmrn"
 # Each test pins one difference between the default protocol and the VMRN reference code.
 

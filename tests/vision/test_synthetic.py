@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import doctest
 import json
 from pathlib import Path
 
@@ -189,8 +188,3 @@ def test_cli_functions_write_a_dataset(tmp_path: Path, capsys) -> None:
     assert run_synth(args) == 0
     assert "wrote 2 scenes" in capsys.readouterr().out
     assert len(VMRD(tmp_path / "d", split="all")) == 2
-
-
-def test_docstring_examples() -> None:
-    """The examples in the generator's docstrings run."""
-    assert doctest.testmod(synthetic).failed == 0

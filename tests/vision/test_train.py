@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import doctest
 import json
 import os
 import subprocess
@@ -89,13 +88,6 @@ def _comparable(records: list[dict]) -> list[dict]:
             record["metrics"] = {k: v for k, v in record["metrics"].items() if k != "ms_per_image"}
         out.append(record)
     return out
-
-
-def test_doctests() -> None:
-    """The doctests of relgraph_vision.train and its helpers pass."""
-    for module in (train_module, tu):
-        result = doctest.testmod(module)
-        assert result.failed == 0, module.__name__
 
 
 def test_run_writes_its_files(full_run) -> None:

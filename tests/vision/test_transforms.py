@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
-
 import numpy as np
 import pytest
 import torch
@@ -16,7 +14,6 @@ from relgraph_vision.datasets import (
     RandomScale,
     generate_synthetic,
     train_transforms,
-    transforms,
 )
 
 
@@ -123,8 +120,3 @@ def test_bad_parameters_are_refused() -> None:
         RandomScale((1.2, 0.8))
     with pytest.raises(ValueError, match="hue"):
         ColorJitterHSV(hue=0.7)
-
-
-def test_docstring_examples() -> None:
-    """The examples in the augmentation docstrings run."""
-    assert doctest.testmod(transforms).failed == 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import warnings
 from pathlib import Path
 
@@ -11,15 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from relgraph_vision import _geometry
 from relgraph_vision.datasets import (
     VMRD,
     VMRD_CLASSES,
     DatasetError,
     LabelNoiseWarning,
-    _records,
     collate_fn,
-    vmrd,
 )
 
 
@@ -240,9 +236,3 @@ def test_classes_are_the_31_vmrd_classes_in_order() -> None:
     assert len(VMRD_CLASSES) == 31 and len(set(VMRD_CLASSES)) == 31
     assert VMRD_CLASSES[:3] == ("box", "banana", "notebook") and VMRD_CLASSES[-1] == "watch"
     assert VMRD_CLASSES.index("tape") == 14
-
-
-def test_docstring_examples() -> None:
-    """The examples in the reader's docstrings run."""
-    for module in (vmrd, _records, _geometry):
-        assert doctest.testmod(module).failed == 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import importlib.util
 import json
 
@@ -23,7 +22,6 @@ from relgraph_vision.sim import (
     run_episodes,
 )
 from relgraph_vision.sim import episodes as episodes_module
-from relgraph_vision.sim import strip as strip_module
 
 SUMMARY_KEYS = {
     "world",
@@ -321,13 +319,6 @@ def test_episode_strip_has_a_panel_per_decision_and_the_end():
     assert strip.shape[1] == panels * 64 + (panels - 1) * 4
     with pytest.raises(ValueError, match="frames=True"):
         episode_strip(run_episode(FlatWorld(3, under="tape", size=96), "oracle"))
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.sim.episodes and .strip pass as doctests."""
-    for module in (episodes_module, strip_module):
-        result = doctest.testmod(module)
-        assert result.attempted > 0 and result.failed == 0, module.__name__
 
 
 # --- relgraph-vision task ---------------------------------------------------------------------

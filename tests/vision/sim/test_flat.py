@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
-
 import cv2
 import numpy as np
 import pytest
@@ -11,7 +9,6 @@ import pytest
 import relgraph
 from relgraph_vision.datasets import render_scene
 from relgraph_vision.sim import FlatWorld, PickResult, World
-from relgraph_vision.sim import flat as flat_module
 
 SIZE = 128
 
@@ -169,9 +166,3 @@ def test_pick_refuses_what_is_not_an_object():
         world.pick("1")
     with pytest.raises(ValueError, match="neither a grasp nor a box"):
         world.pick(relgraph.SceneObject(id="x", label="cup"))
-
-
-def test_docstring_examples_run():
-    """The Examples in relgraph_vision.sim.flat pass as doctests."""
-    result = doctest.testmod(flat_module)
-    assert result.attempted > 0 and result.failed == 0

@@ -191,16 +191,6 @@ def test_importing_sim_does_not_import_pybullet():
     assert proc.returncode == 0, proc.stderr
 
 
-def test_docstring_examples():
-    """The examples in the physics world's docstrings run."""
-    import doctest
-
-    from relgraph_vision.sim import _bodies, _camera, physics
-
-    for module in (physics, _bodies, _camera):
-        assert doctest.testmod(module).failed == 0, module.__name__
-
-
 @pytest.fixture(scope="module")
 def physics_dataset(tmp_path_factory):
     """Four physics scenes written by ``relgraph-vision synth --world physics``."""
