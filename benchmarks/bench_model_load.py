@@ -33,7 +33,7 @@ def main() -> None:
     io.load_model()  # warm up: imports, first-touch of the file
     state = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
     rows = [
-        ("zip CRC-32 pass (_check_crc)", _median_ms(lambda: io._check_crc(path), args.repeats)),
+        ("zip CRC-32 pass (check_crc)", _median_ms(lambda: io.check_crc(path), args.repeats)),
         (
             "non-finite scan (_check_finite)",
             _median_ms(lambda: io._check_finite(path, state), args.repeats),

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from relgraph_vision._image import _write_rgb
+from relgraph_vision._image import write_rgb
 from relgraph_vision.io import load_model
 from relgraph_vision.sim import POLICIES, episode_strip, run_episode, run_episodes
 from relgraph_vision.sim.episodes import _world_factory, episode_target
@@ -86,7 +86,7 @@ def main() -> int:
         finally:
             if hasattr(world, "close"):
                 world.close()
-        _write_rgb(args.strip, episode_strip(episode, height=args.strip_height), str(args.strip))
+        write_rgb(args.strip, episode_strip(episode, height=args.strip_height), str(args.strip))
         print(
             f"\nwrote {args.strip}: {args.strip_policy}, episode {i} ({label}), "
             f"{episode.outcome}, {episode.picks} picks",

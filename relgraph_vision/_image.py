@@ -13,13 +13,13 @@ import numpy as np
 
 from relgraph._guard import debug_enabled, quiet_stderr
 
-__all__ = ["ImageLike", "load_image"]
+__all__ = ["ImageLike", "describe", "load_image", "write_rgb"]
 
 #: What ``detect`` accepts as one image.
 ImageLike = str | os.PathLike | np.ndarray
 
 
-def _describe(value: Any) -> str:
+def describe(value: Any) -> str:
     if isinstance(value, np.ndarray):
         return f"a {value.dtype} array of shape {value.shape}"
     return f"a {type(value).__module__}.{type(value).__qualname__}".replace("builtins.", "")
@@ -67,19 +67,19 @@ def load_image(image: ImageLike) -> np.ndarray:
         hint = " (convert it with numpy.asarray first)" if hasattr(image, "__array__") else ""
         raise TypeError(
             "image must be a file path or a numpy uint8 array (H, W, 3) in RGB; "
-            f"got {_describe(image)}{hint}"
+            f"got {describe(image)}{hint}"
         )
     if image.dtype != np.uint8:
-        raise TypeError(f"image array must have dtype uint8 (RGB, 0-255); got {_describe(image)}")
+        raise TypeError(f"image array must have dtype uint8 (RGB, 0-255); got {describe(image)}")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
         raise ValueError(
             "image array must have shape (H, W, 3) RGB, (H, W, 4) RGBA, or (H, W) / (H, W, 1) "
-            f"grayscale; got {_describe(image)}"
+            f"grayscale; got {describe(image)}"
         )
     if image.shape[0] == 0 or image.shape[1] == 0:
-        raise ValueError(f"image is empty: got {_describe(image)}")
+        raise ValueError(f"image is empty: got {describe(image)}")
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
     elif image.shape[2] == 4:
@@ -105,7 +105,7 @@ def _read_image(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def _write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
+def write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
     """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
     import cv2
 

@@ -2,16 +2,13 @@
 
 ``detect`` / ``detect_batch`` run the network; ``result_to_scene`` turns one result dict into a Scene.
 
-Also the ``relgraph-vision detect`` subcommand (``configure_detect`` / ``run_detect``).
+``scene_text`` / ``plan_text`` say a Scene and a Plan in words (``relgraph-vision detect``, the demo).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,19 +17,20 @@ import numpy as np
 
 import relgraph
 from relgraph._guard import InputError, check_output_path
-from relgraph_vision._image import ImageLike, _describe, _write_rgb, load_image
+from relgraph_vision._image import ImageLike, describe, load_image
 
 if TYPE_CHECKING:
     import torch
     from torch import nn
 
 __all__ = [
-    "configure_detect",
     "detect",
     "detect_batch",
+    "check_image_output",
     "load_image",
+    "plan_text",
     "result_to_scene",
-    "run_detect",
+    "scene_text",
 ]
 
 _RESULT_KEYS = ("boxes", "labels", "scores", "relations")
@@ -51,6 +49,11 @@ def _numpy(value: Any, dtype: Any) -> np.ndarray:
             value.detach().float().cpu().numpy() if dtype is float else value.detach().cpu().numpy()
         )
     return np.asarray(value, dtype=np.float64 if dtype is float else dtype)
+
+
+def _check_score_threshold(score_threshold: float) -> None:
+    if not 0.0 <= float(score_threshold) <= 1.0:
+        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
 
 
 def result_to_scene(
@@ -105,8 +108,7 @@ def result_to_scene(
     >>> [round(float(p), 2) for p in scene.to_matrix()[0, 1]]
     [0.8, 0.1, 0.1]
     """
-    if not 0.0 <= float(score_threshold) <= 1.0:
-        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+    _check_score_threshold(score_threshold)
     missing = [k for k in _RESULT_KEYS if k not in result]
     if missing:
         raise ValueError(
@@ -201,7 +203,7 @@ def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -
     if not hasattr(model, "config") or not callable(model):
         raise TypeError(
             "model must be a relgraph_vision network (as build_model or load_model return); "
-            f"got {_describe(model)}"
+            f"got {describe(model)}"
         )
     if checked is not None:
         model.to(checked)
@@ -291,30 +293,42 @@ def detect_batch(
     >>> len(scenes)
     2
     """
-    import torch
-
     if isinstance(images, (str, os.PathLike, np.ndarray)):
         raise TypeError(
-            f"detect_batch takes a sequence of images; got {_describe(images)} (use detect for one)"
+            f"detect_batch takes a sequence of images; got {describe(images)} (use detect for one)"
         )
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1; got {batch_size!r}")
-    if not 0.0 <= float(score_threshold) <= 1.0:
-        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+    _check_score_threshold(score_threshold)
     arrays = []
     for index, image in enumerate(images):
         try:
             arrays.append(load_image(image))
         except (TypeError, ValueError, OSError) as err:
             raise type(err)(f"images[{index}]: {err}") from err
+    where = [f"images[{index}]: " for index in range(len(arrays))]
+    return _detect_arrays(arrays, where, model, score_threshold, device, int(batch_size))
+
+
+def _detect_arrays(
+    arrays: list[np.ndarray],
+    where: list[str],
+    model: nn.Module | None,
+    score_threshold: float,
+    device: str | torch.device | None,
+    batch_size: int,
+) -> list[relgraph.Scene]:
+    """Scenes of the loaded ``arrays``; a bad image's message starts with its ``where``."""
+    import torch
+
     from relgraph_vision.model import RelGraphNet
 
     model = _resolve_model(model, device)
-    for index, array in enumerate(arrays):
+    for prefix, array in zip(where, arrays, strict=True):
         try:
             _check_resizable(array, model)
         except ValueError as err:
-            raise ValueError(f"images[{index}]: {err}") from err
+            raise ValueError(f"{prefix}{err}") from err
     target = _model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
@@ -326,8 +340,8 @@ def detect_batch(
     )
     try:
         with torch.inference_mode():
-            for start in range(0, len(arrays), int(batch_size)):
-                batch = [_to_tensor(a).to(target) for a in arrays[start : start + int(batch_size)]]
+            for start in range(0, len(arrays), batch_size):
+                batch = [_to_tensor(a).to(target) for a in arrays[start : start + batch_size]]
                 for result in model(batch, **options):
                     scenes.append(result_to_scene(result, classes, score_threshold))
     finally:
@@ -388,33 +402,13 @@ def detect(
     >>> isinstance(relgraph.plan(scene), relgraph.Plan)
     True
     """
-    image = load_image(image)  # here, so errors do not carry detect_batch's "images[0]:"
-    try:
-        return detect_batch(
-            [image], model, score_threshold=score_threshold, device=device, batch_size=1
-        )[0]
-    except ValueError as err:
-        if str(err).startswith("images[0]: "):
-            raise ValueError(str(err).removeprefix("images[0]: ")) from err
-        raise
+    image = load_image(image)
+    _check_score_threshold(score_threshold)
+    return _detect_arrays([image], [""], model, score_threshold, device, 1)[0]
 
 
 # ---------------------------------------------------------------------------------------------
-# `relgraph-vision detect`
-
-
-def _add_model_options(parser: argparse.ArgumentParser) -> None:
-    """``--model`` and ``--score-threshold``, shared by the subcommands that run detection."""
-    parser.add_argument(
-        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
-    )
-    parser.add_argument(
-        "--score-threshold",
-        type=float,
-        default=0.5,
-        metavar="P",
-        help="minimum detection score (default 0.5)",
-    )
+# Text and files for people: what `relgraph-vision detect` prints and writes
 
 
 def check_image_output(path: str | os.PathLike, option: str) -> Path:
@@ -446,27 +440,6 @@ def check_image_output(path: str | os.PathLike, option: str) -> Path:
             f"{option} {os.fspath(path)}: OpenCV has no writer for {what}; use .png or .jpg"
         )
     return out
-
-
-def configure_detect(parser: argparse.ArgumentParser) -> None:
-    """Add the arguments of ``relgraph-vision detect`` to ``parser``.
-
-    Examples
-    --------
-    >>> parser = argparse.ArgumentParser()
-    >>> configure_detect(parser)
-    >>> parser.parse_args(["pile.png", "--target", "tape"]).target
-    'tape'
-    """
-    parser.add_argument("image", metavar="IMAGE", help="image file (PNG, JPEG, ...)")
-    parser.add_argument(
-        "--target", metavar="LABEL", help="plan a safe pick order to this object (label or id)"
-    )
-    parser.add_argument("--out", metavar="PNG", help="write the annotated image here")
-    parser.add_argument("--tree", metavar="PNG", help="write the relationship tree image here")
-    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
-    _add_model_options(parser)
-    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
 
 def _relations_text(scene: relgraph.Scene, minimum: float = 0.5) -> list[str]:
@@ -509,8 +482,11 @@ def scene_text(scene: relgraph.Scene) -> str:
     return "\n".join(lines)
 
 
-def plan_text(plan: relgraph.Plan) -> str:
+def plan_text(plan: relgraph.Plan, *, one_line: bool = False) -> str:
     """A human-readable pick order: numbered steps with risks, then repairs.
+
+    With ``one_line`` only the order: labels joined by arrows, each with its risk, the steps a
+    success floor added marked (the demo's sentences use it).
 
     Examples
     --------
@@ -518,7 +494,14 @@ def plan_text(plan: relgraph.Plan) -> str:
     >>> print(plan_text(relgraph.plan(scene, target="box-0")))
     plan for box-0 (success probability 1.00):
       1. pick box-0 (box)  risk 0.00
+    >>> plan_text(relgraph.plan(scene, target="box-0"), one_line=True)
+    'box (risk 0.00)'
     """
+    if one_line:
+        added = ", added for the floor"
+        return " -> ".join(
+            f"{s.label} (risk {s.risk:.2f}{added if s.added else ''})" for s in plan.steps
+        )
     head = f"plan for {plan.target}" if plan.target is not None else "pick order"
     lines = [f"{head} (success probability {plan.success_probability:.2f}):"]
     for number, step in enumerate(plan.steps, 1):
@@ -530,49 +513,3 @@ def plan_text(plan: relgraph.Plan) -> str:
         lines.append("repairs (relations dropped to make the scene consistent):")
         lines.extend(f"  {repair}" for repair in plan.repairs)
     return "\n".join(lines)
-
-
-def run_detect(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision detect`` with parsed ``args``; return the exit status.
-
-    Prints the scene (or with ``--target`` the plan) as text or ``--json``; ``--out`` writes
-    the annotated image, ``--tree`` the relationship tree.
-    """
-    image = load_image(args.image)
-    for option in ("out", "tree"):  # fail before the slow part, not after it
-        if getattr(args, option) is not None:
-            check_image_output(getattr(args, option), f"--{option}")
-    if args.out is not None and args.out == args.tree:
-        raise InputError("--out and --tree name the same file")
-    from relgraph_vision._device import check_device
-    from relgraph_vision.io import load_model  # imports torch: only once the input is good
-
-    device = check_device(args.device, what="--device")
-    model = load_model(args.model, device=device)
-    scene = detect(image, model, score_threshold=args.score_threshold)
-    plan = relgraph.plan(scene, target=args.target) if args.target is not None else None
-
-    if args.json:
-        payload: dict[str, Any] = {"scene": json.loads(scene.model_dump_json())}
-        if plan is not None:
-            # The Plan's own JSON, less the scene printed just above it.
-            payload["plan"] = json.loads(plan.model_dump_json(exclude={"scene"}))
-        print(json.dumps(payload, indent=2))
-    else:
-        print(scene_text(scene))
-        if plan is not None:
-            print(plan_text(plan))
-
-    if args.out is not None or args.tree is not None:
-        from relgraph_vision.draw import draw, draw_tree
-
-        for option, picture in (
-            ("out", lambda: draw(image, scene, plan)),
-            ("tree", lambda: draw_tree(plan if plan is not None else scene)),
-        ):
-            path = getattr(args, option)
-            if path is None:
-                continue
-            _write_rgb(path, picture(), f"--{option} {path}")
-            print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
-    return 0

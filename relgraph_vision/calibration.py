@@ -5,8 +5,6 @@ Accuracy by intersection width, ECE and reliability data; the ``relgraph-vision 
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -15,20 +13,20 @@ from typing import Any
 
 import numpy as np
 
+from relgraph_vision.reporting import markdown_table, percent
+
 __all__ = [
     "DEFAULT_BINS",
     "TEMPERATURE_BOUNDS",
     "WIDTH_EDGES",
     "RelationSamples",
     "collect_relations",
-    "configure_calibrate",
     "expected_calibration_error",
     "fit_temperature",
     "format_report",
     "ordered_pairs",
     "relation_report",
     "reliability",
-    "run_calibrate",
     "write_reliability_diagram",
 ]
 
@@ -556,14 +554,6 @@ def relation_report(
     }
 
 
-def _pct(value: Any) -> str:
-    return (
-        "–"
-        if value is None or (isinstance(value, float) and math.isnan(value))
-        else f"{100 * value:.1f}"
-    )
-
-
 def format_report(reports: Mapping[str, Mapping[str, Any]]) -> str:
     """Markdown tables of some :func:`relation_report` results, one column group per name.
 
@@ -577,16 +567,14 @@ def format_report(reports: Mapping[str, Mapping[str, Any]]) -> str:
     | ------ | ---- | -------- | ----------- | ----- | ------ | ------- | ---------- | ---------- |
     | before | 1.00 | 80.0     | 85.0        | 90.0  | 60.0   | 0.040   | 0.100      | 0.500      |
     """
-    from relgraph_vision.evaluate import _markdown
-
     rows = [
         [
             name,
             f"{r['temperature']:.2f}",
-            _pct(r["on_under_accuracy"]),
-            _pct(r["on_under_order_accuracy"]),
-            _pct(r["three_way_accuracy"]),
-            _pct(r["scene_accuracy"]),
+            percent(r["on_under_accuracy"]),
+            percent(r["on_under_order_accuracy"]),
+            percent(r["three_way_accuracy"]),
+            percent(r["scene_accuracy"]),
             f"{r['ece']:.3f}",
             f"{r['ece_scored']:.3f}",
             f"{r['nll_scored']:.3f}",
@@ -594,7 +582,7 @@ def format_report(reports: Mapping[str, Mapping[str, Any]]) -> str:
         for name, r in reports.items()
     ]
     header = ["model", "T", "on/under", "on vs under", "3-way", "scenes"]
-    lines = _markdown([*header, "ECE all", "ECE scored", "NLL scored"], rows)
+    lines = markdown_table([*header, "ECE all", "ECE scored", "NLL scored"], rows)
     first = next(iter(reports.values()), {})
     if first.get("by_width"):
         names = list(reports)
@@ -606,9 +594,9 @@ def format_report(reports: Mapping[str, Mapping[str, Any]]) -> str:
             row = [bucket["bucket"], str(bucket["pairs"]), str(bucket["on_under_pairs"])]
             for name in names:
                 b = reports[name]["by_width"][k]
-                row += [_pct(b["three_way_accuracy"]), _pct(b["on_under_accuracy"])]
+                row += [percent(b["three_way_accuracy"]), percent(b["on_under_accuracy"])]
             width_rows.append(row)
-        lines += ["", *_markdown(head, width_rows)]
+        lines += ["", *markdown_table(head, width_rows)]
     return "\n".join(lines)
 
 
@@ -716,155 +704,3 @@ def write_reliability_diagram(
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=90)
     return path
-
-
-def _jsonable(value: Any) -> Any:
-    """NaN and infinity as None, so the JSON is standard."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
-
-
-# ---------------------------------------------------------------------------------------------
-# `relgraph-vision calibrate`
-
-_SPLITS = ("trainval", "test", "all")
-
-
-def configure_calibrate(parser: argparse.ArgumentParser) -> None:
-    """Add the options of ``relgraph-vision calibrate`` to ``parser``.
-
-    Examples
-    --------
-    >>> parser = argparse.ArgumentParser()
-    >>> configure_calibrate(parser)
-    >>> args = parser.parse_args(["--data", "d", "--split", "trainval", "--out", "m.pt"])
-    >>> args.model, args.eval_split, args.bins
-    (None, None, 10)
-    """
-    parser.add_argument("--data", required=True, metavar="DIR", help="dataset in the VMRD layout")
-    parser.add_argument(
-        "--split",
-        required=True,
-        choices=_SPLITS,
-        help="held-out image set to fit the temperature on (not the training images)",
-    )
-    parser.add_argument(
-        "--model", metavar="IN", help="model file to calibrate (default: the shipped model)"
-    )
-    parser.add_argument(
-        "--out", required=True, metavar="OUT", help="calibrated model file to write"
-    )
-    parser.add_argument(
-        "--eval-split",
-        choices=_SPLITS,
-        metavar="S",
-        help="report before/after on this image set of --data (default: the fitting set)",
-    )
-    parser.add_argument(
-        "--bins",
-        type=int,
-        default=DEFAULT_BINS,
-        metavar="B",
-        help=f"equal-width confidence bins of the ECE (default {DEFAULT_BINS})",
-    )
-    parser.add_argument("--diagram", metavar="PNG", help="write the reliability diagram here")
-    parser.add_argument("--json", metavar="PATH", help="write the figures as JSON here")
-    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run_calibrate(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision calibrate``: fit T, write the model, print the figures; return 0.
-
-    Raises
-    ------
-    UsageError, ValueError, OSError
-        On bad options, a missing or malformed dataset or model file (one line, exit 2).
-    """
-    from relgraph_vision.cli import UsageError
-
-    if args.bins < 1:
-        raise UsageError(f"--bins must be at least 1; got {args.bins}")
-    out = Path(args.out)
-    if out.is_dir():
-        raise UsageError(f"--out {args.out}: is a folder; give the model file to write")
-    for option in ("diagram", "json"):
-        value = getattr(args, option)
-        if value is not None and not Path(value).resolve().parent.is_dir():
-            raise UsageError(f"--{option} {value}: folder '{Path(value).parent}' does not exist")
-    if args.diagram is not None and Path(args.diagram).suffix.lower() != ".png":
-        raise UsageError(f"--diagram {args.diagram}: must be a .png file")
-
-    import torch
-
-    from relgraph_vision.datasets import VMRD
-    from relgraph_vision.io import load_model, save_model
-
-    fit_data = VMRD(args.data, split=args.split)
-    eval_split = args.eval_split or args.split
-    eval_data = fit_data if eval_split == args.split else VMRD(args.data, split=eval_split)
-    try:
-        device = torch.device(args.device)
-    except RuntimeError as err:
-        raise UsageError(f"--device {args.device!r}: not a torch device ({err})") from err
-    model = load_model(args.model, device=device)
-    start_t = model.relation_head.temperature
-    progress = not args.no_progress
-    fit_samples = collect_relations(model, fit_data, progress=progress)
-    if len(fit_samples.labels_ij) == 0:
-        raise ValueError(
-            f"{args.data} ({args.split}): no pair of ground-truth boxes overlaps; nothing to fit on"
-        )
-    temperature = fit_temperature(
-        fit_samples.logits_ij, fit_samples.logits_ji, fit_samples.labels_ij, fit_samples.labels_ji
-    )
-    eval_samples = (
-        fit_samples
-        if eval_data is fit_data
-        else collect_relations(model, eval_data, progress=progress)
-    )
-    reports = {
-        f"before (T = {start_t:.2f})": relation_report(eval_samples, start_t, bins=args.bins),
-        f"after (T = {temperature:.2f})": relation_report(
-            eval_samples, temperature, bins=args.bins
-        ),
-    }
-    model.relation_head.temperature = temperature
-    # An fp16 file (the shipped model) loads as fp16-exact floats: keep it fp16, losing nothing.
-    half = all(
-        torch.equal(t, t.half().float())
-        for t in model.state_dict().values()
-        if t.is_floating_point()
-    )
-    save_model(model, out, half=half)
-
-    fit_pairs = 2 * len(fit_samples.labels_ij)
-    print(
-        f"fitted T = {temperature:.3f} on {args.data} ({args.split}, {len(fit_data)} "
-        f"images, {fit_pairs} scored ordered pairs; NLL of the relation softmax, L-BFGS on log T)"
-    )
-    print(f"evaluated on {args.data} ({eval_split}, {len(eval_data)} images, ground-truth boxes):")
-    print(format_report(reports))
-    print(f"wrote {out} (relation_temperature {temperature:.4f})")
-    if args.diagram is not None:
-        write_reliability_diagram(
-            args.diagram,
-            {name: r["reliability_scored"] for name, r in reports.items()},
-            title=f"relations on ground-truth boxes, {eval_split}: overlapping pairs",
-        )
-        print(f"wrote {args.diagram}")
-    if args.json is not None:
-        payload = {
-            "fit_split": args.split,
-            "eval_split": eval_split,
-            "temperature": temperature,
-            "reports": reports,
-        }
-        Path(args.json).write_text(json.dumps(_jsonable(payload), indent=2) + "\n", "utf-8")
-        print(f"wrote {args.json}")
-    return 0

@@ -1,6 +1,7 @@
-"""The ``relgraph-vision`` command line: detect, synth, train, eval, demo, ablation and task.
+"""The ``relgraph-vision`` command line: detect, synth, train, eval, demo, ablation, task, calibrate.
 
-Each subcommand lives in its owner's module; this file only dispatches to it, importing lazily.
+Each subcommand lives in its own module of ``relgraph_vision.commands``; this file only dispatches
+to it, importing lazily.
 
 Every subcommand ``NAME`` is defined in its module by two functions,
 ``configure_NAME(parser: argparse.ArgumentParser)`` and ``run_NAME(args) -> int``. Only the
@@ -31,45 +32,36 @@ from relgraph._guard import (
     last_resort,
     one_line,
 )
+from relgraph_vision.commands import UsageError
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
 PROG = "relgraph-vision"
 
-# Subcommand -> (module defining configure_NAME / run_NAME, one-line help).
+# Subcommand -> (module defining configure_NAME / run_NAME, one-line help). ``UsageError``
+# (bad command-line input, a ValueError) is public here as in ``relgraph_vision.commands``.
 COMMANDS: dict[str, tuple[str, str]] = {
     "detect": (
-        "relgraph_vision.api",
+        "relgraph_vision.commands.detect",
         "detect objects, grasps and relations in an image; optionally plan to a target",
     ),
-    "synth": ("relgraph_vision.datasets.synthetic", "generate a synthetic VMRD-format dataset"),
-    "train": ("relgraph_vision.train", "train the network (two stages)"),
-    "eval": ("relgraph_vision.evaluate", "evaluate a model on a dataset"),
-    "demo": ("relgraph_vision.demo", "detect and plan on a synthetic scene, write the pictures"),
-    "ablation": ("relgraph_vision.train", "train and evaluate the paper's ablation table"),
+    "synth": ("relgraph_vision.commands.synth", "generate a synthetic VMRD-format dataset"),
+    "train": ("relgraph_vision.commands.train", "train the network (two stages)"),
+    "eval": ("relgraph_vision.commands.eval", "evaluate a model on a dataset"),
+    "demo": (
+        "relgraph_vision.commands.demo",
+        "detect and plan on a synthetic scene, write the pictures",
+    ),
+    "ablation": ("relgraph_vision.commands.train", "train and evaluate the paper's ablation table"),
     "task": (
-        "relgraph_vision.sim.episodes",
+        "relgraph_vision.commands.task",
         "run task episodes in a simulated world: retrieve a covered target, count collapses",
     ),
     "calibrate": (
-        "relgraph_vision.calibration",
+        "relgraph_vision.commands.calibrate",
         "fit the relation temperature on held-out ground truth; report ECE and accuracy",
     ),
 }
-
-
-class UsageError(ValueError):
-    """Bad command-line input; ``main`` prints it as one line and returns 2.
-
-    Examples
-    --------
-    >>> isinstance(UsageError("no such file 'x.png'"), ValueError)
-    True
-    """
-
-
-# An ``ArgumentParser`` whose errors are one line on stderr (no usage block), exit 2.
-_Parser = OneLineParser
 
 
 class _Unavailable(Exception):
@@ -135,13 +127,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     >>> sorted(parser._subparsers._group_actions[0].choices) == sorted(COMMANDS)
     True
     """
-    parser = _Parser(
+    parser = OneLineParser(
         prog=PROG,
         description="Perception for manipulation relationship reasoning: image -> relgraph.Scene.",
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
     add_debug_option(parser, top=True)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name, (_, help_text) in COMMANDS.items():
         child = sub.add_parser(
             name, help=help_text, description=help_text[:1].upper() + help_text[1:] + "."
@@ -150,10 +142,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         if name == command:
             _load(name, "configure")(child)
     return parser
-
-
-def _one_line(err: BaseException) -> str:
-    return one_line(err)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -211,14 +199,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into e.g. `head`, which closed early
         return 0
     except TargetNotFoundError as err:  # as `relgraph plan`: a valid request with no answer
-        print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        print(f"{PROG} {args.command}: error: {one_line(err)}", file=sys.stderr)
         return EXIT_TARGET
     except (ValueError, OSError, LookupError, RelGraphError) as err:
         if debug:
             import traceback
 
             traceback.print_exc()
-        print(f"{PROG} {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        print(f"{PROG} {args.command}: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG} {args.command}: interrupted", file=sys.stderr)

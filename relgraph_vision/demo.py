@@ -9,7 +9,6 @@ the world, which reports what moved. ``relgraph-vision demo`` is the README's ma
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,8 +18,9 @@ from typing import Any
 import numpy as np
 
 import relgraph
+from relgraph_vision.api import plan_text
 
-__all__ = ["DemoResult", "configure_demo", "demo", "demo_report", "run_demo"]
+__all__ = ["DemoResult", "check_output_folder", "demo", "demo_report"]
 
 #: Height in pixels of the strip's and the animation's pictures (captions come below).
 PANEL_HEIGHT = 240
@@ -78,8 +78,21 @@ def _check_target(target: str) -> None:
         )
 
 
-def _check_out(out: str | Path, option: str = "out") -> Path:
-    """The output folder, refused before any work if it cannot hold the pictures."""
+def check_output_folder(out: str | Path, option: str = "out") -> Path:
+    """The output folder ``out``, refused before any work if it cannot hold the pictures.
+
+    Raises
+    ------
+    NotADirectoryError
+        If ``out`` exists and is not a folder; the message starts with ``option``.
+    relgraph._guard.InputError
+        If ``episode.png`` could not be written there.
+
+    Examples
+    --------
+    >>> check_output_folder("demo-out").name
+    'demo-out'
+    """
     from relgraph._guard import check_output_path
 
     folder = Path(out)
@@ -171,11 +184,10 @@ def demo(
     >>> result.episode.outcome, result.episode.success, sorted(result.files)
     ('target', True, ['strip'])
     """
-    from relgraph_vision._image import _write_rgb
+    from relgraph_vision._image import write_rgb
     from relgraph_vision.sim.episodes import (
         POLICIES,
         _check_min_success,
-        _plan,
         _world_factory,
         make_policy,
         run_episode,
@@ -188,7 +200,7 @@ def demo(
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
     _check_min_success(min_success)
-    out = _check_out(out)
+    out = check_output_folder(out)
     world_name, make_world = _world_factory(world)
     if policy != "oracle" and model is None:
         from relgraph_vision.io import load_model
@@ -202,7 +214,7 @@ def demo(
     try:
         truth = pile.truth()
         goal = next(o for o in truth.objects if o.label == target)
-        truth_plan = _plan(truth, goal.id, min_success)
+        truth_plan = relgraph.plan(truth, target=goal.id, min_success=min_success)
         start = time.perf_counter()
         episode = run_episode(pile, chosen, target=target, frames=True)
         seconds = time.perf_counter() - start
@@ -213,26 +225,17 @@ def demo(
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"strip": out / "episode.png"}
-    _write_rgb(files["strip"], episode_strip(episode, height=PANEL_HEIGHT), str(files["strip"]))
+    write_rgb(files["strip"], episode_strip(episode, height=PANEL_HEIGHT), str(files["strip"]))
     if gif and _write_gif(out / "episode.gif", episode_panels(episode, height=PANEL_HEIGHT)):
         files["gif"] = out / "episode.gif"
     return DemoResult(world_name, policy, int(seed), truth, truth_plan, episode, files, seconds)
 
 
 # -- the printout ------------------------------------------------------------------------------
-def _order(steps: Any) -> str:
-    """Labels in pick order with each step's risk; steps a success floor added are marked."""
-    added = ", added for the floor"
-    return " -> ".join(
-        f"{s.label} (risk {s.risk:.2f}{added if getattr(s, 'added', False) else ''})" for s in steps
-    )
-
-
 def _floor(plan: relgraph.Plan) -> str:
-    floor = getattr(plan, "min_success", None)
-    if floor is None:
+    if plan.min_success is None:
         return ""
-    return f"; floor {floor:.2f} {'met' if plan.min_success_met else 'NOT met'}"
+    return f"; floor {plan.min_success:.2f} {'met' if plan.min_success_met else 'NOT met'}"
 
 
 def _names(labels: dict[str, str], ids: Any) -> str:
@@ -349,7 +352,7 @@ def demo_report(result: DemoResult) -> list[str]:
         if decision.plan is not None:
             plan = decision.plan
             lines.append(
-                f"  plan to the {target}: {_order(plan.steps)}; success probability "
+                f"  plan to the {target}: {plan_text(plan, one_line=True)}; success probability "
                 f"{plan.success_probability:.2f}{_floor(plan)}"
                 + (f"; {len(plan.repairs)} relations dropped" if plan.repairs else "")
             )
@@ -377,7 +380,7 @@ def demo_report(result: DemoResult) -> list[str]:
     if episode.outcome == "target":
         verdict = " (the same objects)" if sorted(removed) == sorted(oracle) else " (other objects)"
     lines.append(
-        f"ground truth: the oracle's plan at the start was {_order(result.truth_plan.steps)}; "
+        f"ground truth: the oracle's plan at the start was {plan_text(result.truth_plan, one_line=True)}; "
         f"the {result.policy} policy took {_names(labels, removed) or 'nothing'}{verdict}"
     )
     decisions = episode.decision_ms
@@ -387,95 +390,3 @@ def demo_report(result: DemoResult) -> list[str]:
         f"{np.mean(decisions):.0f} ms each on average: observe, detect, plan)"
     )
     return lines
-
-
-# -- `relgraph-vision demo` --------------------------------------------------------------------
-def configure_demo(parser: argparse.ArgumentParser) -> None:
-    """Add the arguments of ``relgraph-vision demo`` to ``parser``.
-
-    Examples
-    --------
-    >>> parser = argparse.ArgumentParser()
-    >>> configure_demo(parser)
-    >>> args = parser.parse_args(["--seed", "3"])
-    >>> args.target, args.seed, args.out, args.world, args.policy, args.min_success
-    ('tape', 3, 'demo-out', 'physics', 'closed', None)
-    """
-    from relgraph_vision.api import _add_model_options
-    from relgraph_vision.sim.episodes import POLICIES, WORLDS
-
-    parser.add_argument(
-        "--target", default="tape", metavar="LABEL", help="object to retrieve (default tape)"
-    )
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="pile seed (default 0)")
-    parser.add_argument(
-        "--out",
-        default="demo-out",
-        metavar="DIR",
-        help="folder for episode.png and episode.gif (default demo-out)",
-    )
-    parser.add_argument(
-        "--world",
-        choices=WORLDS,
-        default="physics",
-        help="physics (PyBullet, the sim extra) or flat (no extra) (default physics)",
-    )
-    parser.add_argument(
-        "--policy", choices=POLICIES, default="closed", help="who picks (default closed)"
-    )
-    parser.add_argument(
-        "--min-success",
-        type=float,
-        metavar="P",
-        help="success floor for the plans, in [0, 1] (default none)",
-    )
-    _add_model_options(parser)
-
-
-def _check_args(args: argparse.Namespace) -> None:
-    """Refuse bad arguments before the slow model load; the message names the option."""
-    from relgraph_vision.cli import UsageError
-    from relgraph_vision.sim.episodes import _world_factory
-
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: must be 0 or more")
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
-    if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
-        raise UsageError(f"--min-success {args.min_success}: must be in [0, 1]")
-    if args.model is not None and not Path(args.model).is_file():
-        raise UsageError(f"--model {args.model}: no such file")
-    _check_target(args.target)
-    _check_out(args.out, "--out")
-    try:
-        _world_factory(args.world)
-    except ImportError as err:
-        raise UsageError(f"--world {args.world}: {err}; or run with --world flat") from err
-
-
-def run_demo(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision demo`` with parsed ``args``: print the episode; 0 whatever its outcome."""
-    _check_args(args)
-    model = None
-    if args.policy != "oracle":
-        from relgraph_vision.io import load_model
-
-        model = load_model(args.model)
-    result = demo(
-        target=args.target,
-        seed=args.seed,
-        out=args.out,
-        model=model,
-        world=args.world,
-        policy=args.policy,
-        min_success=args.min_success,
-        score_threshold=args.score_threshold,
-    )
-    for line in demo_report(result):
-        print(line)
-    names = {"strip": "picture strip", "gif": "animation"}
-    for name, path in result.files.items():
-        print(f"wrote {path} ({names[name]})")
-    if "gif" not in result.files:
-        print("no animation: Pillow is not installed (pip install pillow)")
-    return 0

@@ -5,20 +5,17 @@ Runs :func:`relgraph_vision.detect` image by image, then scores with :mod:`relgr
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import time
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from relgraph_vision._protocol import PROTOCOLS, resolve_protocol
+from relgraph_vision._protocol import resolve_protocol
 from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
+from relgraph_vision.reporting import markdown_table, percent
 
-__all__ = ["configure_eval", "evaluate", "format_table", "run_eval"]
+__all__ = ["evaluate", "format_table"]
 
 #: The object counts of the paper's Table III (VMRD test scenes hold 2 to 5 objects).
 TABLE_COUNTS = (2, 3, 4, 5)
@@ -166,24 +163,9 @@ def evaluate(
     }
 
 
-def _percent(value: Any) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    return f"{100.0 * float(value):.1f}"
-
-
 def _by_count(results: Mapping[str, Any], key: str) -> dict[int, Any]:
     # JSON round trips turn the int keys into strings
     return {int(k): v for k, v in dict(results.get(key) or {}).items()}
-
-
-def _markdown(header: list[str], rows: list[list[str]]) -> list[str]:
-    widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        return "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"
-
-    return [line(header), line(["-" * w for w in widths]), *map(line, rows)]
 
 
 def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str:
@@ -221,15 +203,15 @@ def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str
     | IA               | 90.0 | 70.0 | – | – |
     """
     ms = results.get("ms_per_image")
-    table2 = _markdown(
+    table2 = markdown_table(
         ["mAP", "OR", "OP", "IA", "mAP-G", "time (ms)"],
         [
             [
-                _percent(results.get("mAP")),
-                _percent(results.get("OR")),
-                _percent(results.get("OP")),
-                _percent(results.get("IA")),
-                _percent(results.get("mAP_G")),
+                percent(results.get("mAP")),
+                percent(results.get("OR")),
+                percent(results.get("OP")),
+                percent(results.get("IA")),
+                percent(results.get("mAP_G")),
                 "–" if ms is None else f"{float(ms):.0f}",
             ]
         ],
@@ -237,11 +219,11 @@ def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str
     ia = _by_count(results, "IA_by_count")
     images = _by_count(results, "images_by_count")
     counts = sorted(set(TABLE_COUNTS) | set(ia))
-    table3 = _markdown(
+    table3 = markdown_table(
         ["objects in image", *map(str, counts)],
         [
             ["images", *(str(images.get(c, 0)) for c in counts)],
-            ["IA", *(_percent(ia.get(c)) for c in counts)],
+            ["IA", *(percent(ia.get(c)) for c in counts)],
         ],
     )
     protocol = results.get("protocol", "default")
@@ -250,102 +232,3 @@ def format_table(results: Mapping[str, Any], *, title: str | None = None) -> str
         heading.append(f"(protocol {protocol})")
     lines = (heading + [""] if heading else []) + table2 + [""] + table3
     return "\n".join(lines)
-
-
-def _jsonable(results: Mapping[str, Any]) -> dict[str, Any]:
-    # JSON object keys are strings: {2: 0.9} is written {"2": 0.9}; NaN (an AP-G with no
-    # positive, protocol vmrn) is not JSON and is written null
-    def plain(v: Any) -> Any:
-        return None if isinstance(v, float) and math.isnan(v) else v
-
-    return {
-        key: {str(k): plain(v) for k, v in value.items()}
-        if isinstance(value, Mapping)
-        else plain(value)
-        for key, value in results.items()
-    }
-
-
-# ---------------------------------------------------------------------------------------------
-# `relgraph-vision eval`
-
-
-def configure_eval(parser: argparse.ArgumentParser) -> None:
-    """Add the options of ``relgraph-vision eval`` to ``parser``.
-
-    Examples
-    --------
-    >>> parser = argparse.ArgumentParser()
-    >>> configure_eval(parser)
-    >>> args = parser.parse_args(["--data", "vmrd", "--json", "out.json"])
-    >>> args.split, args.model, args.json, args.protocol
-    ('test', None, 'out.json', 'default')
-    """
-    parser.add_argument("--data", required=True, metavar="DIR", help="dataset in the VMRD layout")
-    parser.add_argument(
-        "--split",
-        choices=("test", "trainval", "all"),
-        default="test",
-        help="image set to evaluate (default: test)",
-    )
-    parser.add_argument(
-        "--model", metavar="PATH", help="model file (default: the shipped default model)"
-    )
-    parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON to OUT")
-    parser.add_argument(
-        "--score-threshold",
-        type=float,
-        default=0.5,
-        help="detection score kept for the relation metrics (default: 0.5)",
-    )
-    parser.add_argument("--device", help="torch device, e.g. cuda (default: cpu)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--protocol",
-        choices=tuple(PROTOCOLS),
-        default="default",
-        help="scoring conventions: the project's (default) or the VMRN reference code's (vmrn)",
-    )
-
-
-def run_eval(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision eval``: print the tables, optionally write the JSON; return 0.
-
-    Raises
-    ------
-    ValueError, OSError
-        On a missing or malformed dataset or model file (the CLI prints one line, exit 2).
-    """
-    from relgraph._guard import check_output_path
-    from relgraph_vision._device import check_device
-    from relgraph_vision.datasets import VMRD
-    from relgraph_vision.io import load_model
-
-    if args.json:  # before the long evaluation, not after it
-        check_output_path(args.json, "--json", create_parents=True)
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise ValueError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
-    device = str(check_device(args.device or "cpu", what="--device"))
-    dataset = VMRD(args.data, split=args.split)
-    model = load_model(args.model, device=device)
-    results = evaluate(
-        model,
-        dataset,
-        score_threshold=args.score_threshold,
-        device=device,
-        progress=not args.no_progress,
-        protocol=args.protocol,
-    )
-    model_name = args.model or "default model"
-    print(
-        format_table(
-            results, title=f"{args.data} ({args.split}, {len(dataset)} images), {model_name}"
-        )
-    )
-    if args.json:
-        path = Path(args.json)
-        if path.parent != Path():
-            path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_jsonable(results), indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {path}")
-    return 0

@@ -38,6 +38,8 @@ __all__ = [
     "FORMAT_VERSION",
     "ModelFileError",
     "ModelNotFoundError",
+    "check_crc",
+    "check_state",
     "load_model",
     "load_weights",
     "save_model",
@@ -160,7 +162,7 @@ def _read(path: Path) -> dict[str, Any]:
         raise ModelNotFoundError(f"no model file at '{path}'")
     if path.is_dir():
         raise ModelFileError(f"'{path}' is a folder, not a model file")
-    _check_crc(path)
+    check_crc(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except OSError:
@@ -225,7 +227,7 @@ def _kind(value: Any) -> str:
     return f"{'an' if name[0] in 'aeiou' else 'a'} {name}{shown}"
 
 
-def _check_crc(path: Path, what: str = "relgraph-vision model file") -> None:
+def check_crc(path: Path, what: str = "relgraph-vision model file") -> None:
     """Raise ``ModelFileError`` if a member of the file's zip archive fails its CRC-32.
 
     ``torch.save`` writes a zip archive with a CRC-32 per member, but ``torch.load`` does not
@@ -282,7 +284,7 @@ def _resolve(path: str | os.PathLike[str] | None) -> Path:
     return default
 
 
-def _check_state(path: Path, model: nn.Module, state: dict[str, torch.Tensor]) -> None:
+def check_state(path: Path, model: nn.Module, state: dict[str, torch.Tensor]) -> None:
     """Raise ``ModelFileError`` listing how ``state`` does not fit ``model``."""
     expected = model.state_dict()
     problems = []
@@ -386,7 +388,7 @@ def load_model(
         )
     state = payload["state_dict"]
     model = build_model(config)
-    _check_state(path, model, state)
+    check_state(path, model, state)
     # load_state_dict copies into the network's own tensors, casting fp16 files back.
     model.load_state_dict(state, strict=True)
     from relgraph_vision.relation_head import check_temperature
@@ -441,7 +443,7 @@ def load_weights(
     path = _resolve(path)
     state = _read(path)["state_dict"]
     if strict:
-        _check_state(path, model, state)
+        check_state(path, model, state)
     expected = model.state_dict()
     matching = {k: v for k, v in state.items() if k in expected and v.shape == expected[k].shape}
     if not matching:

@@ -15,11 +15,9 @@ from relgraph_vision.datasets._records import DatasetError
 from relgraph_vision.datasets.synthetic import (
     GENERATOR_VERSION,
     SYNTHETIC_CLASSES,
-    configure_synth,
     generate_scene,
     generate_synthetic,
     render_scene,
-    run_synth,
 )
 from relgraph_vision.datasets.transforms import (
     ColorJitterHSV,
@@ -42,10 +40,8 @@ __all__ = [
     "VMRD",
     "VMRD_CLASSES",
     "collate_fn",
-    "configure_synth",
     "generate_scene",
     "generate_synthetic",
     "render_scene",
-    "run_synth",
     "train_transforms",
 ]

@@ -5,7 +5,6 @@ Rendered with numpy and OpenCV; boxes, relations and grasps come from the drawin
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from collections.abc import Sequence
@@ -24,11 +23,9 @@ __all__ = [
     "MAX_OCCLUSION",
     "SYNTHETIC_CLASSES",
     "WORLDS",
-    "configure_synth",
     "generate_scene",
     "generate_synthetic",
     "render_scene",
-    "run_synth",
 ]
 
 #: Bumped whenever the same seed would draw different files; written to ``synthetic.json``.
@@ -611,42 +608,3 @@ def generate_synthetic(
     }
     (root / "synthetic.json").write_text(json.dumps(meta, indent=2) + "\n")
     return root
-
-
-def configure_synth(parser: argparse.ArgumentParser) -> None:
-    """Add the ``relgraph-vision synth`` options to ``parser``."""
-    parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
-    parser.add_argument("--n", type=int, default=2000, help="number of scenes (default 2000)")
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
-    parser.add_argument("--size", type=int, default=320, help="image side in pixels (default 320)")
-    parser.add_argument(
-        "--test-fraction",
-        type=float,
-        default=0.1,
-        help="share of scenes in the test split (default 0.1)",
-    )
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    parser.add_argument(
-        "--world",
-        choices=WORLDS,
-        default="flat",
-        help="flat drawings (default) or PyBullet piles (needs the 'sim' extra)",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-def run_synth(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision synth``: generate the dataset and print where it is."""
-    root = generate_synthetic(
-        args.out,
-        args.n,
-        args.seed,
-        size=args.size,
-        test_fraction=args.test_fraction,
-        jobs=args.jobs,
-        progress=not args.no_progress,
-        world=getattr(args, "world", "flat"),
-    )
-    meta = json.loads((root / "synthetic.json").read_text())
-    print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")
-    return 0

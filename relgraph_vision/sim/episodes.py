@@ -5,9 +5,6 @@ Four policies (oracle, open, closed, naive) run in any World; ``relgraph-vision 
 
 from __future__ import annotations
 
-import argparse
-import inspect
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -31,12 +28,10 @@ __all__ = [
     "OpenLoopPolicy",
     "OraclePolicy",
     "Policy",
-    "configure_task",
     "episode_target",
     "make_policy",
     "run_episode",
     "run_episodes",
-    "run_task",
     "summary_table",
 ]
 
@@ -94,12 +89,8 @@ class Policy(Protocol):
         ...
 
 
-def _supports_min_success() -> bool:
-    return "min_success" in inspect.signature(relgraph.plan).parameters
-
-
 def _check_min_success(min_success: float | None) -> None:
-    """Refuse a bad success floor, or one this relgraph cannot plan with."""
+    """Refuse a bad success floor."""
     if min_success is None:
         return
     if (
@@ -108,11 +99,6 @@ def _check_min_success(min_success: float | None) -> None:
         or not 0.0 <= float(min_success) <= 1.0
     ):
         raise ValueError(f"min_success must be None or a number in [0, 1]; got {min_success!r}")
-    if not _supports_min_success():
-        raise ValueError(
-            "min_success needs relgraph.plan(..., min_success=...), the success floor of "
-            "issue 11, which this relgraph does not have; leave min_success out"
-        )
 
 
 def _plan(scene: relgraph.Scene, target: str, min_success: float | None) -> relgraph.Plan:
@@ -736,121 +722,3 @@ def summary_table(summaries: Sequence[dict[str, Any]]) -> str:
             ).rstrip()
         )
     return "\n".join(lines)
-
-
-# -- `relgraph-vision task` -------------------------------------------------------------------
-def configure_task(parser: argparse.ArgumentParser) -> None:
-    """Add the arguments of ``relgraph-vision task`` to ``parser``.
-
-    Examples
-    --------
-    >>> parser = argparse.ArgumentParser()
-    >>> configure_task(parser)
-    >>> args = parser.parse_args(["--world", "flat", "--policy", "oracle", "--episodes", "3"])
-    >>> args.world, args.policy, args.episodes, args.seed
-    ('flat', 'oracle', 3, 0)
-    """
-    parser.add_argument(
-        "--world", choices=WORLDS, default="physics", help="where to run (default physics)"
-    )
-    parser.add_argument(
-        "--policy", choices=POLICIES, default="closed", help="who picks (default closed)"
-    )
-    parser.add_argument(
-        "--episodes", type=int, default=100, metavar="N", help="number of piles (default 100)"
-    )
-    parser.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="seed of the piles (default 0)"
-    )
-    parser.add_argument(
-        "--target",
-        metavar="LABEL",
-        help="class to retrieve in every pile (default: drawn per episode from the seed)",
-    )
-    parser.add_argument("--json", metavar="PATH", help="write the summary and episodes here")
-    parser.add_argument(
-        "--min-success",
-        type=float,
-        metavar="P",
-        help="success floor for the plans, in [0, 1] (needs relgraph.plan's min_success)",
-    )
-    parser.add_argument(
-        "--size", type=int, default=320, metavar="PX", help="camera image side (default 320)"
-    )
-    parser.add_argument(
-        "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
-    )
-    from relgraph_vision.api import _add_model_options
-
-    _add_model_options(parser)
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-def _check_args(args: argparse.Namespace) -> None:
-    """Refuse bad arguments before anything slow starts; the message names the option."""
-    from relgraph_vision.cli import UsageError
-    from relgraph_vision.datasets.synthetic import SIZE_RANGE, SYNTHETIC_CLASSES
-
-    if args.episodes < 1:
-        raise UsageError(f"--episodes {args.episodes}: must be at least 1")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: must be non-negative")
-    if args.target is not None and args.target not in SYNTHETIC_CLASSES:
-        raise UsageError(
-            f"--target {args.target!r}: not a synthetic class; choose one of "
-            + ", ".join(SYNTHETIC_CLASSES)
-        )
-    low, high = SIZE_RANGE
-    if not low <= args.size <= high:
-        raise UsageError(f"--size {args.size}: must be in [{low}, {high}]")
-    if args.objects is not None and not 2 <= args.objects <= 15:
-        raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
-    if args.min_success is not None:
-        if not 0.0 <= args.min_success <= 1.0:
-            raise UsageError(f"--min-success {args.min_success}: must be in [0, 1]")
-        if not _supports_min_success():
-            raise UsageError(
-                "--min-success: this relgraph.plan has no success floor (min_success, issue 11)"
-            )
-    if args.json is not None:
-        path = Path(args.json)
-        if path.is_dir():
-            raise UsageError(f"--json {args.json}: is a folder, not a file")
-        if not path.resolve().parent.is_dir():
-            raise UsageError(f"--json {args.json}: folder '{path.parent}' does not exist")
-    if args.model is not None and not Path(args.model).is_file():
-        raise UsageError(f"--model {args.model}: no such file")
-
-
-def run_task(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision task`` with parsed ``args``: episodes, a table on stdout, ``--json``."""
-    from relgraph_vision.cli import UsageError
-
-    _check_args(args)
-    try:
-        _world_factory(args.world)
-    except ImportError as err:
-        raise UsageError(f"--world {args.world}: {err}") from err
-    summary = run_episodes(
-        args.world,
-        args.policy,
-        args.episodes,
-        args.seed,
-        target=args.target,
-        model=args.model,
-        min_success=args.min_success,
-        size=args.size,
-        n_objects=args.objects,
-        score_threshold=args.score_threshold,
-        progress=not args.no_progress,
-    )
-    summary["model"] = args.model if args.policy != "oracle" else None
-    print(summary_table([summary]))
-    outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items())
-    print(f"outcomes: {outcomes}")
-    if args.json is not None:
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"wrote {args.json}")
-    return 0

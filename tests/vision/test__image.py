@@ -49,10 +49,10 @@ def test_public_names_still_point_at_the_loader():
 
 
 def test_write_rgb_round_trips_through_load_image(tmp_path):
-    """An RGB array written by _write_rgb reads back unchanged (PNG, channel order kept)."""
+    """An RGB array written by write_rgb reads back unchanged (PNG, channel order kept)."""
     image = np.zeros((4, 5, 3), np.uint8)
     image[..., 0] = 200  # red
-    _image._write_rgb(tmp_path / "red.png", image, "red.png")
+    _image.write_rgb(tmp_path / "red.png", image, "red.png")
     assert (_image.load_image(tmp_path / "red.png") == image).all()
 
 

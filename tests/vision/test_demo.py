@@ -12,6 +12,7 @@ import relgraph
 import relgraph_vision.api
 from relgraph_vision import demo as demo_module
 from relgraph_vision.cli import main
+from relgraph_vision.commands import demo as demo_command
 from relgraph_vision.sim import FlatWorld, PickResult
 
 
@@ -152,9 +153,9 @@ def test_run_demo_prints_the_steps_the_outcome_and_the_files(
         lambda world: ("flat", _recording(truthful_detect, FlatWorld)),
     )
     parser = argparse.ArgumentParser()
-    demo_module.configure_demo(parser)
+    demo_command.configure_demo(parser)
     args = parser.parse_args(["--world", "flat", "--seed", "2", "--out", str(tmp_path)])
-    assert demo_module.run_demo(args) == 0
+    assert demo_command.run_demo(args) == 0
     out = capsys.readouterr().out
     assert out.startswith("flat pile, seed 2:") and "step 1: detected:" in out
     assert "plan to the tape:" in out and "(risk " in out and "nothing else moved" in out

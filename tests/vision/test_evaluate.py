@@ -12,7 +12,8 @@ import torch
 from torch import nn
 
 from relgraph import Grasp, Scene
-from relgraph_vision.evaluate import configure_eval, evaluate, format_table, run_eval
+from relgraph_vision.commands.eval import configure_eval, run_eval
+from relgraph_vision.evaluate import evaluate, format_table
 
 CLASSES = ("tape", "box", "notebook")
 KEYS = {"mAP", "OR", "OP", "IA", "IA_by_count", "mAP_G", "ms_per_image", "tp", "fp", "gt_pairs"}
@@ -272,8 +273,8 @@ def test_eval_cli_takes_protocol(tmp_path, monkeypatch, capsys):
 
 def test_json_writes_nan_as_null(tmp_path, monkeypatch):
     """A NaN AP-G (protocol vmrn, a class without positives) is written as JSON null."""
-    from relgraph_vision.evaluate import _jsonable
+    from relgraph_vision.reporting import jsonable
 
-    text = json.dumps(_jsonable({"AP_G": {"pen": float("nan"), "cup": 1.0}, "mAP_G": 1.0}))
+    text = json.dumps(jsonable({"AP_G": {"pen": float("nan"), "cup": 1.0}, "mAP_G": 1.0}))
     assert json.loads(text) == {"AP_G": {"pen": None, "cup": 1.0}, "mAP_G": 1.0}
     assert "NaN" not in text

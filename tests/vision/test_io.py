@@ -316,6 +316,6 @@ def test_shipped_default_model_passes_every_check():
     """The shipped default.pt (written before the checks existed) passes CRC and finite checks."""
     if not vio.DEFAULT_MODEL_PATH.exists():
         pytest.skip("no default model installed")
-    vio._check_crc(vio.DEFAULT_MODEL_PATH)
+    vio.check_crc(vio.DEFAULT_MODEL_PATH)
     payload = vio._read(vio.DEFAULT_MODEL_PATH)
     assert payload["format_version"] == 1 and payload["state_dict"]

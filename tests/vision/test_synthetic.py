@@ -10,16 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from relgraph_vision.commands.synth import configure_synth, run_synth
 from relgraph_vision.datasets import (
     GENERATOR_VERSION,
     SYNTHETIC_CLASSES,
     VMRD,
     VMRD_CLASSES,
     _shapes,
-    configure_synth,
     generate_synthetic,
     render_scene,
-    run_synth,
     synthetic,
 )
 

@@ -17,16 +17,20 @@ pytest.importorskip("torchvision")
 
 from relgraph_vision import _train_utils as tu  # noqa: E402
 from relgraph_vision import train as train_module  # noqa: E402
+from relgraph_vision.commands import train as train_command  # noqa: E402
+from relgraph_vision.commands.train import config_from_args, configure_train  # noqa: E402
 from relgraph_vision.config import ModelConfig, build_model  # noqa: E402
 from relgraph_vision.datasets import generate_synthetic  # noqa: E402
 from relgraph_vision.train import (  # noqa: E402
     TrainConfig,
-    _config_from_args,
     ablation,
-    configure_train,
     format_ablation,
     train,
 )
+from relgraph_vision.train import ablations as ablation_module  # noqa: E402
+from relgraph_vision.train import checkpoint as checkpoint_module  # noqa: E402
+from relgraph_vision.train import config as config_module  # noqa: E402
+from relgraph_vision.train import trainer as trainer_module  # noqa: E402
 
 TINY_MODEL = ModelConfig.preset("cpu", min_size=64, max_size=96)
 DETECTOR = ("backbone.", "rpn.", "roi_heads.")
@@ -92,8 +96,9 @@ def _comparable(records: list[dict]) -> list[dict]:
 
 
 def test_doctests() -> None:
-    """The doctests of relgraph_vision.train and its helpers pass."""
-    for module in (train_module, tu):
+    """The doctests of relgraph_vision.train's modules, its command and its helpers pass."""
+    modules = (train_module, config_module, trainer_module, checkpoint_module, ablation_module)
+    for module in (*modules, train_command, tu):
         result = doctest.testmod(module)
         assert result.failed == 0, module.__name__
 
@@ -224,7 +229,7 @@ def test_joint_stage_trains_everything_and_resumes_exactly(full_run, config, tmp
     records = [r for r in tu.read_jsonl(tmp_path / "whole" / "metrics.jsonl")]
     train_records = [r for r in records if r["kind"] == "train"]
     assert [r["stage"] for r in train_records] == [2, 3, 3]
-    assert set(train_records[-1]["losses"]) == set(train_module._STAGE_LOSSES[3])
+    assert set(train_records[-1]["losses"]) == set(config_module.STAGE_LOSSES[3])
     assert train_records[-1]["lr"] == 1e-3
     assert [r["stage"] for r in records if r["kind"] == "eval"] == [2, 3]
 
@@ -245,20 +250,20 @@ def test_stage_optimizers() -> None:
     """Stage 2 may use another optimizer and learning rate; None falls back to stage 1's."""
     params = [torch.nn.Parameter(torch.zeros(2))]
     base = TrainConfig(data="d", lr=0.1)
-    assert isinstance(train_module._optimizer(params, 2, base), torch.optim.SGD)
+    assert isinstance(trainer_module.make_optimizer(params, 2, base), torch.optim.SGD)
     mixed = base.model_copy(update={"stage2_optimizer": "adamw", "stage2_lr": 1e-3})
     first, second = (
-        train_module._optimizer(params, 1, mixed),
-        train_module._optimizer(params, 2, mixed),
+        trainer_module.make_optimizer(params, 1, mixed),
+        trainer_module.make_optimizer(params, 2, mixed),
     )
     assert isinstance(first, torch.optim.SGD) and first.param_groups[0]["lr"] == 0.1
     assert isinstance(second, torch.optim.AdamW) and second.param_groups[0]["lr"] == 1e-3
     # stage 3 takes stage 2's optimizer, and its own lr when given
-    joint = train_module._optimizer(params, 3, mixed)
+    joint = trainer_module.make_optimizer(params, 3, mixed)
     assert isinstance(joint, torch.optim.AdamW) and joint.param_groups[0]["lr"] == 1e-3
-    own = train_module._optimizer(params, 3, mixed.model_copy(update={"stage3_lr": 1e-4}))
+    own = trainer_module.make_optimizer(params, 3, mixed.model_copy(update={"stage3_lr": 1e-4}))
     assert own.param_groups[0]["lr"] == 1e-4
-    assert train_module._optimizer(params, 3, base).param_groups[0]["lr"] == 0.1
+    assert trainer_module.make_optimizer(params, 3, base).param_groups[0]["lr"] == 0.1
     with pytest.raises(ValueError, match="optimizer"):
         TrainConfig(data="d", optimizer="adam")
 
@@ -347,23 +352,23 @@ def test_cli_config_resolution(full_run, tmp_path: Path) -> None:
     """Flags override the preset or --config file; --resume alone reuses the run's config.json."""
     out, _ = full_run
     args = _train_args(["--out", str(out), "--resume", "--stage2-iters", "5", "--no-augment"])
-    resumed = _config_from_args(args, out)
+    resumed = config_from_args(args, out)
     saved = TrainConfig.model_validate_json((out / "config.json").read_text())
     assert resumed == saved.model_copy(update={"stage2_iters": 5, "augment": False})
     args = _train_args(["--data", "d", "--out", "o", "--preset", "vgg16", "--batch-size", "4"])
-    assert _config_from_args(args).model_dump() == {
+    assert config_from_args(args).model_dump() == {
         **TrainConfig.preset("vgg16", data="d").model_dump(),
         "batch_size": 4,
     }
     (tmp_path / "cfg.json").write_text(json.dumps({"data": "d", "lr": 0.01}))
     args = _train_args(["--config", str(tmp_path / "cfg.json"), "--out", "o"])
-    assert _config_from_args(args).lr == 0.01
+    assert config_from_args(args).lr == 0.01
     args = _train_args(
         ["--data", "d", "--out", "o", "--preset", "vgg16", "--backbone-weights", "w.pth"]
     )
-    assert _config_from_args(args).model == ModelConfig.preset("vgg16", weights_path="w.pth")
+    assert config_from_args(args).model == ModelConfig.preset("vgg16", weights_path="w.pth")
     with pytest.raises(ValueError, match="--data"):
-        _config_from_args(_train_args(["--out", "o"]))
+        config_from_args(_train_args(["--out", "o"]))
 
 
 def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -302,13 +302,12 @@ def test_min_success_is_passed_only_when_set(monkeypatch):
     assert seen[0] is None and seen[-1] == 0.9
 
 
-def test_min_success_without_support_or_out_of_range_is_refused(monkeypatch):
-    """A floor outside [0, 1], or one that relgraph.plan cannot take, is a clear ValueError."""
+def test_min_success_out_of_range_is_refused():
+    """A floor outside [0, 1] (or not a number) is a clear ValueError naming the range."""
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         make_policy("oracle", min_success=1.5)
-    monkeypatch.setattr(relgraph, "plan", lambda scene, target=None: None)
-    with pytest.raises(ValueError, match="issue 11"):
-        make_policy("closed", min_success=0.9)
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        make_policy("closed", min_success=True)
 
 
 # --- the strip --------------------------------------------------------------------------------

@@ -1,0 +1,141 @@
+"""Options shared by several ``relgraph-vision`` subcommands, their checks, and ``UsageError``.
+
+Each ``add_*`` adds one option with the same name, default and help wherever it appears; each
+``check_*`` refuses a bad value before anything slow starts, in one line naming the option.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = [
+    "UsageError",
+    "add_min_success_option",
+    "add_model_options",
+    "add_policy_option",
+    "add_world_option",
+    "check_min_success",
+    "check_model",
+    "check_score_threshold",
+    "check_seed",
+    "check_target",
+    "check_world",
+]
+
+
+class UsageError(ValueError):
+    """Bad command-line input; ``main`` prints it as one line and returns 2.
+
+    Examples
+    --------
+    >>> isinstance(UsageError("no such file 'x.png'"), ValueError)
+    True
+    """
+
+
+def add_model_options(parser: argparse.ArgumentParser) -> None:
+    """``--model`` and ``--score-threshold``, shared by the subcommands that run detection.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> add_model_options(parser)
+    >>> args = parser.parse_args(["--score-threshold", "0.3"])
+    >>> args.model, args.score_threshold
+    (None, 0.3)
+    """
+    parser.add_argument(
+        "--model", metavar="PATH", help="model file from save_model (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="minimum detection score (default 0.5)",
+    )
+
+
+def add_world_option(parser: argparse.ArgumentParser, *, default: str, help: str) -> None:
+    """``--world``, one of :data:`relgraph_vision.sim.WORLDS`."""
+    from relgraph_vision.sim import WORLDS
+
+    parser.add_argument("--world", choices=WORLDS, default=default, help=help)
+
+
+def add_policy_option(parser: argparse.ArgumentParser) -> None:
+    """``--policy``, one of :data:`relgraph_vision.sim.POLICIES` (default closed)."""
+    from relgraph_vision.sim import POLICIES
+
+    parser.add_argument(
+        "--policy", choices=POLICIES, default="closed", help="who picks (default closed)"
+    )
+
+
+def add_min_success_option(parser: argparse.ArgumentParser, *, help: str) -> None:
+    """``--min-success P``, the plans' success floor (default none)."""
+    parser.add_argument("--min-success", type=float, metavar="P", help=help)
+
+
+def check_model(args: argparse.Namespace) -> None:
+    """``--model`` names a file (or is left out: the shipped model)."""
+    if args.model is not None and not Path(args.model).is_file():
+        raise UsageError(f"--model {args.model}: no such file")
+
+
+def check_score_threshold(args: argparse.Namespace) -> None:
+    """``--score-threshold`` is in [0, 1].
+
+    Examples
+    --------
+    >>> check_score_threshold(argparse.Namespace(score_threshold=2.0))
+    Traceback (most recent call last):
+    ...
+    relgraph_vision.commands._options.UsageError: --score-threshold 2.0: must be in [0, 1]
+    """
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
+
+
+def check_seed(args: argparse.Namespace) -> None:
+    """``--seed`` is 0 or more."""
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be 0 or more")
+
+
+def check_min_success(args: argparse.Namespace) -> None:
+    """``--min-success``, when given, is in [0, 1]."""
+    if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
+        raise UsageError(f"--min-success {args.min_success}: must be in [0, 1]")
+
+
+def check_target(args: argparse.Namespace) -> None:
+    """``--target``, when given, is a class the synthetic generator draws.
+
+    Examples
+    --------
+    >>> check_target(argparse.Namespace(target="tape"))
+    >>> check_target(argparse.Namespace(target="sofa"))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    relgraph_vision.commands._options.UsageError: --target 'sofa': not drawn by the synthetic generator; choose one of ...
+    """
+    from relgraph_vision.datasets import SYNTHETIC_CLASSES
+
+    if args.target is not None and args.target not in SYNTHETIC_CLASSES:
+        raise UsageError(
+            f"--target {args.target!r}: not drawn by the synthetic generator; choose one of "
+            + ", ".join(sorted(SYNTHETIC_CLASSES))
+        )
+
+
+def check_world(args: argparse.Namespace, hint: str = "") -> None:
+    """``--world`` can be built here (the physics world needs pybullet); ``hint`` ends the line."""
+    # The world table lives with the worlds; it says what a world needs to be built.
+    from relgraph_vision.sim.episodes import _world_factory
+
+    try:
+        _world_factory(args.world)
+    except ImportError as err:
+        raise UsageError(f"--world {args.world}: {err}{hint}") from err

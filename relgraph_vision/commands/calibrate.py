@@ -1,0 +1,160 @@
+"""``relgraph-vision calibrate``: fit the relation temperature on held-out ground truth; write the model.
+
+Prints ECE and accuracy before and after; ``--diagram`` and ``--json`` keep them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from relgraph_vision.calibration import DEFAULT_BINS
+from relgraph_vision.commands._options import UsageError
+from relgraph_vision.reporting import jsonable
+
+__all__ = ["configure_calibrate", "run_calibrate"]
+
+#: The image sets of a VMRD-layout dataset.
+SPLITS = ("trainval", "test", "all")
+
+
+def configure_calibrate(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``relgraph-vision calibrate`` to ``parser``.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> configure_calibrate(parser)
+    >>> args = parser.parse_args(["--data", "d", "--split", "trainval", "--out", "m.pt"])
+    >>> args.model, args.eval_split, args.bins
+    (None, None, 10)
+    """
+    parser.add_argument("--data", required=True, metavar="DIR", help="dataset in the VMRD layout")
+    parser.add_argument(
+        "--split",
+        required=True,
+        choices=SPLITS,
+        help="held-out image set to fit the temperature on (not the training images)",
+    )
+    parser.add_argument(
+        "--model", metavar="IN", help="model file to calibrate (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--out", required=True, metavar="OUT", help="calibrated model file to write"
+    )
+    parser.add_argument(
+        "--eval-split",
+        choices=SPLITS,
+        metavar="S",
+        help="report before/after on this image set of --data (default: the fitting set)",
+    )
+    parser.add_argument(
+        "--bins",
+        type=int,
+        default=DEFAULT_BINS,
+        metavar="B",
+        help=f"equal-width confidence bins of the ECE (default {DEFAULT_BINS})",
+    )
+    parser.add_argument("--diagram", metavar="PNG", help="write the reliability diagram here")
+    parser.add_argument("--json", metavar="PATH", help="write the figures as JSON here")
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision calibrate``: fit T, write the model, print the figures; return 0.
+
+    Raises
+    ------
+    UsageError, ValueError, OSError
+        On bad options, a missing or malformed dataset or model file (one line, exit 2).
+    """
+    from relgraph_vision.calibration import (
+        collect_relations,
+        fit_temperature,
+        format_report,
+        relation_report,
+        write_reliability_diagram,
+    )
+
+    if args.bins < 1:
+        raise UsageError(f"--bins must be at least 1; got {args.bins}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {args.out}: is a folder; give the model file to write")
+    for option in ("diagram", "json"):
+        value = getattr(args, option)
+        if value is not None and not Path(value).resolve().parent.is_dir():
+            raise UsageError(f"--{option} {value}: folder '{Path(value).parent}' does not exist")
+    if args.diagram is not None and Path(args.diagram).suffix.lower() != ".png":
+        raise UsageError(f"--diagram {args.diagram}: must be a .png file")
+
+    import torch
+
+    from relgraph_vision.datasets import VMRD
+    from relgraph_vision.io import load_model, save_model
+
+    fit_data = VMRD(args.data, split=args.split)
+    eval_split = args.eval_split or args.split
+    eval_data = fit_data if eval_split == args.split else VMRD(args.data, split=eval_split)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as err:
+        raise UsageError(f"--device {args.device!r}: not a torch device ({err})") from err
+    model = load_model(args.model, device=device)
+    start_t = model.relation_head.temperature
+    progress = not args.no_progress
+    fit_samples = collect_relations(model, fit_data, progress=progress)
+    if len(fit_samples.labels_ij) == 0:
+        raise ValueError(
+            f"{args.data} ({args.split}): no pair of ground-truth boxes overlaps; nothing to fit on"
+        )
+    temperature = fit_temperature(
+        fit_samples.logits_ij, fit_samples.logits_ji, fit_samples.labels_ij, fit_samples.labels_ji
+    )
+    eval_samples = (
+        fit_samples
+        if eval_data is fit_data
+        else collect_relations(model, eval_data, progress=progress)
+    )
+    reports = {
+        f"before (T = {start_t:.2f})": relation_report(eval_samples, start_t, bins=args.bins),
+        f"after (T = {temperature:.2f})": relation_report(
+            eval_samples, temperature, bins=args.bins
+        ),
+    }
+    model.relation_head.temperature = temperature
+    # An fp16 file (the shipped model) loads as fp16-exact floats: keep it fp16, losing nothing.
+    half = all(
+        torch.equal(t, t.half().float())
+        for t in model.state_dict().values()
+        if t.is_floating_point()
+    )
+    save_model(model, out, half=half)
+
+    fit_pairs = 2 * len(fit_samples.labels_ij)
+    print(
+        f"fitted T = {temperature:.3f} on {args.data} ({args.split}, {len(fit_data)} "
+        f"images, {fit_pairs} scored ordered pairs; NLL of the relation softmax, L-BFGS on log T)"
+    )
+    print(f"evaluated on {args.data} ({eval_split}, {len(eval_data)} images, ground-truth boxes):")
+    print(format_report(reports))
+    print(f"wrote {out} (relation_temperature {temperature:.4f})")
+    if args.diagram is not None:
+        write_reliability_diagram(
+            args.diagram,
+            {name: r["reliability_scored"] for name, r in reports.items()},
+            title=f"relations on ground-truth boxes, {eval_split}: overlapping pairs",
+        )
+        print(f"wrote {args.diagram}")
+    if args.json is not None:
+        payload = {
+            "fit_split": args.split,
+            "eval_split": eval_split,
+            "temperature": temperature,
+            "reports": reports,
+        }
+        Path(args.json).write_text(json.dumps(jsonable(payload), indent=2) + "\n", "utf-8")
+        print(f"wrote {args.json}")
+    return 0

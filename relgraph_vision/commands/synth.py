@@ -1,0 +1,54 @@
+"""``relgraph-vision synth``: write a synthetic dataset in the VMRD layout (flat or PyBullet piles).
+
+The options are :func:`relgraph_vision.datasets.generate_synthetic`'s arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from relgraph_vision.commands._options import add_world_option
+
+__all__ = ["configure_synth", "run_synth"]
+
+
+def configure_synth(parser: argparse.ArgumentParser) -> None:
+    """Add the ``relgraph-vision synth`` options to ``parser``."""
+    parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
+    parser.add_argument("--n", type=int, default=2000, help="number of scenes (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    parser.add_argument("--size", type=int, default=320, help="image side in pixels (default 320)")
+    parser.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.1,
+        help="share of scenes in the test split (default 0.1)",
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    add_world_option(
+        parser,
+        default="flat",
+        help="flat drawings (default) or PyBullet piles (needs the 'sim' extra)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision synth``: generate the dataset and print where it is."""
+    from relgraph_vision.datasets import generate_synthetic
+
+    root = generate_synthetic(
+        args.out,
+        args.n,
+        args.seed,
+        size=args.size,
+        test_fraction=args.test_fraction,
+        jobs=args.jobs,
+        progress=not args.no_progress,
+        world=args.world,
+    )
+    meta = json.loads((root / "synthetic.json").read_text())
+    print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")
+    return 0

@@ -1,0 +1,115 @@
+"""``relgraph-vision task``: run task episodes of one policy in a simulated world; print the table.
+
+A covered target is retrieved from each pile; ``--json`` keeps the summary and every episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from relgraph_vision.commands._options import (
+    UsageError,
+    add_min_success_option,
+    add_model_options,
+    add_policy_option,
+    add_world_option,
+    check_min_success,
+    check_model,
+    check_score_threshold,
+    check_seed,
+    check_target,
+    check_world,
+)
+
+__all__ = ["configure_task", "run_task"]
+
+
+def configure_task(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``relgraph-vision task`` to ``parser``.
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> configure_task(parser)
+    >>> args = parser.parse_args(["--world", "flat", "--policy", "oracle", "--episodes", "3"])
+    >>> args.world, args.policy, args.episodes, args.seed
+    ('flat', 'oracle', 3, 0)
+    """
+    add_world_option(parser, default="physics", help="where to run (default physics)")
+    add_policy_option(parser)
+    parser.add_argument(
+        "--episodes", type=int, default=100, metavar="N", help="number of piles (default 100)"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the piles (default 0)"
+    )
+    parser.add_argument(
+        "--target",
+        metavar="LABEL",
+        help="class to retrieve in every pile (default: drawn per episode from the seed)",
+    )
+    parser.add_argument("--json", metavar="PATH", help="write the summary and episodes here")
+    add_min_success_option(parser, help="success floor for the plans, in [0, 1] (default none)")
+    parser.add_argument(
+        "--size", type=int, default=320, metavar="PX", help="camera image side (default 320)"
+    )
+    parser.add_argument(
+        "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
+    )
+    add_model_options(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad arguments before anything slow starts; the message names the option."""
+    from relgraph_vision.datasets.synthetic import SIZE_RANGE
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes {args.episodes}: must be at least 1")
+    check_seed(args)
+    check_target(args)
+    low, high = SIZE_RANGE
+    if not low <= args.size <= high:
+        raise UsageError(f"--size {args.size}: must be in [{low}, {high}]")
+    if args.objects is not None and not 2 <= args.objects <= 15:
+        raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
+    check_score_threshold(args)
+    check_min_success(args)
+    if args.json is not None:
+        path = Path(args.json)
+        if path.is_dir():
+            raise UsageError(f"--json {args.json}: is a folder, not a file")
+        if not path.resolve().parent.is_dir():
+            raise UsageError(f"--json {args.json}: folder '{path.parent}' does not exist")
+    check_model(args)
+
+
+def run_task(args: argparse.Namespace) -> int:
+    """Run ``relgraph-vision task`` with parsed ``args``: episodes, a table on stdout, ``--json``."""
+    from relgraph_vision.sim import run_episodes, summary_table
+
+    _check_args(args)
+    check_world(args)
+    summary = run_episodes(
+        args.world,
+        args.policy,
+        args.episodes,
+        args.seed,
+        target=args.target,
+        model=args.model,
+        min_success=args.min_success,
+        size=args.size,
+        n_objects=args.objects,
+        score_threshold=args.score_threshold,
+        progress=not args.no_progress,
+    )
+    summary["model"] = args.model if args.policy != "oracle" else None
+    print(summary_table([summary]))
+    outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items())
+    print(f"outcomes: {outcomes}")
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

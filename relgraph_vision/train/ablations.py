@@ -1,0 +1,152 @@
+"""The paper's ablation (Table I): MSFA and the intersection feature on and off, one shared stage 1.
+
+``ablation`` trains and evaluates the four variants; ``format_ablation`` lays the rows out.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from relgraph_vision import _train_utils as tu
+from relgraph_vision.config import ModelConfig
+from relgraph_vision.reporting import MISSING, percent
+from relgraph_vision.train.config import DETECTOR_PREFIXES, TrainConfig
+from relgraph_vision.train.trainer import evaluate_subset, scalar_metrics, train
+
+__all__ = ["ABLATION_VARIANTS", "ablation", "format_ablation"]
+
+#: Table I's variants: (name, msfa, intersection), in the paper's row order.
+ABLATION_VARIANTS = (
+    ("baseline", False, False),
+    ("msfa", True, False),
+    ("intersection", False, True),
+    ("msfa+intersection", True, True),
+)
+
+
+def ablation(
+    config: TrainConfig | dict[str, Any],
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    eval_max_images: int | None = None,
+) -> list[dict[str, Any]]:
+    """Train and evaluate the paper's Table I: MSFA on/off × intersection feature on/off.
+
+    Stage 1 (backbone + detector) does not depend on either switch, so it is trained once,
+    in ``out_dir/stage1``; each variant (its model config with ``msfa`` and ``intersection``
+    set) then starts from that detector and trains its own stage 2 in ``out_dir/<variant>``.
+    The variants thus differ only where the table says they do, at half the cost of four
+    full runs. Each is evaluated on ``eval_split``; ``out_dir/ablation.json`` holds the rows.
+    Runs in one process (one GPU or the CPU), not under torchrun.
+
+    Parameters
+    ----------
+    config : TrainConfig or dict
+        Shared settings of the runs.
+    out_dir : str or pathlib.Path
+        Receives the run directories and ``ablation.json``.
+    resume : bool, default False
+        Continue unfinished runs from their checkpoints; finished ones are only evaluated.
+    eval_max_images : int, optional
+        Evaluate on the first so many held-out images (default: all of them).
+
+    Returns
+    -------
+    list of dict
+        One row per variant, in Table I's order: ``variant``, ``msfa``, ``intersection`` and
+        the evaluation's figures (``mAP``, ``OR``, ``OP``, ``IA``, ...).
+
+    Raises
+    ------
+    FileExistsError
+        If a run directory already holds a run and ``resume`` is False.
+    ValueError
+        Under torchrun (``WORLD_SIZE`` > 1).
+    """
+    from relgraph_vision.datasets import VMRD
+    from relgraph_vision.io import load_model
+
+    if not isinstance(config, TrainConfig):
+        config = TrainConfig.model_validate(config)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise ValueError("the ablation runs in one process; start it without torchrun")
+    out = Path(out_dir)
+    base = config.resolved_model().model_dump()
+    shared = out / "stage1"
+    if not (shared / "model.pt").exists():
+        detector = config.model_copy(update={"stage2_iters": 0, "stage3_iters": 0})
+        resumable = resume and (shared / "checkpoint.pt").exists()
+        if not train(detector, shared, resume=resumable)["finished"]:
+            raise RuntimeError(f"the shared stage 1 in '{shared}' stopped before its end")
+    rows = []
+    for name, msfa, intersection in ABLATION_VARIANTS:
+        model_config = ModelConfig.model_validate(
+            {**base, "msfa": msfa, "intersection": intersection}
+        )
+        variant = config.model_copy(update={"model": model_config})
+        run_dir = out / name
+        if not (run_dir / "model.pt").exists():
+            if not (resume and (run_dir / "checkpoint.pt").exists()):
+                _fork_stage1(shared, run_dir, model_config, config.seed)
+            if not train(variant, run_dir, resume=True)["finished"]:
+                raise RuntimeError(f"ablation variant {name!r} stopped before its end")
+        model = load_model(run_dir / "model.pt", device=tu.resolve_device(config.device, 0))
+        dataset = VMRD(config.data, split=config.eval_split)
+        metrics = evaluate_subset(
+            model, dataset, config.model_copy(update={"eval_max_images": eval_max_images})
+        )
+        rows.append(
+            {"variant": name, "msfa": msfa, "intersection": intersection, **scalar_metrics(metrics)}
+        )
+    (out / "ablation.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    return rows
+
+
+def _fork_stage1(shared: Path, run_dir: Path, model_config: ModelConfig, seed: int) -> None:
+    """Start ``run_dir`` at the end of the shared stage 1, with ``model_config``'s fresh heads."""
+    from relgraph_vision.config import build_model
+
+    if (run_dir / "checkpoint.pt").exists():
+        raise FileExistsError(f"'{run_dir}' already holds a run; pass resume to continue it")
+    ckpt = torch.load(shared / "checkpoint.pt", map_location="cpu", weights_only=True)
+    tu.seed_everything(seed)  # the heads start as in a run of this variant from scratch
+    state = build_model(model_config).state_dict()
+    detector = {k: v for k, v in ckpt["model"].items() if k.startswith(DETECTOR_PREFIXES)}
+    unfit = [k for k, v in detector.items() if k not in state or state[k].shape != v.shape]
+    if unfit:
+        raise ValueError(f"the shared detector does not fit {model_config}: {', '.join(unfit[:3])}")
+    state.update(detector)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fork = {**ckpt, "model_config": model_config.model_dump_json(), "model": state}
+    fork.update(optimizer=None, scheduler=None)  # stage 2 starts with its own optimizer
+    tu.atomic_save(fork, run_dir / "checkpoint.pt")
+    shutil.copyfile(shared / "metrics.jsonl", run_dir / "metrics.jsonl")
+
+
+def format_ablation(rows: Sequence[dict[str, Any]]) -> str:
+    """Lay ablation rows out like the paper's Table I (percentages).
+
+    Examples
+    --------
+    >>> print(format_ablation([{"msfa": True, "intersection": False, "mAP": 0.9,
+    ...                         "OR": 0.875, "OP": 0.8, "IA": 0.5}]))
+    MSFA  Intersection    mAP     OR     OP     IA
+    ✓                    90.0   87.5   80.0   50.0
+    """
+    lines = [f"{'MSFA':<5} {'Intersection':<12} {'mAP':>6} {'OR':>6} {'OP':>6} {'IA':>6}"]
+    for row in rows:
+        figures = " ".join(
+            f"{percent(row[k]) if isinstance(row.get(k), float) else MISSING:>6}"
+            for k in ("mAP", "OR", "OP", "IA")
+        )
+        marks = f"{'✓' if row['msfa'] else '':<5} {'✓' if row['intersection'] else '':<12}"
+        lines.append(f"{marks} {figures}")
+    return "\n".join(lines)
