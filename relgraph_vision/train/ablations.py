@@ -14,9 +14,9 @@ from typing import Any
 
 import torch
 
-from relgraph_vision import _train_utils as tu
 from relgraph_vision.config import ModelConfig
 from relgraph_vision.reporting import MISSING, percent
+from relgraph_vision.train import _utils as tu
 from relgraph_vision.train.config import DETECTOR_PREFIXES, TrainConfig
 from relgraph_vision.train.trainer import evaluate_subset, scalar_metrics, train
 

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from relgraph_vision import _train_utils as tu
+from relgraph_vision.train import _utils as tu
 from relgraph_vision.train.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from relgraph_vision.train.config import STAGE_LOSSES, STAGE_MODULES, TrainConfig
 

@@ -15,7 +15,6 @@ import torch
 
 pytest.importorskip("torchvision")
 
-from relgraph_vision import _train_utils as tu  # noqa: E402
 from relgraph_vision import train as train_module  # noqa: E402
 from relgraph_vision.commands import train as train_command  # noqa: E402
 from relgraph_vision.commands.train import config_from_args, configure_train  # noqa: E402
@@ -27,6 +26,7 @@ from relgraph_vision.train import (  # noqa: E402
     format_ablation,
     train,
 )
+from relgraph_vision.train import _utils as tu  # noqa: E402
 from relgraph_vision.train import ablations as ablation_module  # noqa: E402
 from relgraph_vision.train import checkpoint as checkpoint_module  # noqa: E402
 from relgraph_vision.train import config as config_module  # noqa: E402

@@ -1,4 +1,4 @@
-"""Machinery behind :mod:`relgraph_vision.train`: resumable sampling, RNG capture, torchrun setup.
+"""Machinery behind the training loop: resumable sampling, RNG capture, torchrun setup, run files.
 
 Kept apart from the training loop so each piece stays small and testable on its own.
 """
