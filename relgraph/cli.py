@@ -36,10 +36,6 @@ from relgraph._scene import Scene
 
 __all__ = ["main"]
 
-# Bad input for the CLI; the message is already one line that names the file.
-_InputError = InputError
-_one_line = one_line
-
 
 def _format_validation(error: pydantic.ValidationError) -> str:
     """The first validation problem as ``field: message`` (``objects.1.id: ...``)."""
@@ -56,20 +52,20 @@ def _load_scene(source: str) -> Scene:
     # Bounded nesting and number size: hostile but valid JSON is an error, not a RecursionError.
     data = read_json(source, what="Scene JSON object")
     if not isinstance(data, dict):
-        raise _InputError(
+        raise InputError(
             f"{name}: expected a JSON object with 'objects' and 'relations', "
             f"got {type(data).__name__}"
         )
     try:
         return Scene.model_validate(data)
     except pydantic.ValidationError as err:
-        raise _InputError(f"{name}: {_one_line(_format_validation(err))}") from err
+        raise InputError(f"{name}: {one_line(_format_validation(err))}") from err
     except (RelGraphError, ValueError) as err:
-        raise _InputError(f"{name}: {_one_line(err)}") from err
+        raise InputError(f"{name}: {one_line(err)}") from err
 
 
 def _plan_for(source: str, target: str | None, min_success: float | None = None) -> Plan:
-    """Load ``source`` and plan it, turning bad input into :class:`_InputError`."""
+    """Load ``source`` and plan it, turning bad input into :class:`InputError`."""
     scene = _load_scene(source)
     try:
         return plan(scene, target, min_success=min_success)
@@ -77,7 +73,7 @@ def _plan_for(source: str, target: str | None, min_success: float | None = None)
         raise
     except (RelGraphError, ValueError) as err:
         name = "<stdin>" if source == "-" else source
-        raise _InputError(f"{name}: {_one_line(err)}") from err
+        raise InputError(f"{name}: {one_line(err)}") from err
 
 
 def format_plan(the_plan: Plan) -> str:
@@ -172,18 +168,18 @@ def _write(path: str, text: str) -> None:
     try:
         Path(path).write_text(text, encoding="utf-8")
     except OSError as err:
-        raise _InputError(f"{path}: cannot write: {_one_line(err.strerror or err)}") from err
+        raise InputError(f"{path}: cannot write: {one_line(err.strerror or err)}") from err
 
 
 def _run_export(args: argparse.Namespace) -> int:
     """``relgraph export``."""
     if args.to == "dot" and (args.domain_out or args.problem_out):
-        raise _InputError("--domain-out/--problem-out apply to --to pddl only")
+        raise InputError("--domain-out/--problem-out apply to --to pddl only")
     for option, path in (("--domain-out", args.domain_out), ("--problem-out", args.problem_out)):
         if path is not None:  # before any work: a bad path fails fast, not after planning
             check_output_path(path, option)
     if args.domain_out is not None and args.domain_out == args.problem_out:
-        raise _InputError("--domain-out and --problem-out name the same file")
+        raise InputError("--domain-out and --problem-out name the same file")
     the_plan = _plan_for(args.file, args.target)
     if args.to == "dot":
         sys.stdout.write(to_dot(the_plan))
@@ -287,14 +283,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         return args.run(args)
-    except _InputError as err:
+    except InputError as err:
         if debug_enabled(args.debug):  # as relgraph-vision: --debug shows where it was refused
             traceback.print_exc()
         print(f"relgraph: error: {one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
     except TargetNotFoundError as err:
         name = "<stdin>" if args.file == "-" else args.file
-        print(f"relgraph: {name}: {_one_line(err)}", file=sys.stderr)
+        print(f"relgraph: {name}: {one_line(err)}", file=sys.stderr)
         return EXIT_TARGET
     except BrokenPipeError:
         # The reader went away (``relgraph plan x | head``); nothing left to say.
