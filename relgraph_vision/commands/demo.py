@@ -19,7 +19,7 @@ from relgraph_vision.commands._options import (
     check_target,
     check_world,
 )
-from relgraph_vision.demo import check_output_folder
+from relgraph_vision.demo import check_output_folder, demo, demo_report
 
 __all__ = ["configure_demo", "run_demo"]
 
@@ -68,8 +68,6 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision demo`` with parsed ``args``: print the episode; 0 whatever its outcome."""
-    from relgraph_vision.demo import demo, demo_report
-
     _check_args(args)
     model = None
     if args.policy != "oracle":

@@ -257,10 +257,11 @@ def tiny_model():
 
 @pytest.mark.parametrize("shape", [(10000, 10), (10, 10000), (2, 5000), (63, 4096)])
 def test_elongated_images_are_refused_before_the_resize(tiny_model, shape):
-    """An image the resize would shrink below one pixel is a ValueError, not torch's crash."""
+    """An image the resize would shrink below one pixel is a ValueError, not torch's crash;
+    detect's message names no batch index, detect_batch's names the image."""
     image = np.zeros((*shape, 3), np.uint8)
     with pytest.raises(
-        ValueError, match=rf"image of {shape[1]}x{shape[0]} pixels is too elongated"
+        ValueError, match=rf"^image of {shape[1]}x{shape[0]} pixels is too elongated"
     ):
         detect(image, tiny_model)
     with pytest.raises(ValueError, match=r"images\[1\]: image of .* too elongated"):

@@ -103,6 +103,15 @@ def test_doctests() -> None:
         assert result.failed == 0, module.__name__
 
 
+def test_gpu_presets_share_the_paper_schedule() -> None:
+    """vgg16 and resnet101 train on one schedule, the paper's; only their models differ."""
+    presets = train_module.PRESETS
+    assert presets["vgg16"] == presets["resnet101"] == train_module.PAPER_SCHEDULE
+    vgg = TrainConfig.preset("vgg16", data="d").model_dump(exclude={"model"})
+    assert vgg == TrainConfig.preset("resnet101", data="d").model_dump(exclude={"model"})
+    assert (vgg["batch_size"], vgg["stage1_iters"], vgg["stage2_iters"]) == (8, 52900, 105800)
+
+
 def test_run_writes_its_files(full_run) -> None:
     """A tiny two-stage run writes config, checkpoint, metrics log, curves and a loadable model."""
     out, result = full_run
