@@ -11,7 +11,7 @@ True
 
 from __future__ import annotations
 
-from relgraph_vision.datasets._records import DatasetError
+from relgraph_vision.datasets.records import DatasetError
 from relgraph_vision.datasets.synthetic import (
     GENERATOR_VERSION,
     SYNTHETIC_CLASSES,

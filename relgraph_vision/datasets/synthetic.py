@@ -15,18 +15,34 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from relgraph_vision._geometry import corners_to_grasps, grasps_to_corners
-from relgraph_vision.datasets._records import ImageRecord, write_image_sets, write_record
 from relgraph_vision.datasets._shapes import NOMINAL_SIZE, SHAPES, Shape, paint_shape, rasterise
+from relgraph_vision.datasets.records import ImageRecord
+from relgraph_vision.datasets.tabletop import (
+    MAX_OCCLUSION,
+    SIZE_RANGE,
+    SYNTHETIC_CLASSES,
+    check_class,
+    check_size,
+    exact_grasps,
+    grasps_from_mask,
+    scene_rng,
+    table_background,
+)
+from relgraph_vision.datasets.writer import SceneFiles, write_dataset
 
 __all__ = [
     "GENERATOR_VERSION",
     "MAX_OCCLUSION",
+    "SIZE_RANGE",
     "SYNTHETIC_CLASSES",
-    "WORLDS",
+    "Placed",
     "configure_synth",
+    "flat_scene",
     "generate_scene",
     "generate_synthetic",
+    "layout",
+    "layout_record",
+    "paint_layout",
     "render_scene",
     "run_synth",
 ]
@@ -34,19 +50,13 @@ __all__ = [
 #: Bumped whenever the same seed would draw different files; written to ``synthetic.json``.
 GENERATOR_VERSION = "1.0"
 
-#: The VMRD classes the generator draws.
-SYNTHETIC_CLASSES: tuple[str, ...] = tuple(sorted(SHAPES))
-
-#: No object is hidden by more than this fraction of its area (placements that would are redrawn).
-MAX_OCCLUSION = 0.6
-
 _STACK_SCENES = 0.85  # share of scenes that try to stack
 _STACK_OBJECT = 0.7  # in those, chance that an object is put onto another one
 _TRIES = 30
 
 
 @dataclass
-class _Placed:
+class Placed:
     label: str
     shape: Shape
     cx: float
@@ -59,43 +69,6 @@ class _Placed:
     level: int = 0  # 0 on the table, 1 + the highest support otherwise
 
 
-def _scene_rng(seed: int, index: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), int(index)])
-
-
-def _background(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
-    """A table top: base colour, texture (wood, cloth, tiles or speckle) and uneven light."""
-    palette = [(150, 105, 65), (185, 145, 100), (200, 200, 195), (120, 120, 125),
-               (70, 110, 80), (70, 85, 120), (215, 205, 185), (95, 75, 60)]  # fmt: skip
-    base = np.asarray(palette[rng.integers(len(palette))], np.float32)
-    base = np.clip(base * rng.uniform(0.8, 1.2) + rng.normal(0, 12, 3), 10, 245)
-    low = cv2.resize(
-        rng.random((5, 5), dtype=np.float32), (width, height), interpolation=cv2.INTER_CUBIC
-    )
-    ys = np.linspace(-0.5, 0.5, height, dtype=np.float32)[:, None]
-    xs = np.linspace(-0.5, 0.5, width, dtype=np.float32)[None, :]
-    gain = 1.0 + rng.uniform(0.08, 0.2) * (low - 0.5)
-    kind = rng.integers(4)
-    t = rng.uniform(0, np.pi)
-    u = xs * np.cos(t) + ys * np.sin(t)
-    if kind == 0:  # wood grain
-        gain = gain + 0.07 * np.sin(2 * np.pi * (rng.uniform(8, 20) * u + 1.5 * low))
-    elif kind == 1:  # woven cloth
-        p = rng.uniform(0.012, 0.03)
-        v = -xs * np.sin(t) + ys * np.cos(t)
-        gain = gain + 0.05 * np.sin(2 * np.pi * u / p) * np.sin(2 * np.pi * v / p)
-    elif kind == 2:  # tiles with grout lines
-        p = rng.uniform(0.15, 0.35)
-        grout = (np.abs(((xs / p) % 1) - 0.5) > 0.48) | (np.abs(((ys / p) % 1) - 0.5) > 0.48)
-        gain = gain - 0.25 * grout
-    # Lighting: a gradient across the table and a darker rim.
-    a, b = rng.uniform(-0.35, 0.35, 2)
-    gain = gain * (1.0 + a * xs + b * ys) * (1.0 - rng.uniform(0.0, 0.6) * (xs**2 + ys**2))
-    image = gain[..., None] * base
-    image += rng.standard_normal((height, width, 1), dtype=np.float32) * rng.uniform(1, 6)
-    return image
-
-
 def _contact(a: int, b: int, scale: float) -> float:
     """Smallest overlap counted as touching; thinner slivers are redrawn, not labelled."""
     return max(12.0 * scale, 0.03 * min(a, b))
@@ -105,7 +78,7 @@ def _try_place(
     rng: np.random.Generator,
     label: str,
     shape: Shape,
-    placed: list[_Placed],
+    placed: list[Placed],
     visible: list[np.ndarray],
     size: tuple[int, int],
     target: int | None,
@@ -148,11 +121,11 @@ def _try_place(
     if target is not None and target not in supports:
         return None
     level = 1 + max((placed[j].level for j in supports), default=-1)
-    obj = _Placed(label, shape, cx, cy, angle, y0, x0, mask, area, level)
+    obj = Placed(label, shape, cx, cy, angle, y0, x0, mask, area, level)
     return obj, supports
 
 
-def _layout(
+def layout(
     rng: np.random.Generator,
     size: tuple[int, int],
     require_under: str | None,
@@ -178,7 +151,7 @@ def _layout(
         order.remove(labels.index(require_under))
         order.insert(0, labels.index(require_under))
     stacking = require_under is not None or rng.random() < _STACK_SCENES
-    placed: list[_Placed] = []
+    placed: list[Placed] = []
     visible: list[np.ndarray] = []
     on_pairs: list[tuple[int, int]] = []
     for rank, i in enumerate(order):
@@ -216,9 +189,9 @@ def _layout(
     return placed, visible, on_pairs
 
 
-def _render(
+def paint_layout(
     rng: np.random.Generator,
-    placed: list[_Placed],
+    placed: list[Placed],
     size: tuple[int, int],
     hidden: frozenset[int] = frozenset(),
 ) -> np.ndarray:
@@ -229,7 +202,7 @@ def _render(
     other object look exactly as they did with them.
     """
     height, width = size
-    image = _background(rng, height, width)
+    image = table_background(rng, height, width)
     t = rng.uniform(0, 2 * np.pi)
     light = np.array([np.cos(t), np.sin(t)], np.float32)
     strength = rng.uniform(0.25, 0.5)
@@ -265,89 +238,23 @@ def _render(
     return np.clip(image, 0, 255).astype(np.uint8)
 
 
-def _grasps_of(rng: np.random.Generator, vis: np.ndarray) -> list[list[float]]:
-    """Grasp rectangles across the narrow side of the visible part of one object."""
-    rows = np.flatnonzero(vis.any(axis=1))
-    cols = np.flatnonzero(vis.any(axis=0))
-    y0, x0 = rows[0], cols[0]
-    crop = vis[y0 : rows[-1] + 1, x0 : cols[-1] + 1].astype(np.uint8)
-    count, comp, stats, _ = cv2.connectedComponentsWithStats(crop, connectivity=8)
-    total = int(crop.sum())
-    grasps: list[list[float]] = []
-    for c in range(1, count):
-        if stats[c, cv2.CC_STAT_AREA] < max(0.25 * total, 12):
-            continue
-        part = (comp == c).astype(np.uint8)
-        points = cv2.findNonZero(part)
-        corners = cv2.boxPoints(cv2.minAreaRect(points))
-        e1, e2 = corners[1] - corners[0], corners[2] - corners[1]
-        l1, l2 = float(np.hypot(*e1)), float(np.hypot(*e2))
-        narrow, along = (e1, e2) if l1 <= l2 else (e2, e1)
-        short, long_ = min(l1, l2) + 1.0, max(l1, l2) + 1.0
-        theta = math.degrees(math.atan2(narrow[1], narrow[0]))
-        centre = corners.mean(axis=0)
-        unit = along / (np.hypot(*along) + 1e-9)
-        opening = short * 1.15 + 2.0
-        plate = max(3.0, min(0.45 * opening, 0.3 * long_))
-        round_ = long_ / short < 1.3
-        if round_:  # round: through the centre at a few angles
-            candidates = [(centre, theta + k * 60.0 + rng.uniform(-5, 5)) for k in range(3)]
-            hull = cv2.convexHull(points)  # a tape's centre is its hole: test against the hull
-        else:  # long: a few places along the long axis
-            offsets = (-0.3, 0.0, 0.3) if long_ / short > 2.5 else (-0.15, 0.15)
-            candidates = [(centre + unit * long_ * o, theta + rng.uniform(-5, 5)) for o in offsets]
-        for p, t in candidates:
-            if round_:
-                inside = cv2.pointPolygonTest(hull, (float(p[0]), float(p[1])), False) >= 0
-            else:
-                py = min(part.shape[0] - 1, max(0, round(float(p[1]))))
-                px = min(part.shape[1] - 1, max(0, round(float(p[0]))))
-                inside = bool(part[py, px])
-            if inside:
-                grasps.append([p[0] + x0, p[1] + y0, opening, plate, t])
-    if not grasps:  # odd leftovers: one grasp at the deepest visible point
-        depth = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
-        py, px = np.unravel_index(int(np.argmax(depth)), depth.shape)
-        width = 2.0 * float(depth[py, px]) * 1.15 + 2.0
-        grasps.append([px + x0, py + y0, width, max(3.0, 0.45 * width), 0.0])
-    return grasps
-
-
-def _exact_grasps(grasps: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
-    """Grasps ``x, y, w, h, theta`` as a reader decodes them from the grasp file's two-decimal
-    corners: (decoded float32 [G, 5], corners float64 [G, 8]). Truth then survives a file trip."""
-    corners = grasps_to_corners(np.asarray(grasps, np.float64).reshape(-1, 5))
-    corners = np.array([[float(f"{v:.2f}") for v in row] for row in corners.tolist()]).reshape(
-        -1, 8
-    )
-    return corners_to_grasps(corners), corners
-
-
-def _check_class(require_under: str | None) -> None:
-    if require_under is not None and require_under not in SHAPES:
-        raise ValueError(
-            f"require_under={require_under!r} is not a synthetic class; expected one of "
-            + ", ".join(SYNTHETIC_CLASSES)
-        )
-
-
 def _scene(
     rng: np.random.Generator, size: tuple[int, int], require_under: str | None, image_id: str
 ) -> tuple[np.ndarray, ImageRecord]:
-    _check_class(require_under)
+    check_class(require_under)
     for _ in range(50):
-        placed, visible, on_pairs = _layout(rng, size, require_under)
+        placed, visible, on_pairs = layout(rng, size, require_under)
         if len(placed) >= 2 and (
             require_under is None or any(placed[j].label == require_under for _, j in on_pairs)
         ):
             break
-    image = _render(rng, placed, size)
-    return image, _record(rng, placed, visible, on_pairs, size, image_id)
+    image = paint_layout(rng, placed, size)
+    return image, layout_record(rng, placed, visible, on_pairs, size, image_id)
 
 
-def _record(
+def layout_record(
     rng: np.random.Generator,
-    placed: list[_Placed],
+    placed: list[Placed],
     visible: list[np.ndarray],
     on_pairs: list[tuple[int, int]],
     size: tuple[int, int],
@@ -363,10 +270,10 @@ def _record(
     for k, vis in enumerate(visible):
         rows, cols = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
         boxes.append([cols[0], rows[0], cols[-1], rows[-1]])
-        for g in _grasps_of(rng, vis):
+        for g in grasps_from_mask(rng, vis):
             grasps.append(g)
             owners.append(k)
-    g, corners = _exact_grasps(grasps)
+    g, corners = exact_grasps(grasps)
     return ImageRecord(
         image_id=image_id,
         width=size[1],
@@ -380,22 +287,6 @@ def _record(
         grasp_corners=corners,
         difficult=(False,) * len(placed),
     )
-
-
-#: Image sides the generators accept, in pixels (both worlds, ``synth --size``, ``task --size``):
-#: below the lower bound the objects are a few pixels wide; above the upper one a single
-#: image no longer fits in memory comfortably (a 100,000 px side would need 30 GB).
-SIZE_RANGE = (64, 4096)
-
-
-def _size(size: int | Sequence[int]) -> tuple[int, int]:
-    hw = (int(size), int(size)) if np.ndim(size) == 0 else tuple(int(s) for s in size)
-    low, high = SIZE_RANGE
-    if len(hw) != 2 or min(hw) < low or max(hw) > high:
-        raise ValueError(
-            f"size must be an int or (height, width), each in [{low}, {high}]; got {size!r}"
-        )
-    return hw  # type: ignore[return-value]
 
 
 def generate_scene(
@@ -426,7 +317,7 @@ def generate_scene(
     >>> image.shape, "tape" in [o.label for o in scene.objects]
     ((96, 96, 3), True)
     """
-    image, record = _scene(rng, _size(size), require_under, "000000")
+    image, record = _scene(rng, check_size(size), require_under, "000000")
     return image, record.to_scene()
 
 
@@ -464,29 +355,21 @@ def render_scene(
     >>> 2 <= len(scene.objects) <= 5
     True
     """
-    image, record = _scene(_scene_rng(seed, index), _size(size), require_under, "000000")
+    image, record = _scene(scene_rng(seed, index), check_size(size), require_under, "000000")
     return image, record.to_scene()
 
 
-def _image_id(index: int, n: int) -> str:
-    return f"{index:0{max(6, len(str(n - 1)))}d}"
+def flat_scene(seed: int, index: int, size: tuple[int, int], image_id: str) -> SceneFiles:
+    """Image ``index`` of flat dataset ``seed`` as :func:`generate_synthetic` writes it.
 
-
-#: The worlds ``generate_synthetic`` draws scenes from: the flat drawings of this module, or the
-#: PyBullet piles of :mod:`relgraph_vision.sim.physics` (the ``sim`` extra).
-WORLDS = ("flat", "physics")
-
-
-def _write_one(job: tuple[str, int, int, int, tuple[int, int], str]) -> dict:
-    out, seed, index, n, size, world = job
-    if world == "physics":
-        from relgraph_vision.sim.physics import physics_scene
-
-        image, record = physics_scene(seed, index, size, _image_id(index, n))
-    else:
-        image, record = _scene(_scene_rng(seed, index), size, None, _image_id(index, n))
-    write_record(Path(out), record, image)
-    return {"objects": len(record.indices), "relations": len(record.on_pairs)}
+    Examples
+    --------
+    >>> files = flat_scene(0, 1, (64, 64), "000001")
+    >>> files.image.shape, files.record.image_id, files.depth is None
+    ((64, 64, 3), '000001', True)
+    """
+    image, record = _scene(scene_rng(seed, index), size, None, image_id)
+    return SceneFiles(image, record)
 
 
 def generate_synthetic(
@@ -500,14 +383,13 @@ def generate_synthetic(
     progress: bool = True,
     world: str = "flat",
 ) -> Path:
-    """Write ``n`` synthetic scenes under ``out`` in the VMRD layout.
+    """Write ``n`` flat synthetic scenes under ``out`` in the VMRD layout.
 
     Scene ``i`` is drawn from a generator seeded with ``(seed, i)``, so the same arguments give
-    byte-identical files whatever ``jobs`` is (for ``world="physics"``: on one machine, as
-    PyBullet is deterministic there). The last ``round(n * test_fraction)`` images form
+    byte-identical files whatever ``jobs`` is. The last ``round(n * test_fraction)`` images form
     the ``test`` split (at least one when ``test_fraction > 0`` and ``n > 1``), the others
-    ``trainval``. ``synthetic.json`` records the generator
-    version, arguments and counts.
+    ``trainval``. ``synthetic.json`` records the generator version, arguments and counts.
+    PyBullet datasets are written by :func:`relgraph_vision.sim.generate_physics`.
 
     Parameters
     ----------
@@ -525,10 +407,9 @@ def generate_synthetic(
         Worker processes (1 = this process).
     progress : bool
         Show a tqdm progress bar.
-    world : {"flat", "physics"}
-        ``flat``: this module's drawings. ``physics``: PyBullet piles
-        (:class:`relgraph_vision.sim.PhysicsWorld`, even scenes in ``stack`` mode, odd ones in
-        ``pile`` mode; needs the ``sim`` extra).
+    world : {"flat"}
+        Kept until the ``synth`` command calls ``relgraph_vision.sim.generate_dataset``;
+        any other value is refused.
 
     Returns
     -------
@@ -542,75 +423,26 @@ def generate_synthetic(
     >>> sorted(p.name for p in root.iterdir())
     ['Annotations', 'Grasps', 'ImageSets', 'JPEGImages', 'synthetic.json']
     """
-    from tqdm import tqdm
-
-    if int(n) < 1:
-        raise ValueError(f"n must be at least 1; got {n!r}")
-    if int(seed) < 0:
-        raise ValueError(f"seed must be non-negative; got {seed!r}")
-    if not 0.0 <= float(test_fraction) < 1.0:
-        raise ValueError(f"test_fraction must be in [0, 1); got {test_fraction!r}")
-    if int(jobs) < 1:
-        raise ValueError(f"jobs must be at least 1; got {jobs!r}")
-    if world not in WORLDS:
-        raise ValueError(f"world must be one of {', '.join(WORLDS)}; got {world!r}")
-    if world == "physics":
-        from relgraph_vision.sim.physics import _pybullet
-
-        _pybullet()  # a missing extra fails here, with its name, not inside a worker
-    n, seed, hw = int(n), int(seed), _size(size)
-    root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
-    work = [(str(root), seed, i, n, hw, world) for i in range(n)]
-    bar = tqdm(total=n, desc="synth", unit="scene", disable=not progress)
-    stats: list[dict] = []
-    if jobs == 1:
-        for job in work:
-            stats.append(_write_one(job))
-            bar.update()
-    else:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(
-            int(jobs), initializer=cv2.setNumThreads, initargs=(1,)
-        ) as pool:
-            for item in pool.imap(_write_one, work, chunksize=8):
-                stats.append(item)
-                bar.update()
-    bar.close()
-    ids = [_image_id(i, n) for i in range(n)]
-    n_test = int(round(n * float(test_fraction)))
-    if n_test == 0 and test_fraction > 0 and n > 1:
-        n_test = 1  # a requested test split is never silently empty
-    write_image_sets(root, {"trainval": ids[: n - n_test], "test": ids[n - n_test :]})
-    objects = [s["objects"] for s in stats]
-    if world == "physics":
-        from relgraph_vision.sim.physics import PHYSICS_VERSION
-
-        generator = {
-            "generator": "relgraph_vision.sim.physics",
-            "generator_version": PHYSICS_VERSION,
-            "world": "physics",
-        }
-    else:
-        generator = {
-            "generator": "relgraph_vision.datasets.synthetic",
-            "generator_version": GENERATOR_VERSION,
-        }
+    if world != "flat":
+        raise ValueError(
+            f"generate_synthetic writes the flat world only; got world={world!r} "
+            "(relgraph_vision.sim.generate_dataset writes every world)"
+        )
     meta = {
-        **generator,
-        "seed": seed,
-        "n": n,
-        "size": list(hw),
-        "test_fraction": float(test_fraction),
-        "trainval": n - n_test,
-        "test": n_test,
-        "objects_per_image": {str(k): objects.count(k) for k in range(2, 6)},
-        "images_with_relations": sum(s["relations"] > 0 for s in stats),
-        "classes": list(SYNTHETIC_CLASSES),
+        "generator": "relgraph_vision.datasets.synthetic",
+        "generator_version": GENERATOR_VERSION,
     }
-    (root / "synthetic.json").write_text(json.dumps(meta, indent=2) + "\n")
-    return root
+    return write_dataset(
+        out,
+        n,
+        flat_scene,
+        seed=seed,
+        size=size,
+        test_fraction=test_fraction,
+        jobs=jobs,
+        progress=progress,
+        meta=meta,
+    )
 
 
 def configure_synth(parser: argparse.ArgumentParser) -> None:

@@ -16,7 +16,7 @@ from torch.utils.data import Dataset
 
 from relgraph._guard import debug_enabled, quiet_stderr
 from relgraph_vision._classes import VMRD_CLASSES
-from relgraph_vision.datasets._records import (
+from relgraph_vision.datasets.records import (
     NOISE_KINDS,
     DatasetError,
     ImageRecord,

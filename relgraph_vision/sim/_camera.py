@@ -8,10 +8,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["AZIMUTH", "DISTANCE_MARGIN", "ELEVATION", "FOV", "Camera", "draw_camera"]
+__all__ = [
+    "AZIMUTH",
+    "CLIP",
+    "DISTANCE_MARGIN",
+    "ELEVATION",
+    "FOV",
+    "Camera",
+    "Intrinsics",
+    "draw_camera",
+]
 
 #: Elevation of the camera above the table plane, degrees (90 = straight down).
 ELEVATION = (50.0, 80.0)
@@ -21,6 +31,19 @@ AZIMUTH = (0.0, 360.0)
 DISTANCE_MARGIN = (1.05, 1.3)
 #: Vertical field of view, degrees.
 FOV = 45.0
+#: Near and far clipping planes, metres along the optical axis.
+CLIP = (0.02, 4.0)
+
+
+class Intrinsics(NamedTuple):
+    """Pinhole intrinsics in pixels: a point (X, Y, Z) of the camera frame (x right, y down,
+    z forward; OpenCV's) is seen at ``u = fx X / Z + cx``, ``v = fy Y / Z + cy``, with pixel
+    ``c`` centred at ``c``."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
 
 
 @dataclass(frozen=True)
@@ -79,7 +102,7 @@ class Camera:
         view = np.eye(4)
         view[0, :3], view[1, :3], view[2, :3] = side, up, -forward
         view[:3, 3] = -view[:3, :3] @ eye
-        near, far = 0.02, 4.0
+        near, far = CLIP
         f = 1.0 / math.tan(math.radians(self.fov) / 2)
         aspect = self.width / self.height
         proj = np.zeros((4, 4))
@@ -87,6 +110,52 @@ class Camera:
         proj[2, 2], proj[2, 3] = (far + near) / (near - far), 2 * far * near / (near - far)
         proj[3, 2] = -1.0
         return view, proj
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """fx, fy, cx, cy of the rendered images (they depend on the image size and ``fov`` only).
+
+        PyBullet's TinyRenderer samples pixel ``(u, v)`` at normalised device coordinates
+        ``(2u / W - 1, 1 - 2(v + 1) / H)``, so the principal point is ``(W / 2, H / 2 - 1)``
+        (measured: table pixels back-projected with it lie on the table plane within 0.001 mm).
+        :meth:`project` keeps the generator's older convention, half a pixel from it.
+
+        Examples
+        --------
+        >>> cam = Camera((0, 0, 0), 0.5, 60.0, 0.0, 64, 64)
+        >>> [round(v, 2) for v in cam.intrinsics]
+        [77.25, 77.25, 32.0, 31.0]
+        """
+        f = self.height / 2 / math.tan(math.radians(self.fov) / 2)
+        return Intrinsics(f, f, self.width / 2, self.height / 2 - 1.0)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """float [3, 3]: world directions to the camera frame of :class:`Intrinsics`."""
+        view, _ = self._matrices
+        return view[:3, :3] * np.array([[1.0], [-1.0], [-1.0]])  # OpenGL's y up, z back
+
+    @property
+    def table_plane(self) -> tuple[float, float, float, float]:
+        """The table top (world ``z = 0``) in the camera frame: ``(a, b, c, d)`` with
+        ``a X + b Y + c Z + d = 0``, ``(a, b, c)`` the unit normal pointing up from the table.
+
+        Examples
+        --------
+        >>> cam = Camera((0, 0, 0), 0.5, 90.0, 0.0, 64, 64)
+        >>> [round(v, 3) + 0.0 for v in cam.table_plane]
+        [0.0, 0.0, -1.0, 0.5]
+        """
+        n = self.rotation @ np.array([0.0, 0.0, 1.0])
+        return (float(n[0]), float(n[1]), float(n[2]), float(self.eye[2]))
+
+    def depth(self, buffer: np.ndarray) -> np.ndarray:
+        """An OpenGL depth buffer (in [0, 1]) as float32 metres along the optical axis; pixels
+        at the far plane (nothing seen) are 0."""
+        near, far = CLIP
+        d = np.asarray(buffer, np.float64)
+        z = far * near / (far - (far - near) * d)
+        return np.where(d < 1.0, z, 0.0).astype(np.float32)
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points float [N, 3] -> pixel coordinates float [N, 2] (x right, y down)."""

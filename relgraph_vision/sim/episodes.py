@@ -18,12 +18,13 @@ from typing import Any, Protocol
 import numpy as np
 
 import relgraph
+from relgraph_vision.datasets.tabletop import SYNTHETIC_CLASSES, check_class
 from relgraph_vision.sim._world import PickResult, World
+from relgraph_vision.sim.worlds import WORLDS, world_class
 
 __all__ = [
     "OUTCOMES",
     "POLICIES",
-    "WORLDS",
     "ClosedLoopPolicy",
     "Decision",
     "Episode",
@@ -42,8 +43,6 @@ __all__ = [
 
 #: Policy names, as ``relgraph-vision task --policy`` takes them.
 POLICIES = ("oracle", "open", "closed", "naive")
-#: World names, as ``relgraph-vision task --world`` takes them.
-WORLDS = ("physics", "flat")
 #: How an episode ends: the target picked (a success unless the pick was a collapse), a
 #: collapse, two failed grasps in a row, the pick limit (2 x objects), or the policy has
 #: nothing left to pick (nothing detected, or an open-loop plan used up).
@@ -499,27 +498,10 @@ def run_episode(
 
 # -- many episodes ----------------------------------------------------------------------------
 def _world_factory(world: str | Callable[..., World]) -> tuple[str, Callable[..., World]]:
-    """(name, constructor) of a world given by name or as a constructor."""
+    """(name, constructor) of a world given by name (:func:`world_class`) or as a constructor."""
     if callable(world):
         return getattr(world, "__name__", type(world).__name__), world
-    if world == "flat":
-        from relgraph_vision.sim.flat import FlatWorld
-
-        return "flat", FlatWorld
-    if world == "physics":
-        import importlib.util
-
-        if importlib.util.find_spec("pybullet") is None:
-            raise ImportError(
-                "the physics world needs pybullet, which is not installed: "
-                "pip install 'relgraph[sim]' (the sim extra)"
-            )
-        try:
-            from relgraph_vision.sim.physics import PhysicsWorld
-        except ImportError as err:
-            raise ImportError(f"the physics world is not available: {err}") from err
-        return "physics", PhysicsWorld
-    raise ValueError(f"unknown world {world!r}; worlds are {', '.join(WORLDS)}")
+    return world, world_class(world)
 
 
 def episode_target(seed: int, index: int) -> str:
@@ -531,8 +513,6 @@ def episode_target(seed: int, index: int) -> str:
     >>> episode_target(0, 0) == episode_target(0, 0)
     True
     """
-    from relgraph_vision.datasets.synthetic import SYNTHETIC_CLASSES
-
     rng = np.random.default_rng([int(seed), int(index), 1])
     return str(SYNTHETIC_CLASSES[int(rng.integers(len(SYNTHETIC_CLASSES)))])
 
@@ -640,10 +620,7 @@ def run_episodes(
     for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
-    if target is not None:
-        from relgraph_vision.datasets.synthetic import _check_class
-
-        _check_class(target)
+    check_class(target)
     _check_min_success(min_success)
     world_name, make_world = _world_factory(world)
     net = _load(model) if policy != "oracle" else None

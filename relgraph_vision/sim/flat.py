@@ -95,11 +95,11 @@ class FlatWorld:
 
         check_pile_arguments(seed, index, n_objects, mode, under, synthetic.SYNTHETIC_CLASSES)
         self.seed, self.index, self.mode, self.under = int(seed), int(index), mode, under
-        self.size = synthetic._size(size)
+        self.size = synthetic.check_size(size)
 
-        rng = synthetic._scene_rng(seed, index)
+        rng = synthetic.scene_rng(seed, index)
         for _ in range(_PILE_TRIES):
-            placed, _, on_pairs = synthetic._layout(rng, self.size, under, n_objects)
+            placed, _, on_pairs = synthetic.layout(rng, self.size, under, n_objects)
             if self._acceptable(placed, on_pairs):
                 break
         else:
@@ -119,7 +119,7 @@ class FlatWorld:
         # The generator draws the picture, then the grasps, from one stream: keep both states,
         # so every later picture and truth starts where the first did.
         self._render_state = rng.bit_generator.state
-        self._image: np.ndarray | None = synthetic._render(rng, placed, self.size)
+        self._image: np.ndarray | None = synthetic.paint_layout(rng, placed, self.size)
         self._truth_state = rng.bit_generator.state
         self._removed: set[int] = set()
         self._truth: relgraph.Scene | None = None
@@ -151,7 +151,7 @@ class FlatWorld:
         if self._image is None:
             from relgraph_vision.datasets import synthetic
 
-            self._image = synthetic._render(
+            self._image = synthetic.paint_layout(
                 self._rng(self._render_state),
                 self._placed,
                 self.size,
@@ -173,7 +173,7 @@ class FlatWorld:
             ]
             from relgraph_vision.datasets import synthetic
 
-            record = synthetic._record(
+            record = synthetic.layout_record(
                 self._rng(self._truth_state),
                 [self._placed[k] for k in keep],
                 visible,

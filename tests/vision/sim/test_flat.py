@@ -34,9 +34,11 @@ def _leaf(scene: relgraph.Scene) -> relgraph.SceneObject:
     return next(o for o in scene.objects if not _above(scene, o.id))
 
 
-def test_it_is_a_world():
-    """FlatWorld satisfies the World protocol."""
-    assert isinstance(FlatWorld(0, size=SIZE), World)
+def test_it_is_a_world(check_world):
+    """FlatWorld keeps the World contract: fresh images, truth in their pixels, picks that
+    remove what they take and keep the other ids."""
+    for seed in range(3):
+        check_world(FlatWorld(seed, size=SIZE))
 
 
 @pytest.mark.parametrize("under", [None, "tape"])

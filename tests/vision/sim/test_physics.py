@@ -11,9 +11,16 @@ import pytest
 pytest.importorskip("pybullet")
 
 import relgraph  # noqa: E402
-from relgraph_vision.sim import PhysicsWorld, PickResult, Placement, World  # noqa: E402
+from relgraph_vision.sim import (  # noqa: E402
+    PhysicsWorld,
+    PickResult,
+    Placement,
+    World,
+    generate_dataset,
+    generate_physics,
+)
 from relgraph_vision.sim._bodies import BODIES, SIZE_RANGES, make_body  # noqa: E402
-from relgraph_vision.sim.physics import _grasp_target  # noqa: E402
+from relgraph_vision.sim._truth import acyclic, grasp_target  # noqa: E402
 
 SIZE = 96
 
@@ -95,9 +102,15 @@ def test_grasp_through_a_hole_takes_the_ring():
     """A grasp centred on a hole takes the body met on both sides along the closing line."""
     seg = np.full((9, 9), -1)
     seg[4, 1] = seg[4, 7] = 5
-    assert _grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5})) == 5
+    assert grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5})) == 5
     seg[4, 7] = 6
-    assert _grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5, 6})) is None
+    assert grasp_target(seg, [4, 4, 8, 2, 0], frozenset({5, 6})) is None
+
+
+def test_it_is_a_world(check_world):
+    """PhysicsWorld keeps the World contract (observe, truth and pick, by behaviour)."""
+    with PhysicsWorld(4, n_objects=3, size=SIZE) as world:
+        check_world(world)
 
 
 def test_world_protocol_and_shapes():
@@ -195,21 +208,17 @@ def test_docstring_examples():
     """The examples in the physics world's docstrings run."""
     import doctest
 
-    from relgraph_vision.sim import _bodies, _camera, physics
+    from relgraph_vision.sim import _bodies, _camera, _pile, _truth, dataset, depth, physics, worlds
 
-    for module in (physics, _bodies, _camera):
+    for module in (physics, _bodies, _camera, _pile, _truth, dataset, depth, worlds):
         assert doctest.testmod(module).failed == 0, module.__name__
 
 
 @pytest.fixture(scope="module")
 def physics_dataset(tmp_path_factory):
-    """Four physics scenes written by ``relgraph-vision synth --world physics``."""
-    from relgraph_vision.cli import main
-
+    """Four physics scenes as ``synth --world physics`` writes them."""
     root = tmp_path_factory.mktemp("physics") / "d"
-    argv = ["synth", "--world", "physics", "--out", str(root), "--n", "4", "--seed", "2"]
-    assert main([*argv, "--size", str(SIZE), "--no-progress"]) == 0
-    return root
+    return generate_dataset("physics", root, 4, 2, size=SIZE, progress=False)
 
 
 def test_vmrd_round_trip_of_physics_scenes(physics_dataset):
@@ -234,35 +243,26 @@ def test_vmrd_round_trip_of_physics_scenes(physics_dataset):
 @pytest.mark.slow
 def test_physics_export_same_files_with_workers(physics_dataset, tmp_path):
     """Two worker processes write byte-identical files to one process."""
-    from relgraph_vision.datasets import generate_synthetic
-
-    root = generate_synthetic(
-        tmp_path / "d", 4, 2, size=SIZE, jobs=2, progress=False, world="physics"
-    )
-    for sub in ("JPEGImages", "Annotations", "Grasps"):
+    root = generate_physics(tmp_path / "d", 4, 2, size=SIZE, jobs=2, progress=False)
+    for sub in ("JPEGImages", "Annotations", "Grasps", "depth", "masks"):
         for path in sorted((physics_dataset / sub).iterdir()):
             assert (root / sub / path.name).read_bytes() == path.read_bytes(), path.name
 
 
 @pytest.mark.parametrize(
-    "argv, word",
+    "options, word",
     [
-        (["--world", "bogus"], "--world"),
-        (["--world", "physics", "--n", "0"], "n must"),
-        (["--world", "physics", "--jobs", "0"], "jobs must"),
-        (["--world", "physics", "--size", "8"], "size"),
-        (["--world", "physics", "--size", "100000"], "4096"),
-        (["--world", "flat", "--size", "100000000"], "4096"),
-        (["--world", "physics", "--n", "two"], "--n"),
+        ({"n": 0}, "n must"),
+        ({"jobs": 0}, "jobs must"),
+        ({"size": 8}, "size"),
+        ({"size": 100000}, "4096"),
     ],
 )
-def test_synth_bad_arguments_exit_2_with_one_line(argv, word, tmp_path, capsys):
-    """Bad synth arguments exit with 2 and one line on stderr naming the problem."""
-    from relgraph_vision.cli import main
-
-    assert main(["synth", "--out", str(tmp_path / "d"), *argv, "--no-progress"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Traceback" not in err and word in err, err
+def test_generate_physics_refuses_bad_arguments(options, word, tmp_path):
+    """Bad dataset arguments raise ValueError naming the problem, before any scene is built."""
+    arguments = {"n": 1, "progress": False, **options}
+    with pytest.raises(ValueError, match=word):
+        generate_physics(tmp_path / "d", **arguments)
 
 
 def test_missing_pybullet_names_the_extra(monkeypatch):
@@ -281,3 +281,30 @@ def test_truth_is_cached_until_a_pick():
         assert world.truth() is first
         world.pick(_by_id(first, "2"))
         assert world.truth() is not first
+
+
+def _pen_on_card() -> PhysicsWorld:
+    """A pen lying across a card that lies on the table."""
+    return PhysicsWorld.from_placements(
+        [Placement("card", size=0.5), Placement("pen", yaw=30.0)], size=SIZE
+    )
+
+
+def test_what_lies_on_a_thin_card_is_on_it():
+    """A pen on a 3 mm card is on it: the removal threshold shrinks with the support's height
+    (the pen drops only 1-2 mm when the card goes)."""
+    with _pen_on_card() as world:
+        scene = world.truth()
+        labels = {o.id: o.label for o in scene.objects}
+        pairs = [(labels[r.subject], labels[r.object]) for r in scene.relations]
+        assert pairs == [("pen", "card")]
+
+
+def test_acyclic_drops_the_weakest_edge_of_a_support_cycle():
+    """In a support cycle 0 -> 1 -> 2 -> 0 the edge whose removal moved least goes, and an edge
+    outside the cycle stays."""
+    found = {(0, 1): 0.05, (1, 2): 0.004, (2, 0): 0.02, (3, 0): 0.01}
+    assert acyclic(found) == [(0, 1), (2, 0), (3, 0)]
+    two = {(0, 1): 0.001, (1, 0): 0.03}  # leaning together: the stronger direction stays
+    assert acyclic(two) == [(1, 0)]
+    assert acyclic({}) == []

@@ -16,13 +16,21 @@ from relgraph import RelGraphError
 from relgraph_vision._geometry import corners_to_grasps, grasps_to_corners
 
 __all__ = [
+    "DEPTH_MAX_METRES",
     "NOISE_KINDS",
     "DatasetError",
     "ImageRecord",
+    "read_depth",
+    "read_masks",
     "read_record",
+    "write_depth",
     "write_image_sets",
+    "write_masks",
     "write_record",
 ]
+
+#: Depth PNGs hold millimetres in 16 bits: readings beyond this (metres) are written as missing.
+DEPTH_MAX_METRES = 65.535
 
 #: Label-noise counters of :attr:`VMRD.noise`, each with the phrase its summary uses.
 NOISE_KINDS: dict[str, str] = {
@@ -364,3 +372,77 @@ def write_image_sets(root: Path, splits: Mapping[str, Sequence[str]]) -> None:
     main.mkdir(parents=True, exist_ok=True)
     for split, ids in splits.items():
         (main / f"{split}.txt").write_text("".join(f"{i}\n" for i in ids))
+
+
+def _png_path(root: Path, folder: str, image_id: str) -> Path:
+    return Path(root) / folder / f"{image_id}.png"
+
+
+def _write_png16(path: Path, array: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(array, np.uint16))
+    if not ok:
+        raise DatasetError(f"{path}: cannot encode a 16-bit PNG")
+    path.write_bytes(png.tobytes())
+
+
+def _read_png16(path: Path, what: str) -> np.ndarray | None:
+    import cv2
+
+    if not path.is_file():
+        return None
+    array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if array is None or array.ndim != 2 or array.dtype != np.uint16:
+        raise DatasetError(f"{path}: not a one-channel 16-bit PNG {what}")
+    return array
+
+
+def write_depth(root: Path, image_id: str, depth: np.ndarray) -> None:
+    """Write ``depth/<image_id>.png``: float metres [H, W] as 16-bit millimetres, 0 = no reading.
+
+    Values are rounded to the nearest millimetre; non-finite, non-positive and readings beyond
+    ``DEPTH_MAX_METRES`` are written as 0 (the RealSense convention).
+    """
+    depth = np.asarray(depth, np.float64)
+    good = np.isfinite(depth) & (depth > 0) & (depth <= DEPTH_MAX_METRES)
+    mm = np.where(good, np.round(np.where(good, depth, 0.0) * 1000.0), 0.0)
+    _write_png16(_png_path(root, "depth", image_id), mm.astype(np.uint16))
+
+
+def read_depth(root: Path, image_id: str) -> np.ndarray | None:
+    """``depth/<image_id>.png`` as float32 metres [H, W] (0 = no reading), or None if absent.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> root = Path(tempfile.mkdtemp())
+    >>> write_depth(root, "0", np.array([[0.5004, 0.0], [1.25, np.nan]]))
+    >>> read_depth(root, "0").tolist()
+    [[0.5, 0.0], [1.25, 0.0]]
+    >>> read_depth(root, "1") is None
+    True
+    """
+    mm = _read_png16(_png_path(root, "depth", image_id), "of depth")
+    return None if mm is None else (mm.astype(np.float32) / np.float32(1000.0))
+
+
+def write_masks(root: Path, image_id: str, masks: np.ndarray) -> None:
+    """Write ``masks/<image_id>.png``: uint16 [H, W], pixel ``k + 1`` where object ``k`` (in the
+    annotation's order) is visible, 0 where none is."""
+    _write_png16(_png_path(root, "masks", image_id), np.asarray(masks))
+
+
+def read_masks(root: Path, image_id: str) -> np.ndarray | None:
+    """``masks/<image_id>.png`` as uint16 [H, W] (``k + 1`` = object ``k``), or None if absent.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> root = Path(tempfile.mkdtemp())
+    >>> write_masks(root, "0", np.array([[0, 1], [2, 2]]))
+    >>> read_masks(root, "0").tolist()
+    [[0, 1], [2, 2]]
+    """
+    return _read_png16(_png_path(root, "masks", image_id), "instance mask")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import doctest
 import json
 from pathlib import Path
@@ -16,11 +15,11 @@ from relgraph_vision.datasets import (
     VMRD,
     VMRD_CLASSES,
     _shapes,
-    configure_synth,
     generate_synthetic,
     render_scene,
-    run_synth,
     synthetic,
+    tabletop,
+    writer,
 )
 
 SIZE = 128
@@ -124,8 +123,8 @@ def test_occlusion_stays_within_the_limit() -> None:
     """No object is hidden beyond MAX_OCCLUSION, and relations follow mask overlap."""
     worst = 0.0
     for i in range(15):
-        rng = synthetic._scene_rng(3, i)
-        placed, visible, on_pairs = synthetic._layout(rng, (SIZE, SIZE), None)
+        rng = tabletop.scene_rng(3, i)
+        placed, visible, on_pairs = synthetic.layout(rng, (SIZE, SIZE), None)
         for k, (obj, vis) in enumerate(zip(placed, visible, strict=True)):
             hidden = 1.0 - vis.sum() / obj.area
             worst = max(worst, hidden)
@@ -179,18 +178,7 @@ def test_bad_arguments_are_refused(tmp_path: Path) -> None:
         generate_synthetic(tmp_path, 1, test_fraction=1.0, progress=False)
 
 
-def test_cli_functions_write_a_dataset(tmp_path: Path, capsys) -> None:
-    """configure_synth/run_synth generate the dataset the options describe."""
-    parser = argparse.ArgumentParser()
-    configure_synth(parser)
-    args = parser.parse_args(
-        ["--out", str(tmp_path / "d"), "--n", "2", "--seed", "4", "--size", "96", "--no-progress"]
-    )
-    assert run_synth(args) == 0
-    assert "wrote 2 scenes" in capsys.readouterr().out
-    assert len(VMRD(tmp_path / "d", split="all")) == 2
-
-
 def test_docstring_examples() -> None:
     """The examples in the generator's docstrings run."""
-    assert doctest.testmod(synthetic).failed == 0
+    for module in (synthetic, tabletop, writer):
+        assert doctest.testmod(module).failed == 0, module.__name__

@@ -17,8 +17,8 @@ from relgraph_vision.datasets import (
     VMRD_CLASSES,
     DatasetError,
     LabelNoiseWarning,
-    _records,
     collate_fn,
+    records,
     vmrd,
 )
 
@@ -244,5 +244,5 @@ def test_classes_are_the_31_vmrd_classes_in_order() -> None:
 
 def test_docstring_examples() -> None:
     """The examples in the reader's docstrings run."""
-    for module in (vmrd, _records, _geometry):
+    for module in (vmrd, records, _geometry):
         assert doctest.testmod(module).failed == 0

@@ -1,0 +1,135 @@
+"""The registry of tabletop worlds: their names, their classes, their dataset writers.
+
+Every command and function that takes a world by name (``task``, ``demo``, ``synth``) asks here,
+so the names, their order and the check for PyBullet live in one place.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from relgraph_vision.sim._world import World
+
+__all__ = ["WORLDS", "dataset_writer", "generate_dataset", "load_pybullet", "world_class"]
+
+#: The worlds, by name: ``physics`` (PyBullet piles, the ``sim`` extra) and ``flat`` (the
+#: synthetic generator's drawings). The first is the default of ``task`` and ``demo``.
+WORLDS: tuple[str, ...] = ("physics", "flat")
+
+_MISSING = (
+    "the physics world needs pybullet, which is not installed: "
+    "pip install 'relgraph[sim]' (the sim extra)"
+)
+
+
+def load_pybullet():
+    """Import PyBullet (lazily: ``relgraph_vision.sim`` imports without it), keeping its C-level
+    build banner off stderr, where a CLI's one-line errors go.
+
+    Raises
+    ------
+    ImportError
+        PyBullet is not installed; the message names the ``sim`` extra.
+    """
+    if importlib.util.find_spec("pybullet") is None:
+        raise ImportError(_MISSING)
+    if sys.modules.get("pybullet") is not None:
+        return sys.modules["pybullet"]
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no real stderr (e.g. captured): import plainly
+        saved = None
+    try:
+        if saved is not None:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
+        import pybullet
+    except ImportError as err:
+        raise ImportError(_MISSING) from err
+    finally:
+        if saved is not None:
+            try:  # the banner sits in C's stdio buffer: flush it into /dev/null first
+                import ctypes
+
+                ctypes.CDLL(None).fflush(None)
+            except (OSError, AttributeError):  # pragma: no cover - no C library to flush
+                pass
+            os.dup2(saved, 2)
+            os.close(saved)
+    return pybullet
+
+
+def _check(name: str) -> None:
+    if name not in WORLDS:
+        raise ValueError(f"unknown world {name!r}; worlds are {', '.join(WORLDS)}")
+    if name == "physics":
+        load_pybullet()  # a missing extra fails here, with its name
+
+
+def world_class(name: str) -> type[World]:
+    """The class of world ``name`` (called with ``seed, index, n_objects=, mode=, under=, size=``).
+
+    Raises
+    ------
+    ValueError
+        ``name`` is not one of ``WORLDS``.
+    ImportError
+        ``physics`` without PyBullet (the message names the ``sim`` extra).
+
+    Examples
+    --------
+    >>> world_class("flat").__name__
+    'FlatWorld'
+    >>> world_class("round")
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown world 'round'; worlds are physics, flat
+    """
+    _check(name)
+    module, cls = {
+        "physics": ("relgraph_vision.sim.physics", "PhysicsWorld"),
+        "flat": ("relgraph_vision.sim.flat", "FlatWorld"),
+    }[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+def dataset_writer(name: str) -> Callable[..., Path]:
+    """The function that writes a dataset of world ``name``: ``generate_synthetic`` (flat) or
+    ``generate_physics``; both take ``(out, n, seed, *, size, test_fraction, jobs, progress)``.
+
+    Examples
+    --------
+    >>> dataset_writer("flat").__name__
+    'generate_synthetic'
+    """
+    _check(name)
+    if name == "physics":
+        from relgraph_vision.sim.dataset import generate_physics
+
+        return generate_physics
+    from relgraph_vision.datasets.synthetic import generate_synthetic
+
+    return generate_synthetic
+
+
+def generate_dataset(world: str, out: str | Path, n: int, seed: int = 0, **options) -> Path:
+    """Write ``n`` scenes of ``world`` under ``out`` in the VMRD layout (``synth --world``).
+
+    ``options`` go to the world's writer (:func:`dataset_writer`): ``size``, ``test_fraction``,
+    ``jobs``, ``progress``, and for ``physics`` also ``depth_noise``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> root = generate_dataset("flat", tempfile.mkdtemp(), 2, size=64, progress=False)
+    >>> (root / "synthetic.json").is_file()
+    True
+    """
+    return dataset_writer(world)(out, n, seed, **options)
