@@ -1,6 +1,7 @@
 """Online augmentation for training: horizontal flip, HSV colour jitter and (optional) random scale.
 
-Each transform maps ``(image, target)`` to a new pair, moving boxes, grasps and relations along.
+Each transform maps ``(image, target)`` to a new pair, moving boxes, grasps, relations and, when
+present, the per-pixel ``masks`` [N, H, W] and ``depth`` [1, H, W] along.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ from torchvision.transforms import functional as TF
 __all__ = ["ColorJitterHSV", "Compose", "RandomHorizontalFlip", "RandomScale", "train_transforms"]
 
 Target = dict[str, torch.Tensor]
+
+#: Target entries that are images themselves ([C, H, W]): they move pixel for pixel with it.
+_PIXEL_KEYS = ("masks", "depth")
 
 
 def _fold(theta: torch.Tensor) -> torch.Tensor:
@@ -88,6 +92,9 @@ class RandomHorizontalFlip:
             g[:, 0] = right - g[:, 0]
             g[:, 4] = _fold(-g[:, 4])
             target["grasps"] = g
+        for key in _PIXEL_KEYS:
+            if key in target:
+                target[key] = target[key].flip(-1)
         return image.flip(-1), target
 
     def __repr__(self) -> str:
@@ -149,6 +156,15 @@ class RandomScale:
             g[:, 1] = (g[:, 1] + 0.5) * sy - 0.5
             g[:, 2:4] *= (sx + sy) / 2
             target["grasps"] = g
+        for key in _PIXEL_KEYS:
+            if key in target:  # nearest: a mask stays 0/1 and depth never mixes with "missing"
+                pixels = target[key]
+                resized = pixels.new_zeros((pixels.shape[0], new_h, new_w))
+                if pixels.shape[0]:
+                    resized = F.interpolate(
+                        pixels[None].float(), size=(new_h, new_w), mode="nearest-exact"
+                    )[0].to(pixels.dtype)
+                target[key] = resized
         return out, target
 
     def __repr__(self) -> str:

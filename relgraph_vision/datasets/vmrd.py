@@ -20,6 +20,8 @@ from relgraph_vision.datasets.records import (
     NOISE_KINDS,
     DatasetError,
     ImageRecord,
+    read_depth,
+    read_masks,
     read_record,
 )
 
@@ -81,7 +83,11 @@ class VMRD(Dataset):
     dict with ``boxes`` float32 [N, 4] (0-based ``x1, y1, x2, y2`` pixels), ``labels`` int64
     [N] (1-based), ``relations`` int64 [N, N] (0 = i on j, 1 = i under j, 2 = none),
     ``grasps`` float32 [G, 5] (``x, y, w, h, theta``, degrees in (-90, 90]) and
-    ``grasp_object`` int64 [G] (position of each grasp's box).
+    ``grasp_object`` int64 [G] (position of each grasp's box). Where the dataset has them
+    (``synth --world physics`` writes both; VMRD itself neither), ``masks`` uint8 [N, H, W]
+    (1 where each object is visible, in the order of ``boxes``) and ``depth`` float32
+    [1, H, W] (metres along the optical axis, 0 = no reading) are in the target too; the
+    transforms keep them aligned with the image.
 
     Examples
     --------
@@ -177,15 +183,53 @@ class VMRD(Dataset):
             raise DatasetError(f"{path}: image missing or unreadable")
         return np.ascontiguousarray(image[..., ::-1])
 
+    def load_depth(self, i: int) -> np.ndarray | None:
+        """Depth of image ``i`` as float32 [H, W] metres (0 = no reading), or None when the
+        dataset has no ``depth/`` file for it."""
+        rec = self.record(i)
+        depth = read_depth(self.root, rec.image_id)
+        if depth is not None and depth.shape != (rec.height, rec.width):
+            raise DatasetError(
+                f"{self.root / 'depth' / rec.image_id}.png: size {depth.shape[::-1]} is not the "
+                f"image's {(rec.width, rec.height)}"
+            )
+        return depth
+
+    def load_masks(self, i: int) -> np.ndarray | None:
+        """Visible masks of image ``i``'s objects as uint8 [N, H, W] (0/1, in the order of
+        :meth:`record`'s objects), or None when the dataset has no ``masks/`` file for it."""
+        rec = self.record(i)
+        path = self.root / "masks" / f"{rec.image_id}.png"
+        instance = read_masks(self.root, rec.image_id)
+        if instance is None:
+            return None
+        if instance.shape != (rec.height, rec.width):
+            raise DatasetError(
+                f"{path}: size {instance.shape[::-1]} is not the image's {(rec.width, rec.height)}"
+            )
+        n = len(rec.names)
+        if int(instance.max(initial=0)) > n:
+            raise DatasetError(f"{path}: object {int(instance.max())} in a mask of {n} objects")
+        values = np.arange(1, n + 1, dtype=np.uint16)[:, None, None]
+        return (instance[None] == values).astype(np.uint8)
+
     def target(self, i: int) -> dict[str, torch.Tensor]:
         """The training target of image ``i``, before any transform."""
         rec = self.record(i)
+        extra: dict[str, torch.Tensor] = {}
+        masks = self.load_masks(i)
+        if masks is not None:
+            extra["masks"] = torch.from_numpy(masks)
+        depth = self.load_depth(i)
+        if depth is not None:
+            extra["depth"] = torch.from_numpy(depth)[None]
         return {
             "boxes": torch.from_numpy(rec.boxes.copy()),
             "labels": torch.tensor([self._label[n] for n in rec.names], dtype=torch.int64),
             "relations": torch.from_numpy(rec.relation_matrix()),
             "grasps": torch.from_numpy(rec.grasps.copy()),
             "grasp_object": torch.from_numpy(rec.grasp_object.copy()),
+            **extra,
         }
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

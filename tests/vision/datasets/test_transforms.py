@@ -128,3 +128,25 @@ def test_bad_parameters_are_refused() -> None:
 def test_docstring_examples() -> None:
     """The examples in the augmentation docstrings run."""
     assert doctest.testmod(transforms).failed == 0
+
+
+def test_masks_and_depth_move_with_the_image() -> None:
+    """Flip mirrors masks and depth; scale resizes them by nearest neighbour, so masks stay 0/1
+    and depth takes only values it had (a missing 0 never blends into a reading)."""
+    image = torch.rand(3, 8, 10)
+    masks = torch.zeros(2, 8, 10, dtype=torch.uint8)
+    masks[0, 2:5, 1:4] = 1
+    masks[1, 5:8, 6:10] = 1
+    depth = torch.full((1, 8, 10), 0.8)
+    depth[0, :, :3] = 0.0
+    target = {"boxes": torch.tensor([[1.0, 2.0, 3.0, 4.0]]), "masks": masks, "depth": depth}
+    _, t = RandomHorizontalFlip(p=1.0)(image, target)
+    assert torch.equal(t["masks"], masks.flip(-1)) and torch.equal(t["depth"], depth.flip(-1))
+    out, t = RandomScale((2.0, 2.0))(image, target)
+    assert t["masks"].shape == (2, 16, 20) and t["masks"].dtype == torch.uint8
+    assert set(t["masks"].unique().tolist()) == {0, 1}
+    assert int(t["masks"].sum()) == 4 * int(masks.sum())
+    assert set(t["depth"].unique().tolist()) == set(depth.unique().tolist())
+    assert t["depth"].shape == (1, 16, 20) and out.shape[-2:] == (16, 20)
+    _, t = RandomScale((2.0, 2.0))(image, {"masks": torch.zeros(0, 8, 10, dtype=torch.uint8)})
+    assert t["masks"].shape == (0, 16, 20)

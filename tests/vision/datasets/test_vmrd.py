@@ -246,3 +246,42 @@ def test_docstring_examples() -> None:
     """The examples in the reader's docstrings run."""
     for module in (vmrd, records, _geometry):
         assert doctest.testmod(module).failed == 0
+
+
+def test_plain_vmrd_has_no_masks_or_depth(root: Path) -> None:
+    """A dataset without depth/ and masks/ loads as before: no such keys, loaders give None."""
+    data = _quiet(root)
+    _, target = data[0]
+    assert sorted(target) == ["boxes", "grasp_object", "grasps", "labels", "relations"]
+    assert data.load_depth(0) is None and data.load_masks(0) is None
+
+
+def test_masks_and_depth_are_read_when_present(root: Path) -> None:
+    """masks/ (k + 1 = object k) and depth/ (mm) become target["masks"] uint8 [N, H, W] in box
+    order and target["depth"] float32 [1, H, W] metres."""
+    instance = np.zeros((40, 48), np.uint16)
+    instance[1:20, 1:30] = 1
+    instance[8:12, 12:40] = 3  # the pen over the box; the tape is hidden
+    records.write_masks(root, "a", instance)
+    depth = np.full((40, 48), 0.75)
+    depth[0, :] = 0.0  # no reading
+    records.write_depth(root, "a", depth)
+    data = _quiet(root)
+    _, target = data[0]
+    masks = target["masks"]
+    assert masks.dtype == torch.uint8 and masks.shape == (3, 40, 48)
+    assert [int(m.sum()) for m in masks] == [int((instance == k).sum()) for k in (1, 2, 3)]
+    assert target["depth"].dtype == torch.float32 and target["depth"].shape == (1, 40, 48)
+    assert (
+        float(target["depth"][0, 5, 5]) == pytest.approx(0.75) and target["depth"][0, 0].max() == 0
+    )
+
+
+def test_bad_masks_name_the_file(root: Path) -> None:
+    """A mask naming an object the image lacks, or of the wrong size, raises naming the file."""
+    records.write_masks(root, "a", np.full((40, 48), 4, np.uint16))
+    with pytest.raises(DatasetError, match=r"masks/a\.png.*object 4"):
+        _quiet(root).load_masks(0)
+    records.write_masks(root, "a", np.zeros((10, 48), np.uint16))
+    with pytest.raises(DatasetError, match=r"masks/a\.png: size"):
+        _quiet(root).load_masks(0)

@@ -10,7 +10,7 @@ import pytest
 
 import relgraph
 from relgraph_vision.datasets import render_scene
-from relgraph_vision.sim import FlatWorld, PickResult, World
+from relgraph_vision.sim import FlatWorld, PickResult
 from relgraph_vision.sim import flat as flat_module
 
 SIZE = 128
