@@ -59,7 +59,11 @@ from relgraph_vision.sim.depth import D435, DepthNoise, Observation
 from relgraph_vision.sim.worlds import load_pybullet
 
 __all__ = [
+    "AWAY_METRES",
     "FILL",
+    "GRIPPER_SPEED",
+    "HOLD_NEWTONS",
+    "LIFT_METRES",
     "MODES",
     "PHYSICS_VERSION",
     "REMOVAL_METRES",
@@ -80,6 +84,16 @@ _REST_LINEAR = 0.005  # m/s
 _REST_ANGULAR = 0.05  # rad/s
 _TABLE_HALF = 0.8  # the table is 1.6 m square, its top at z = 0
 _FALLEN_Z = -0.02  # a centre this far below the table top has fallen off
+#: A pick lifts the grasped body this high (metres) ...
+LIFT_METRES = 0.15
+#: ... then carries it this far sideways, away from the pile (metres) ...
+AWAY_METRES = 0.3
+#: ... at this speed (metres per second), a parallel gripper's pace.
+GRIPPER_SPEED = 0.15
+#: The most force the grasp exerts to hold the body on its path (newtons).
+HOLD_NEWTONS = 200.0
+_TRACK_STEPS = 4  # physics steps between checks of what moved during a lift
+_CLEARANCE = 0.02  # metres between a carried body's bounding sphere and the pile's top
 #: The settled pile spans this share of the image (its widest side), drawn per pile.
 FILL = (0.6, 0.85)
 
@@ -332,7 +346,8 @@ class PhysicsWorld:
         return self._masks.copy()
 
     def pick(self, obj: relgraph.SceneObject) -> PickResult:
-        """Grasp the body under ``obj``, remove it, let the rest settle and report what moved.
+        """Grasp the body under ``obj``, lift it and carry it away, let the rest settle and
+        report what moved.
 
         The grasped body is the one at the centre of ``obj``'s top grasp (highest score) in the
         segmentation of ``observe()``'s image; when the centre is on the table (a tape's hole),
@@ -340,11 +355,18 @@ class PhysicsWorld:
         the body whose visible mask covers most of its box. A detection over nothing (table,
         background, two different bodies) is a failed grasp: nothing is removed or moves.
 
-        After removal the physics runs until every body rests (3 s at most). Every remaining
-        object that moved more than ``DISTURB_METRES`` or turned more than ``DISTURB_DEGREES``
-        is disturbed. Objects that fell off the table or left the camera's view are then removed
-        from the world (they are reported in ``moved`` and ``disturbed``, and absent from the
-        next ``truth()``), as VGN removes objects that leave its workspace.
+        The grasped body is then held as a gripper holds it (a fixed constraint, so it keeps
+        its orientation), lifted ``LIFT_METRES`` straight up (higher where the pile would be in
+        the way) and carried ``AWAY_METRES`` sideways, away from the pile, at
+        ``GRIPPER_SPEED``, the physics stepping all the while;
+        then it leaves the world and the rest settles (3 s at most). Whatever lay on it comes
+        along, slides off or falls. An object is disturbed when, at any moment of the pick, it
+        is more than ``DISTURB_METRES`` from where it was or turned more than
+        ``DISTURB_DEGREES``; and every object the truth had *on* the picked one is disturbed
+        whatever its motion (it lost its support). Objects that fell off the table or left the
+        camera's view are then removed from the world (they are reported in ``moved`` and
+        ``disturbed``, and absent from the next ``truth()``), as VGN removes objects that leave
+        its workspace.
 
         Parameters
         ----------
@@ -354,8 +376,10 @@ class PhysicsWorld:
         Returns
         -------
         PickResult
+            ``moved`` holds each other object's largest displacement (m) and rotation
+            (degrees) during the pick.
         """
-        pb = self._pb
+        pb, c = self._pb, self._client
         self._ensure_truth()
         uid = self._grasped(obj)
         if uid is None:
@@ -363,27 +387,69 @@ class PhysicsWorld:
                 picked=None, disturbed=(), moved={b.id: (0.0, 0.0) for b in self._bodies}
             )
         body = next(b for b in self._bodies if b.uid == uid)
+        loaded = {r.subject for r in self._scene.relations if r.object == body.id}
         self._bodies.remove(body)
         before = {
-            b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=self._client)
-            for b in self._bodies
+            b.id: pb.getBasePositionAndOrientation(b.uid, physicsClientId=c) for b in self._bodies
         }
-        pb.removeBody(uid, physicsClientId=self._client)
+        moved = {b.id: (0.0, 0.0) for b in self._bodies}
+
+        def track() -> None:
+            for b in self._bodies:
+                pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=c)
+                p0, q0 = before[b.id]
+                now = (float(np.linalg.norm(np.subtract(pos, p0))), angle(q0, orn))
+                moved[b.id] = (max(moved[b.id][0], now[0]), max(moved[b.id][1], now[1]))
+
+        self._lift(body, track)
+        pb.removeBody(uid, physicsClientId=c)
         self._settle()
-        moved: dict[str, tuple[float, float]] = {}
-        for b in self._bodies:
-            pos, orn = pb.getBasePositionAndOrientation(b.uid, physicsClientId=self._client)
-            p0, q0 = before[b.id]
-            moved[b.id] = (float(np.linalg.norm(np.subtract(pos, p0))), angle(q0, orn))
+        track()
         disturbed = tuple(
             b.id
             for b in self._bodies
-            if moved[b.id][0] > DISTURB_METRES or moved[b.id][1] > DISTURB_DEGREES
+            if b.id in loaded or moved[b.id][0] > DISTURB_METRES or moved[b.id][1] > DISTURB_DEGREES
         )
         self._remove_lost()
         self._picks += 1
         self._scene = None
         return PickResult(picked=body.id, disturbed=disturbed, moved=moved)
+
+    def _lift(self, body: Body, track) -> None:
+        """Hold ``body`` at its pose and move it up ``LIFT_METRES`` (or until it clears every
+        other body by ``_CLEARANCE``), then ``AWAY_METRES`` horizontally away from the camera's
+        target, at ``GRIPPER_SPEED``, calling ``track`` every ``_TRACK_STEPS`` steps."""
+        pb, c = self._pb, self._client
+        p0, q0 = pb.getBasePositionAndOrientation(body.uid, physicsClientId=c)
+        p0 = np.asarray(p0, np.float64)
+        out = p0[:2] - np.asarray(self._camera.target[:2])
+        out = out / np.linalg.norm(out) if np.linalg.norm(out) > 1e-6 else np.array([1.0, 0.0])
+        # Up by LIFT_METRES, and higher if need be, so that the carry clears the pile.
+        lowest = p0[2] + LIFT_METRES
+        for b in self._bodies:
+            clear = pb.getAABB(b.uid, physicsClientId=c)[1][2] + body.radius + _CLEARANCE
+            lowest = max(lowest, clear)
+        top = np.array([p0[0], p0[1], lowest])
+        end = top + (out[0] * AWAY_METRES, out[1] * AWAY_METRES, 0.0)
+        held = pb.createConstraint(
+            body.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], p0.tolist(),
+            childFrameOrientation=q0, physicsClientId=c,
+        )  # fmt: skip
+        step = GRIPPER_SPEED * DT
+        k = 0
+        for a, b in ((p0, top), (top, end)):
+            n = max(1, int(math.ceil(np.linalg.norm(b - a) / step)))
+            for i in range(1, n + 1):
+                pb.changeConstraint(
+                    held, (a + (b - a) * i / n).tolist(), jointChildFrameOrientation=q0,
+                    maxForce=HOLD_NEWTONS, physicsClientId=c,
+                )  # fmt: skip
+                pb.stepSimulation(physicsClientId=c)
+                k += 1
+                if k % _TRACK_STEPS == 0:
+                    track()
+        track()
+        pb.removeConstraint(held, physicsClientId=c)
 
     def close(self) -> None:
         """Disconnect the physics client and delete the textures; the world is unusable after."""

@@ -54,13 +54,14 @@ def test_side_by_side_boxes_have_no_relation():
 
 
 def test_removing_the_bottom_disturbs_the_top():
-    """Picking the lower box makes the upper one fall: it is disturbed (a collapse)."""
+    """Picking the lower box lifts the upper one with it: it is disturbed (a collapse), and
+    carried out of view it leaves the world."""
     with _stack() as world:
         result = world.pick(_by_id(world.truth(), "1"))
         assert result.picked == "1"
         assert result.disturbed == ("2",) and result.collapse
-        assert result.moved["2"][0] > 0.01
-        assert [o.id for o in world.truth().objects] == ["2"]
+        assert result.moved["2"][0] > 0.1
+        assert [o.id for o in world.truth().objects] in ([], ["2"])
 
 
 def test_removing_the_top_disturbs_nothing():
@@ -308,3 +309,18 @@ def test_acyclic_drops_the_weakest_edge_of_a_support_cycle():
     two = {(0, 1): 0.001, (1, 0): 0.03}  # leaning together: the stronger direction stays
     assert acyclic(two) == [(1, 0)]
     assert acyclic({}) == []
+
+
+def test_a_lifted_card_takes_the_pen_on_it_along():
+    """Picking the card from under a pen lifts the pen too: the pen is disturbed and the pick
+    is a collapse; picking the pen first disturbs nothing."""
+    with _pen_on_card() as world:
+        ids = {o.label: o.id for o in world.truth().objects}
+        result = world.pick(_by_id(world.truth(), ids["card"]))
+        assert result.picked == ids["card"] and result.disturbed == (ids["pen"],)
+        assert result.collapse and result.moved[ids["pen"]][0] > 0.05
+    with _pen_on_card() as world:
+        ids = {o.label: o.id for o in world.truth().objects}
+        result = world.pick(_by_id(world.truth(), ids["pen"]))
+        assert result.picked == ids["pen"] and not result.collapse
+        assert result.moved[ids["card"]][0] < 0.002
