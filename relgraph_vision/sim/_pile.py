@@ -15,7 +15,15 @@ from relgraph_vision.sim._camera import Camera, draw_camera
 from relgraph_vision.sim._truth import FAR, angle, min_area, silhouette_area
 from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES
 
-__all__ = ["PLACE_TRIES", "STACK_OBJECT", "TRIES", "UNLOAD_STEPS", "generate", "unloads_cleanly"]
+__all__ = [
+    "PLACE_TRIES",
+    "REST_STEPS",
+    "STACK_OBJECT",
+    "TRIES",
+    "UNLOAD_STEPS",
+    "generate",
+    "unloads_cleanly",
+]
 
 # Pile modes (``_world.MODES``): ``pile`` drops objects from above into a small area (as VGN's
 # pile scenes); ``stack`` lays them down flat, most onto an earlier object, the ``under`` class
@@ -28,6 +36,8 @@ PLACE_TRIES = 8
 STACK_OBJECT = 0.7
 #: Steps of physics (0.5 s) after lifting a load off, in the generation check.
 UNLOAD_STEPS = 120
+#: Steps of physics (3 s, as long as a pick's lift and carry) a new pile must stay at rest.
+REST_STEPS = 720
 
 
 def yaw_quat(deg: float) -> tuple[float, float, float, float]:
@@ -151,11 +161,12 @@ def unloads_cleanly(world) -> bool:
             if body is not None:
                 body.hold(pb, c)
                 pb.resetBasePositionAndOrientation(body.uid, FAR, (0, 0, 0, 1), physicsClientId=c)
-            for _ in range(UNLOAD_STEPS):
+            for _ in range(REST_STEPS if body is None else UNLOAD_STEPS):
                 pb.stepSimulation(physicsClientId=c)
             if body is not None:
                 body.free(pb, c)
-            # Creep is slow: at rest means within 1 mm and 2 degrees in 0.5 s.
+            # Creep is slow, and a pick lasts seconds: at rest means within 1 mm and 2 degrees
+            # over as long as a pick takes.
             metres, degrees = (
                 (0.001, 2.0) if body is None else (DISTURB_METRES / 2, DISTURB_DEGREES / 2)
             )

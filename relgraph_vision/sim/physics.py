@@ -75,7 +75,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the same seed would build a different pile; in ``synthetic.json``.
-PHYSICS_VERSION = "1.0"
+PHYSICS_VERSION = "1.1"
 
 _SOLVER_ITERATIONS = 15  # PyBullet's default 50 costs 1.6x the time for resting piles
 _SETTLE_CHECK = 12  # steps between rest checks
