@@ -11,9 +11,9 @@ from functools import partial
 from pathlib import Path
 
 from relgraph_vision.datasets.writer import SceneFiles, write_dataset
+from relgraph_vision.sim._pybullet import load_pybullet
 from relgraph_vision.sim.depth import D435, DepthNoise
 from relgraph_vision.sim.physics import PHYSICS_VERSION, PhysicsWorld
-from relgraph_vision.sim.worlds import load_pybullet
 
 __all__ = ["generate_physics", "physics_files"]
 

@@ -37,6 +37,7 @@ from relgraph_vision.sim._bodies import (
 )
 from relgraph_vision.sim._camera import Camera, draw_camera
 from relgraph_vision.sim._pile import TRIES, yaw_quat
+from relgraph_vision.sim._pybullet import load_pybullet
 from relgraph_vision.sim._truth import (
     DT,
     REMOVAL_METRES,
@@ -56,7 +57,6 @@ from relgraph_vision.sim._world import (
     check_pile_arguments,
 )
 from relgraph_vision.sim.depth import D435, DepthNoise, Observation
-from relgraph_vision.sim.worlds import load_pybullet
 
 __all__ = [
     "AWAY_METRES",

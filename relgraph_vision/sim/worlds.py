@@ -7,12 +7,10 @@ so the names, their order and the check for PyBullet live in one place.
 from __future__ import annotations
 
 import importlib
-import importlib.util
-import os
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from relgraph_vision.sim._pybullet import load_pybullet
 from relgraph_vision.sim._world import World
 
 __all__ = ["WORLDS", "dataset_writer", "generate_dataset", "load_pybullet", "world_class"]
@@ -20,50 +18,6 @@ __all__ = ["WORLDS", "dataset_writer", "generate_dataset", "load_pybullet", "wor
 #: The worlds, by name: ``physics`` (PyBullet piles, the ``sim`` extra) and ``flat`` (the
 #: synthetic generator's drawings). The first is the default of ``task`` and ``demo``.
 WORLDS: tuple[str, ...] = ("physics", "flat")
-
-_MISSING = (
-    "the physics world needs pybullet, which is not installed: "
-    "pip install 'relgraph[sim]' (the sim extra)"
-)
-
-
-def load_pybullet():
-    """Import PyBullet (lazily: ``relgraph_vision.sim`` imports without it), keeping its C-level
-    build banner off stderr, where a CLI's one-line errors go.
-
-    Raises
-    ------
-    ImportError
-        PyBullet is not installed; the message names the ``sim`` extra.
-    """
-    if importlib.util.find_spec("pybullet") is None:
-        raise ImportError(_MISSING)
-    if sys.modules.get("pybullet") is not None:
-        return sys.modules["pybullet"]
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError, AttributeError):  # no real stderr (e.g. captured): import plainly
-        saved = None
-    try:
-        if saved is not None:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, 2)
-            os.close(devnull)
-        import pybullet
-    except ImportError as err:
-        raise ImportError(_MISSING) from err
-    finally:
-        if saved is not None:
-            try:  # the banner sits in C's stdio buffer: flush it into /dev/null first
-                import ctypes
-
-                ctypes.CDLL(None).fflush(None)
-            except (OSError, AttributeError):  # pragma: no cover - no C library to flush
-                pass
-            os.dup2(saved, 2)
-            os.close(saved)
-    return pybullet
 
 
 def _check(name: str) -> None:
