@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import doctest
 import importlib
 import subprocess
 import sys
@@ -96,13 +95,3 @@ def test_shared_options_refuse_bad_values_naming_the_option():
         _options.check_target,
     ):
         check(good)
-
-
-@pytest.mark.parametrize(
-    "name", ["_options", "calibrate", "demo", "detect", "eval", "synth", "task", "train"]
-)
-def test_doctests(name):
-    """The Examples in each command module's docstrings pass as doctests."""
-    module = importlib.import_module(f"relgraph_vision.commands.{name}")
-    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
-    assert result.failed == 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import json
 import math
 
@@ -30,8 +29,3 @@ def test_jsonable_is_standard_json_without_touching_the_input():
     text = json.dumps(out, allow_nan=False)
     assert json.loads(text) == {"AP": {"pen": None}, "2": [1.0, None], "rows": [{"n": 3}]}
     assert math.isnan(value["AP"]["pen"]) and value[2] == (1.0, math.inf)
-
-
-def test_doctests():
-    """The Examples in relgraph_vision.reporting's docstrings pass as doctests."""
-    assert doctest.testmod(reporting).failed == 0

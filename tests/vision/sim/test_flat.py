@@ -8,7 +8,7 @@ import pytest
 
 import relgraph
 from relgraph_vision.datasets import render_scene
-from relgraph_vision.sim import FlatWorld, PickResult, World
+from relgraph_vision.sim import FlatWorld, PickResult
 
 SIZE = 128
 
@@ -31,9 +31,11 @@ def _leaf(scene: relgraph.Scene) -> relgraph.SceneObject:
     return next(o for o in scene.objects if not _above(scene, o.id))
 
 
-def test_it_is_a_world():
-    """FlatWorld satisfies the World protocol."""
-    assert isinstance(FlatWorld(0, size=SIZE), World)
+def test_it_is_a_world(check_world):
+    """FlatWorld keeps the World contract: fresh images, truth in their pixels, picks that
+    remove what they take and keep the other ids."""
+    for seed in range(3):
+        check_world(FlatWorld(seed, size=SIZE))
 
 
 @pytest.mark.parametrize("under", [None, "tape"])

@@ -19,6 +19,7 @@ from relgraph_vision.datasets import (
     generate_synthetic,
     render_scene,
     synthetic,
+    tabletop,
 )
 
 SIZE = 128
@@ -122,8 +123,8 @@ def test_occlusion_stays_within_the_limit() -> None:
     """No object is hidden beyond MAX_OCCLUSION, and relations follow mask overlap."""
     worst = 0.0
     for i in range(15):
-        rng = synthetic._scene_rng(3, i)
-        placed, visible, on_pairs = synthetic._layout(rng, (SIZE, SIZE), None)
+        rng = tabletop.scene_rng(3, i)
+        placed, visible, on_pairs = synthetic.layout(rng, (SIZE, SIZE), None)
         for k, (obj, vis) in enumerate(zip(placed, visible, strict=True)):
             hidden = 1.0 - vis.sum() / obj.area
             worst = max(worst, hidden)
