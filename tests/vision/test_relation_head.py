@@ -137,3 +137,11 @@ def test_norm_switch_adds_group_norm(feature):
         with torch.no_grad():
             m = head(feature, [BOXES], 1 / 8)[0]
         assert torch.allclose(m, m.transpose(0, 1)[..., [1, 0, 2]])
+
+
+def test_same_object_cut_keeps_a_pair_exactly_at_the_threshold():
+    """A pair whose IoU equals same_object_iou is still two objects (the cut is IoU > threshold)."""
+    # IoU of these two is exactly 0.5 in float32: intersection 50, union 100.
+    boxes = torch.tensor([[0.0, 0, 10, 10], [0.0, 0, 10, 5]])
+    assert _head(same_object_iou=0.5).candidate_pairs(boxes).tolist() == [[0, 1]]
+    assert _head(same_object_iou=0.49).candidate_pairs(boxes).tolist() == []
