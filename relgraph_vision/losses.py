@@ -1,4 +1,4 @@
-"""Grasp and relation losses as pure functions (the detector's losses are torchvision's own).
+"""Grasp, relation and mask losses as pure functions (the detector's losses are torchvision's own).
 
 Each returns unweighted terms; the model multiplies them by alpha and beta.
 """
@@ -10,8 +10,9 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torchvision.models.detection.roi_heads import maskrcnn_loss
 
-__all__ = ["grasp_loss", "relation_loss"]
+__all__ = ["grasp_loss", "mask_loss", "relation_loss", "relation_pair_loss"]
 
 
 def grasp_loss(
@@ -130,3 +131,81 @@ def relation_loss(
         else torch.as_tensor(class_weights, dtype=logits.dtype, device=logits.device)
     )
     return F.cross_entropy(logits, targets, weight=weight)
+
+
+def relation_pair_loss(related: Tensor, direction: Tensor, targets: Tensor) -> Tensor:
+    """The pair network's own terms: related or not for every pair, direction for related ones.
+
+    Binary cross-entropy of the relatedness logit r against "the pair is related" (on or
+    under), plus binary cross-entropy of the direction logit d against "i on j" over the
+    related pairs only, so the many unrelated pairs do not teach the direction and a missed
+    support costs the relatedness term in full.
+
+    Parameters
+    ----------
+    related, direction : Tensor
+        float [M] logits of ordered pairs (i, j).
+    targets : Tensor
+        int64 [M] classes: 0 = i on j, 1 = i under j, 2 = none.
+
+    Returns
+    -------
+    Tensor
+        Scalar; an exact, graph-connected zero without pairs.
+
+    Examples
+    --------
+    >>> r, d = torch.tensor([0.0, 0.0]), torch.tensor([0.0, 5.0])
+    >>> round(relation_pair_loss(r, d, torch.tensor([2, 0])).item(), 4)  # ln 2 + BCE(5, 1)
+    0.6999
+    >>> relation_pair_loss(r[:0], d[:0], torch.zeros(0, dtype=torch.int64)).item()
+    0.0
+    """
+    zero = ((related.sum() + direction.sum()) * 0.0).abs()
+    if related.shape[0] == 0:
+        return zero
+    is_related = targets != 2
+    loss = F.binary_cross_entropy_with_logits(related, is_related.to(related.dtype))
+    if is_related.any():
+        on = (targets[is_related] == 0).to(direction.dtype)
+        loss = loss + F.binary_cross_entropy_with_logits(direction[is_related], on)
+    return loss + zero
+
+
+def mask_loss(
+    mask_logits: Tensor, boxes: Sequence[Tensor], masks: Sequence[Tensor], owners: Sequence[Tensor]
+) -> Tensor:
+    """Mask R-CNN's mask loss (torchvision's ``maskrcnn_loss``) for class-agnostic masks.
+
+    Per-pixel binary cross-entropy between each box's logits and its owner's ground-truth
+    mask cut to the box, averaged over all pixels of all boxes.
+
+    Parameters
+    ----------
+    mask_logits : Tensor
+        float [sum K_b, M, M] logits of the boxes of the images that have masks, in order.
+    boxes : sequence of Tensor
+        Per such image float [K_b, 4] boxes (x1, y1, x2, y2).
+    masks : sequence of Tensor
+        Per such image uint8 [N_b, H, W] visible masks of its objects.
+    owners : sequence of Tensor
+        Per such image int64 [K_b] object of each box.
+
+    Returns
+    -------
+    Tensor
+        Scalar; an exact, graph-connected zero without boxes (no image with masks).
+
+    Examples
+    --------
+    >>> masks = [torch.ones(1, 8, 8, dtype=torch.uint8)]
+    >>> boxes, owners = [torch.tensor([[0.0, 0, 8, 8]])], [torch.tensor([0])]
+    >>> round(mask_loss(torch.zeros(1, 4, 4), boxes, masks, owners).item(), 4)
+    0.6931
+    >>> mask_loss(torch.zeros(0, 4, 4), [], [], []).item()
+    0.0
+    """
+    if mask_logits.shape[0] == 0:
+        return (mask_logits.sum() * 0.0).abs()
+    labels = [torch.zeros(len(m), dtype=torch.int64, device=mask_logits.device) for m in masks]
+    return maskrcnn_loss(mask_logits[:, None], list(boxes), list(masks), labels, list(owners))
