@@ -1,6 +1,8 @@
 """Relation head: on / under / no_rel for every ordered pair of objects, from pooled pair features.
 
-Each pair pools its subject, object, union and intersection boxes; both orders are averaged at test time.
+Each pair pools its subject, object, union and intersection boxes; both orders are averaged at test
+time. An optional pair network (:mod:`~relgraph_vision.pair_head`) adds what the two visible masks
+and depth say.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from torch import Tensor, nn
 from torchvision.ops import box_iou, roi_align
 
 from ._boxes import intersection_boxes, union_boxes
+from .pair_head import PairHead, PairInputs, pair_crops, pair_log_probs
 
 __all__ = [
     "RelationHead",
@@ -203,6 +206,12 @@ class RelationHead(nn.Module):
         not a weight: a model file stores it beside the weights (``relation_temperature``,
         fitted by ``relgraph-vision calibrate``), and the attribute can be set after
         construction. Training uses the raw logits.
+    pair_head : PairHead, optional
+        The pair network on crops of each pair's union box (masks, and depth when it reads
+        depth). Its relatedness and direction logits become (on, under, no_rel)
+        log-probabilities (:func:`~relgraph_vision.pair_head.pair_log_probs`) added to the
+        pooled-feature logits of both orders (a product of the two experts); the head then
+        needs ``pair_inputs``. None: the paper's head.
 
     Examples
     --------
@@ -226,6 +235,7 @@ class RelationHead(nn.Module):
         norm: bool = True,
         temperature: float = 1.0,
         same_object_iou: float | None = None,
+        pair_head: PairHead | None = None,
     ) -> None:
         super().__init__()
         self.temperature = check_temperature(temperature)
@@ -247,6 +257,7 @@ class RelationHead(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(hidden, 3),
         )
+        self.pair_head = pair_head
 
     def _pool(self, feature: Tensor, rois: Tensor, spatial_scale: float) -> Tensor:
         return roi_align(
@@ -264,8 +275,21 @@ class RelationHead(nn.Module):
         boxes: Sequence[Tensor],
         pairs: Sequence[Tensor],
         spatial_scale: float,
+        pair_inputs: PairInputs | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Logits of both orders of each given pair.
+        """Logits of both orders of each given pair (:meth:`pair_outputs` without the parts)."""
+        out = self.pair_outputs(feature, boxes, pairs, spatial_scale, pair_inputs)
+        return out["logits_ij"], out["logits_ji"]
+
+    def pair_outputs(
+        self,
+        feature: Tensor,
+        boxes: Sequence[Tensor],
+        pairs: Sequence[Tensor],
+        spatial_scale: float,
+        pair_inputs: PairInputs | None = None,
+    ) -> dict[str, Tensor]:
+        """Logits of both orders of each given pair, and the pair network's own two logits.
 
         Parameters
         ----------
@@ -277,11 +301,22 @@ class RelationHead(nn.Module):
             Per image int64 [M_b, 2] index pairs (i, j) into that image's boxes.
         spatial_scale : float
             Map cells per input pixel.
+        pair_inputs : PairInputs, optional
+            Image batch, box masks (per image [K_b, R, R]) and depth; required with a
+            ``pair_head``, ignored without.
 
         Returns
         -------
-        logits_ij, logits_ji : Tensor
-            float [sum M_b, 3] (on, under, no_rel) logits of "i ... j" and of "j ... i".
+        dict of Tensor
+            ``logits_ij``, ``logits_ji``: float [sum M_b, 3] (on, under, no_rel) logits of
+            "i ... j" and of "j ... i"; with a ``pair_head`` also ``related`` and
+            ``direction``: float [sum M_b] its logits (r symmetric, d > 0 for "i on j").
+
+        Raises
+        ------
+        ValueError
+            With a ``pair_head`` and no ``pair_inputs``, or box masks that do not match the
+            boxes.
         """
         reduced = self.reduce(feature)
         device = feature.device
@@ -313,7 +348,43 @@ class RelationHead(nn.Module):
         shared = torch.cat(parts, dim=1)
         logits_ij = self.fc(torch.cat([subject[first], obj[second], shared], dim=1))
         logits_ji = self.fc(torch.cat([subject[second], obj[first], shared], dim=1))
-        return logits_ij, logits_ji
+        out = {"logits_ij": logits_ij, "logits_ji": logits_ji}
+        if self.pair_head is None:
+            return out
+        related, direction = self._pair_head_logits(
+            all_boxes, first, second, pair_batch, boxes, pair_inputs
+        )
+        log_probs = pair_log_probs(related, direction).to(logits_ij.dtype)
+        out["logits_ij"] = logits_ij + log_probs
+        out["logits_ji"] = logits_ji + log_probs[:, [1, 0, 2]]
+        out["related"], out["direction"] = related, direction
+        return out
+
+    def _pair_head_logits(self, all_boxes, first, second, pair_batch, boxes, pair_inputs):
+        """The pair network's r and d for the pairs (first[m], second[m]) of the batch."""
+        if pair_inputs is None:
+            raise ValueError(
+                "this relation head reads the pairs' masks: pass pair_inputs (image batch, "
+                "box masks and depth)"
+            )
+        counts = [len(b) for b in boxes]
+        got = [len(m) for m in pair_inputs.box_masks]
+        if got != counts:
+            raise ValueError(f"box masks per image {got} do not match the boxes {counts}")
+        masks = torch.cat(list(pair_inputs.box_masks))
+        head = self.pair_head
+        crops = pair_crops(
+            all_boxes[first],
+            all_boxes[second],
+            masks[first],
+            masks[second],
+            pair_batch[:, 0],
+            pair_inputs.image,
+            pair_inputs.depth,
+            head.crop_size,
+            head.use_depth,
+        )
+        return head(crops)
 
     def candidate_pairs(self, boxes: Tensor) -> Tensor:
         """Unordered pairs (i < j) the head is run on at inference.
@@ -332,7 +403,11 @@ class RelationHead(nn.Module):
         return torch.stack([i, j], dim=1)
 
     def forward(
-        self, feature: Tensor, boxes: Sequence[Tensor], spatial_scale: float
+        self,
+        feature: Tensor,
+        boxes: Sequence[Tensor],
+        spatial_scale: float,
+        pair_inputs: PairInputs | None = None,
     ) -> list[Tensor]:
         """Relation probabilities of every ordered pair of each image's boxes.
 
@@ -344,6 +419,8 @@ class RelationHead(nn.Module):
             Per image float [K_b, 4] boxes (x1, y1, x2, y2) in the map's input pixels.
         spatial_scale : float
             Map cells per input pixel.
+        pair_inputs : PairInputs, optional
+            As :meth:`pair_outputs`: required with a ``pair_head``.
 
         Returns
         -------
@@ -358,7 +435,7 @@ class RelationHead(nn.Module):
                 relation_matrix(len(b), p, feature.new_zeros((0, 3), dtype=torch.float32))
                 for b, p in zip(boxes, pairs, strict=True)
             ]
-        logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale)
+        logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale, pair_inputs)
         probs = pair_probabilities(logits_ij, logits_ji, self.temperature)
         out, start = [], 0
         for b, p in zip(boxes, pairs, strict=True):
