@@ -12,8 +12,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ._classes import VMRD_CLASSES
 from .backbone import BACKBONE_STAGES, DEFAULT_DETECTOR_STAGE, DEFAULT_MSFA_STAGES, build_backbone
 from .grasp_head import GraspHead
+from .mask_head import MaskHead
 from .model import RelGraphNet, default_roi_heads, default_rpn
 from .msfa import MSFA
+from .pair_head import PairHead
 from .relation_head import RelationHead
 
 #: A finite, positive loss weight.
@@ -79,6 +81,22 @@ class ModelConfig(BaseModel):
     relation_same_object_pairs: bool = False
     relation_train_disjoint: bool = True
     relation_class_weights: tuple[_Weight, _Weight, _Weight] | None = None
+    # What the relation head reads: "paper" the pooled pair features only (the seed paper's
+    # head, every model before v4); "masks" also a pair network on crops of the union box with
+    # the two visible masks; "masks+depth" also depth (optional at inference).
+    relation_input: Literal["paper", "masks", "masks+depth"] = "paper"
+    relation_crop_size: int = Field(32, gt=0)
+    relation_pair_channels: tuple[Annotated[int, Field(gt=0)], ...] = (16, 32, 64)
+    relation_pair_hidden: int = Field(64, gt=0)
+    relation_predicted_mask_prob: float = Field(0.5, ge=0.0, le=1.0)
+    relation_depth_dropout: float = Field(0.3, ge=0.0, le=1.0)
+
+    # Mask branch (visible instance masks; off in every model before v4).
+    mask_head: bool = False
+    mask_layers: tuple[Annotated[int, Field(gt=0)], ...] = (64, 64)
+    mask_pool_size: int = Field(14, gt=0)
+    mask_train_proposals: int = Field(16, ge=0)
+    mask_weight: float = Field(1.0, ge=0.0)
 
     # Loss weights: L = L_O + alpha L_G + beta L_R.
     alpha: float = Field(5.0, ge=0.0)
@@ -148,6 +166,19 @@ class ModelConfig(BaseModel):
             raise ValueError(f"min_size {self.min_size} is larger than max_size {self.max_size}")
         if not self.anchor_sizes or not self.aspect_ratios:
             raise ValueError("anchor_sizes and aspect_ratios must not be empty")
+        if self.relation_input != "paper":
+            if not self.mask_head:
+                raise ValueError(
+                    f"relation_input {self.relation_input!r} reads masks: it needs mask_head=True"
+                )
+            stride = 2 ** len(self.relation_pair_channels)
+            if not self.relation_pair_channels or self.relation_crop_size % stride:
+                raise ValueError(
+                    f"relation_crop_size {self.relation_crop_size} must be a multiple of "
+                    f"2 ** len(relation_pair_channels) = {stride}"
+                )
+        if self.mask_head and not self.mask_layers:
+            raise ValueError("mask_layers must name at least one layer")
         return self
 
     @property
@@ -171,10 +202,12 @@ class ModelConfig(BaseModel):
 
         Parameters
         ----------
-        name : {"cpu", "vgg16", "resnet101"}
+        name : {"cpu", "cpu-rgbd", "vgg16", "resnet101"}
             "cpu": ResNet-18, GroupNorm, 320 px input, lighter heads and fewer proposals, for
-            laptops and CI. "vgg16" and "resnet101": the paper's two configurations at 600 px
-            (plain VGG16 as the paper; ResNet-101 with frozen BN for ImageNet weights).
+            laptops and CI. "cpu-rgbd": "cpu" with the mask branch and the relation head that
+            reads masks and depth (``relation_input="masks+depth"``), the network of v4.
+            "vgg16" and "resnet101": the paper's two configurations at 600 px (plain VGG16
+            as the paper; ResNet-101 with frozen BN for ImageNet weights).
         **overrides
             Field values replacing the preset's.
 
@@ -249,6 +282,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "box_predictor_hidden": _BOX_HIDDEN,
     },
 }
+#: The cpu network with masks and the occlusion-edge relation head (v4); every field the cpu
+#: preset has keeps its value, so a cpu (v3) file's weights fit all its other parts.
+PRESETS["cpu-rgbd"] = {**PRESETS["cpu"], "mask_head": True, "relation_input": "masks+depth"}
 
 
 def build_model(config: ModelConfig | None = None) -> RelGraphNet:
@@ -334,6 +370,17 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
             output_level=config.msfa_output_level,
         )
         relation_in = config.msfa_channels
+    pair_head = None
+    if config.relation_input != "paper":
+        pair_head = PairHead(
+            use_depth=config.relation_input == "masks+depth",
+            crop_size=config.relation_crop_size,
+            channels=config.relation_pair_channels,
+            hidden=config.relation_pair_hidden,
+        )
+    mask_head = None
+    if config.mask_head:
+        mask_head = MaskHead(channels, layers=config.mask_layers, pool_size=config.mask_pool_size)
     relation_head = RelationHead(
         relation_in,
         channels=config.relation_channels,
@@ -343,6 +390,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         skip_disjoint=config.skip_disjoint_pairs,
         same_object_iou=config.relation_same_object_iou,
         norm=config.relation_norm,
+        pair_head=pair_head,
     )
     model = RelGraphNet(
         backbone,
@@ -371,6 +419,11 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         relation_train_disjoint=config.relation_train_disjoint,
         relation_class_weights=config.relation_class_weights,
         agnostic_nms_thresh=config.box_agnostic_nms_thresh,
+        mask_head=mask_head,
+        mask_weight=config.mask_weight,
+        mask_train_proposals=config.mask_train_proposals,
+        relation_predicted_mask_prob=config.relation_predicted_mask_prob,
+        depth_dropout=config.relation_depth_dropout,
     )
     model.config = config
     return model

@@ -1,4 +1,4 @@
-"""RelGraphNet: the thin class wiring transform, backbone, detector, grasp head, MSFA and relations.
+"""RelGraphNet: the thin class wiring transform, backbone, detector, masks, grasps, MSFA and relations.
 
 Train mode returns weighted ``loss_*`` tensors, eval mode per-image result dicts (torchvision style).
 """
@@ -20,11 +20,21 @@ from torchvision.ops import MultiScaleRoIAlign, box_iou, nms
 from ._boxes import intersection_boxes
 from .backbone import StagedBackbone
 from .grasp_head import GraspHead, attach_grasps
-from .losses import grasp_loss, relation_loss
+from .losses import grasp_loss, mask_loss, relation_loss, relation_pair_loss
+from .mask_head import MaskHead, box_masks_from_targets, mask_training_boxes, paste_box_masks
 from .msfa import MSFA
+from .pair_head import PairInputs, depth_planes
 from .relation_head import RelationHead
 
-__all__ = ["LOSS_KEYS", "RelGraphNet", "default_box_head", "default_roi_heads", "default_rpn"]
+__all__ = [
+    "LOSS_KEYS",
+    "MASK_LOSS_KEY",
+    "PAIR_LOSS_KEY",
+    "RelGraphNet",
+    "default_box_head",
+    "default_roi_heads",
+    "default_rpn",
+]
 
 #: Keys of the train-mode loss dict, in order.
 LOSS_KEYS = (
@@ -38,6 +48,10 @@ LOSS_KEYS = (
     "loss_grasp_offset",
     "loss_relation",
 )
+#: Train-mode loss of the mask branch, after ``LOSS_KEYS``, when the network has one.
+MASK_LOSS_KEY = "loss_mask"
+#: Train-mode loss of the relation head's pair network (weighted by beta), last, when it has one.
+PAIR_LOSS_KEY = "loss_relation_pair"
 
 
 def default_rpn(
@@ -187,6 +201,22 @@ class RelGraphNet(nn.Module):
         higher-scoring one of *any* class is above this, so one object is not detected twice
         under two labels (the relation head, never trained on a pair of one object, calls
         such pairs on or under). None: per-class NMS only.
+    mask_head : MaskHead, optional
+        The mask branch on the detector map (visible instance masks). None: no masks (the
+        models saved before it existed). Unlike the other parts it is not built by default.
+    mask_weight : float
+        Weight of the mask loss.
+    mask_train_proposals : int
+        Training: per image with masks, up to this many RPN proposals matched to a
+        ground-truth box (IoU >= 0.5) join its ground-truth boxes in the mask loss.
+    relation_predicted_mask_prob : float
+        Training, with a relation head that reads masks: the probability that an image with
+        ground-truth masks shows the head its predicted masks instead (detached), so it learns
+        from masks as imperfect as at inference. Images without ground-truth masks always
+        show predicted ones.
+    depth_dropout : float
+        Training, with a relation head that reads depth: the probability that an image's
+        depth is withheld, so the same network also answers without depth (RGB only).
 
     Notes
     -----
@@ -197,13 +227,21 @@ class RelGraphNet(nn.Module):
       ignored. Optional: without it the image adds no relation loss;
     - ``grasps`` float [G, 5] (x, y, w, h, theta degrees in (-90, 90]) and ``grasp_object``
       int64 [G] (index of the owning box). Optional together: without them the image adds
-      no grasp loss.
+      no grasp loss;
+    - ``masks`` uint8 [N, H, W]: each object's visible mask, in the order of ``boxes``.
+      Optional: without it the image adds no mask loss (a batch may mix both).
+
+    Depth is an input, not a target: ``forward(..., depths=[...])``, one float [1, H, W] map
+    in metres per image, aligned with it, 0 where the sensor has no reading, or None for an
+    image without depth. Only a relation head that reads depth uses it.
 
     Eval output, one dict per image, in the input image's pixels: ``boxes`` float [K, 4],
     ``labels`` int64 [K], ``scores`` float [K], ``relations`` float [K, K, 3] (on, under,
     no_rel) of ordered pair (i, j), both orders averaged, diagonal (0, 0, 1); ``grasps``
     float [G, 5], ``grasp_scores`` float [G], ``grasp_labels`` int64 [G], ``grasp_object``
-    int64 [G] (index into the K detections, -1 if none).
+    int64 [G] (index into the K detections, -1 if none). With a mask branch also ``masks``
+    float [K, 1, H, W]: each detection's visible-mask probabilities in the input image's
+    pixels (torchvision's Mask R-CNN form; threshold at 0.5 for a binary mask).
     """
 
     def __init__(
@@ -236,6 +274,11 @@ class RelGraphNet(nn.Module):
         relation_train_disjoint: bool = True,
         relation_class_weights: tuple[float, float, float] | None = None,
         agnostic_nms_thresh: float | None = None,
+        mask_head: MaskHead | None = None,
+        mask_weight: float = 1.0,
+        mask_train_proposals: int = 16,
+        relation_predicted_mask_prob: float = 0.5,
+        depth_dropout: float = 0.0,
     ) -> None:
         super().__init__()
         if num_classes < 2:
@@ -292,6 +335,13 @@ class RelGraphNet(nn.Module):
         self.relation_head = relation_head or RelationHead(
             relation_channels, intersection=intersection
         )
+        self.mask_head = mask_head
+        if self.relation_head.pair_head is not None and mask_head is None:
+            raise ValueError("a relation head that reads masks needs the mask branch (mask_head)")
+        self.mask_weight = float(mask_weight)
+        self.mask_train_proposals = mask_train_proposals
+        self.relation_predicted_mask_prob = float(relation_predicted_mask_prob)
+        self.depth_dropout = float(depth_dropout)
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -336,7 +386,11 @@ class RelGraphNet(nn.Module):
 
     def _relation_examples(self, proposals, targets):
         """Boxes, pairs and ordered-pair labels for the relation loss (see class docstring)."""
-        boxes_out, pairs_out, labels_ij, labels_ji = [], [], [], []
+        return self._relation_examples_and_owners(proposals, targets)[:4]
+
+    def _relation_examples_and_owners(self, proposals, targets):
+        """``_relation_examples`` and each box's ground-truth object (int64 per image)."""
+        boxes_out, pairs_out, labels_ij, labels_ji, owners_out = [], [], [], [], []
         for props, target in zip(proposals, targets, strict=True):
             gt = target["boxes"]
             n = gt.shape[0]
@@ -345,6 +399,7 @@ class RelGraphNet(nn.Module):
             if relations is None or n < 2:
                 boxes_out.append(gt)
                 pairs_out.append(torch.zeros((0, 2), dtype=torch.int64, device=device))
+                owners_out.append(torch.arange(n, device=device))
                 continue
             relations = relations.to(torch.int64)
             if tuple(relations.shape) != (n, n):
@@ -377,16 +432,77 @@ class RelGraphNet(nn.Module):
                 sel = priority.argsort()[: self.relation_train_max_pairs]
                 i, j = i[sel], j[sel]
             boxes_out.append(boxes)
+            owners_out.append(owner)
             pairs_out.append(torch.stack([i, j], dim=1))
             # Two boxes of one object: no_rel (the diagonal of ``relations`` is not read).
             same = owner[i] == owner[j]
             no_rel = torch.full_like(i, 2)
             labels_ij.append(torch.where(same, no_rel, relations[owner[i], owner[j]]))
             labels_ji.append(torch.where(same, no_rel, relations[owner[j], owner[i]]))
-        return boxes_out, pairs_out, labels_ij, labels_ji
+        return boxes_out, pairs_out, labels_ij, labels_ji, owners_out
+
+    # -- masks and depth -------------------------------------------------------------------------
+
+    def _predicted_box_masks(self, head_input, boxes, image_sizes) -> list[Tensor]:
+        """Per image float [K_b, M, M] mask probabilities of the given boxes."""
+        probs = self.mask_head(head_input, boxes, image_sizes).sigmoid()
+        return list(probs.split([len(b) for b in boxes]))
+
+    def _mask_loss(self, head_input, proposals, targets, image_sizes) -> Tensor:
+        """The mask loss over the images whose targets have masks (exact zero if none)."""
+        has = [k for k, t in enumerate(targets) if "masks" in t]
+        boxes, owners = mask_training_boxes(
+            [proposals[k] for k in has],
+            [targets[k]["boxes"] for k in has],
+            max_proposals=self.mask_train_proposals,
+        )
+        # MultiScaleRoIAlign wants one box list per image of the batch: empty for the others
+        every = [head_input["0"].new_zeros((0, 4)) for _ in targets]
+        for k, b in zip(has, boxes, strict=True):
+            every[k] = b
+        logits = self.mask_head(head_input, every, image_sizes)
+        return mask_loss(logits, boxes, [targets[k]["masks"] for k in has], owners)
+
+    def _training_box_masks(self, head_input, image_sizes, boxes, owners, targets):
+        """The relation head's box masks in training: ground truth, or predicted (detached)."""
+        size = self.mask_head.resolution
+        out: list[Tensor | None] = []
+        for b, owner, target in zip(boxes, owners, targets, strict=True):
+            use_truth = "masks" in target and (
+                float(torch.rand(())) >= self.relation_predicted_mask_prob
+            )
+            out.append(
+                box_masks_from_targets(target["masks"], b, owner, size) if use_truth else None
+            )
+        if any(m is None for m in out):
+            wanted = [b if m is None else b[:0] for b, m in zip(boxes, out, strict=True)]
+            with torch.no_grad():
+                predicted = self._predicted_box_masks(head_input, wanted, image_sizes)
+            out = [p if m is None else m for p, m in zip(predicted, out, strict=True)]
+        return out
+
+    def _depth_planes(self, depths, image_list) -> Tensor | None:
+        """The batch's depth planes for a head that reads depth (None if it does not or none)."""
+        head = self.relation_head.pair_head
+        if depths is None or head is None or not head.use_depth:
+            return None
+        if len(depths) != len(image_list.image_sizes):
+            raise ValueError(
+                f"got {len(depths)} depth maps for {len(image_list.image_sizes)} images"
+            )
+        if self.training and self.depth_dropout > 0:
+            drop = torch.rand(len(depths)) < self.depth_dropout
+            depths = [None if d_out else d for d, d_out in zip(depths, drop.tolist(), strict=True)]
+        return depth_planes(
+            list(depths), list(image_list.image_sizes), tuple(image_list.tensors.shape[-2:])
+        )
 
     def box_relation_logits(
-        self, images: list[Tensor], boxes: Sequence[Tensor]
+        self,
+        images: list[Tensor],
+        boxes: Sequence[Tensor],
+        *,
+        depths: Sequence[Tensor | None] | None = None,
     ) -> list[dict[str, Tensor | float]]:
         """Run the relation head alone on given boxes (e.g. the ground truth), skipping detection.
 
@@ -403,6 +519,9 @@ class RelGraphNet(nn.Module):
             float [3, H, W] RGB images in [0, 1].
         boxes : sequence of Tensor
             Per image float [K, 4] boxes (x1, y1, x2, y2) in that image's pixels.
+        depths : sequence of Tensor or None, optional
+            As ``forward``; used by a relation head that reads depth. A head that reads masks
+            sees the mask branch's masks of these boxes.
 
         Returns
         -------
@@ -414,7 +533,8 @@ class RelGraphNet(nn.Module):
         Raises
         ------
         ValueError
-            If the numbers of images and box tensors differ, or a box tensor is not [K, 4].
+            If the numbers of images and box tensors differ, a box tensor is not [K, 4], or
+            a depth map does not fit its image.
 
         Examples
         --------
@@ -431,10 +551,12 @@ class RelGraphNet(nn.Module):
         for k, b in enumerate(boxes):
             if b.ndim != 2 or b.shape[-1] != 4:
                 raise ValueError(f"boxes[{k}] has shape {tuple(b.shape)}, expected [K, 4]")
+        _check_depths(depths, images)
         original_sizes = [tuple(img.shape[-2:]) for img in images]
         image_list, _ = self.transform(images)
         batch = image_list.tensors
-        relation_map = self._relation_map(self.backbone(batch))
+        features = self.backbone(batch)
+        relation_map = self._relation_map(features)
         spatial_scale = relation_map.shape[-1] / batch.shape[-1]
         resized = [
             resize_boxes(b.to(batch.device, torch.float32), old, new)
@@ -443,8 +565,16 @@ class RelGraphNet(nn.Module):
         pairs = [self.relation_head.candidate_pairs(b) for b in resized]
         counts = [p.shape[0] for p in pairs]
         if sum(counts):
+            pair_inputs = None
+            if self.relation_head.pair_head is not None:
+                head_input = {"0": features[self.detector_stage]}
+                pair_inputs = PairInputs(
+                    batch,
+                    self._predicted_box_masks(head_input, resized, image_list.image_sizes),
+                    self._depth_planes(depths, image_list),
+                )
             logits_ij, logits_ji = self.relation_head.pair_logits(
-                relation_map, resized, pairs, spatial_scale
+                relation_map, resized, pairs, spatial_scale, pair_inputs
             )
         else:
             logits_ij = logits_ji = batch.new_zeros((0, 3))
@@ -475,6 +605,7 @@ class RelGraphNet(nn.Module):
         images: list[Tensor],
         targets: list[dict[str, Tensor]] | None = None,
         *,
+        depths: Sequence[Tensor | None] | None = None,
         detector_only: bool = False,
         relation_min_score: float = 0.0,
     ):
@@ -486,6 +617,11 @@ class RelGraphNet(nn.Module):
             float [3, H, W] RGB images in [0, 1], sizes may differ.
         targets : list of dict, optional
             One per image, required in training mode.
+        depths : sequence of Tensor or None, optional
+            One per image: float [1, H, W] (or [H, W]) depth in metres aligned with the
+            image, 0 = no reading, or None for an image without depth. Read only by a
+            relation head that reads depth (``relation_input="masks+depth"``); without it
+            (None) that head answers from RGB and masks, as trained with ``depth_dropout``.
         detector_only : bool, default False
             Train mode: run and return only the detector's four losses, skipping the grasp
             head, MSFA and relation head (stage 1 of the two-stage schedule does not train
@@ -499,8 +635,9 @@ class RelGraphNet(nn.Module):
         -------
         dict of Tensor or list of dict
             Train mode: the ``LOSS_KEYS`` losses (the first four with ``detector_only``),
-            already weighted (their sum is the total loss). Eval mode: one result dict per
-            image.
+            then ``MASK_LOSS_KEY`` with a mask branch and ``PAIR_LOSS_KEY`` with a pair
+            network, already weighted (their sum is the total loss). Eval mode: one result
+            dict per image.
         """
         if self.training and targets is None:
             raise ValueError("targets are required in training mode")
@@ -509,6 +646,9 @@ class RelGraphNet(nn.Module):
                 for key in ("boxes", "labels"):
                     if key not in target:
                         raise ValueError(f"target {k} has no {key!r}; it has {sorted(target)}")
+                if "masks" in target:
+                    _check_masks(k, target, images[k])
+        _check_depths(depths, images)
         original_sizes = [tuple(img.shape[-2:]) for img in images]
         image_list, targets = self.transform(images, targets)
         batch = image_list.tensors
@@ -540,10 +680,22 @@ class RelGraphNet(nn.Module):
                 self._grasp_targets(targets, scales, feature_size, stride),
                 self.grasp_head.angle_bins,
             )
-            boxes, pairs, labels_ij, labels_ji = self._relation_examples(proposals, targets)
-            logits_ij, logits_ji = self.relation_head.pair_logits(
-                relation_map, boxes, pairs, spatial_scale
+            boxes, pairs, labels_ij, labels_ji, owners = self._relation_examples_and_owners(
+                proposals, targets
             )
+            pair_inputs = None
+            if self.relation_head.pair_head is not None:
+                pair_inputs = PairInputs(
+                    batch,
+                    self._training_box_masks(
+                        head_input, image_list.image_sizes, boxes, owners, targets
+                    ),
+                    self._depth_planes(depths, image_list),
+                )
+            pair_out = self.relation_head.pair_outputs(
+                relation_map, boxes, pairs, spatial_scale, pair_inputs
+            )
+            logits_ij, logits_ji = pair_out["logits_ij"], pair_out["logits_ji"]
             device = logits_ij.device
             rel_targets = (
                 torch.cat([*labels_ij, *labels_ji])
@@ -554,30 +706,60 @@ class RelGraphNet(nn.Module):
                 torch.cat([logits_ij, logits_ji]), rel_targets, self.relation_class_weights
             )
             losses = {**rpn_losses, **det_losses}
+            keys = list(LOSS_KEYS)
+            if self.mask_head is not None:
+                losses[MASK_LOSS_KEY] = self.mask_weight * self._mask_loss(
+                    head_input, proposals, targets, image_list.image_sizes
+                )
+                keys.append(MASK_LOSS_KEY)
+            if "related" in pair_out:
+                l_pair = relation_pair_loss(
+                    torch.cat([pair_out["related"], pair_out["related"]]),
+                    torch.cat([pair_out["direction"], -pair_out["direction"]]),
+                    rel_targets,
+                )
+                losses[PAIR_LOSS_KEY] = self.beta * l_pair
+                keys.append(PAIR_LOSS_KEY)
             losses["loss_grasp_conf"] = self.alpha * g["conf"]
             losses["loss_grasp_angle"] = self.alpha * g["angle"]
             losses["loss_grasp_class"] = self.alpha * g["class"]
             losses["loss_grasp_offset"] = self.alpha * g["offset"]
             losses["loss_relation"] = self.beta * l_rel
-            return {key: losses[key] for key in LOSS_KEYS}
+            return {key: losses[key] for key in keys}
 
         anchors = self.grasp_head.anchors(feature_size, stride, device=batch.device)
         grasps = self.grasp_head.postprocess(grasp_pred, anchors)
+        box_masks = None
+        if self.mask_head is not None:
+            box_masks = self._predicted_box_masks(
+                head_input, [d["boxes"] for d in detections], image_list.image_sizes
+            )
+        depth = self._depth_planes(depths, image_list)
+        kept = [
+            d["scores"] >= relation_min_score if relation_min_score > 0.0 else None
+            for d in detections
+        ]
+        pair_inputs = None
+        if self.relation_head.pair_head is not None:
+            pair_inputs = PairInputs(
+                batch,
+                [m if k is None else m[k] for m, k in zip(box_masks, kept, strict=True)],
+                depth,
+            )
+        relations = self.relation_head(
+            relation_map,
+            [
+                d["boxes"] if k is None else d["boxes"][k]
+                for d, k in zip(detections, kept, strict=True)
+            ],
+            spatial_scale,
+            pair_inputs,
+        )
         if relation_min_score > 0.0:
-            kept = [d["scores"] >= relation_min_score for d in detections]
-            some = self.relation_head(
-                relation_map,
-                [d["boxes"][k] for d, k in zip(detections, kept, strict=True)],
-                spatial_scale,
-            )
-            relations = [_expand(rel, k) for rel, k in zip(some, kept, strict=True)]
-        else:
-            relations = self.relation_head(
-                relation_map, [d["boxes"] for d in detections], spatial_scale
-            )
+            relations = [_expand(rel, k) for rel, k in zip(relations, kept, strict=True)]
         results = []
-        for det, grasp, rel, resized, original in zip(
-            detections, grasps, relations, image_list.image_sizes, original_sizes, strict=True
+        for index, (det, grasp, rel, resized, original) in enumerate(
+            zip(detections, grasps, relations, image_list.image_sizes, original_sizes, strict=True)
         ):
             owner = attach_grasps(
                 grasp["grasps"], grasp["grasp_labels"], det["boxes"], det["labels"], det["scores"]
@@ -585,19 +767,21 @@ class RelGraphNet(nn.Module):
             ry, rx = original[0] / resized[0], original[1] / resized[1]
             scale = math.sqrt(rx * ry)
             factor = grasp["grasps"].new_tensor([rx, ry, scale, scale, 1.0])
-            results.append(
-                {
-                    # float() undoes autocast's half precision: the contract is float32.
-                    "boxes": resize_boxes(det["boxes"].float(), resized, original),
-                    "labels": det["labels"],
-                    "scores": det["scores"].float(),
-                    "relations": rel.float(),
-                    "grasps": grasp["grasps"] * factor,
-                    "grasp_scores": grasp["grasp_scores"],
-                    "grasp_labels": grasp["grasp_labels"],
-                    "grasp_object": owner,
-                }
-            )
+            boxes = resize_boxes(det["boxes"].float(), resized, original)
+            result = {
+                # float() undoes autocast's half precision: the contract is float32.
+                "boxes": boxes,
+                "labels": det["labels"],
+                "scores": det["scores"].float(),
+                "relations": rel.float(),
+                "grasps": grasp["grasps"] * factor,
+                "grasp_scores": grasp["grasp_scores"],
+                "grasp_labels": grasp["grasp_labels"],
+                "grasp_object": owner,
+            }
+            if box_masks is not None:
+                result["masks"] = paste_box_masks(box_masks[index], boxes, original)
+            results.append(result)
         return results
 
 
@@ -621,3 +805,31 @@ def _expand(relations: Tensor, kept: Tensor) -> Tensor:
     index = torch.nonzero(kept).squeeze(1)
     out[index[:, None], index[None, :]] = relations
     return out
+
+
+def _check_masks(index: int, target: dict[str, Tensor], image: Tensor) -> None:
+    """Raise ValueError unless ``target["masks"]`` is [N, H, W] for its N boxes and the image."""
+    masks = target["masks"]
+    want = (target["boxes"].shape[0], *image.shape[-2:])
+    if masks.ndim != 3 or tuple(masks.shape) != want:
+        raise ValueError(
+            f"target {index} has masks of shape {tuple(masks.shape)}, expected {want} "
+            "(one visible mask per box, the image's size)"
+        )
+
+
+def _check_depths(depths: Sequence[Tensor | None] | None, images: Sequence[Tensor]) -> None:
+    """Raise ValueError unless ``depths`` has one [1, H, W] / [H, W] map (or None) per image."""
+    if depths is None:
+        return
+    if len(depths) != len(images):
+        raise ValueError(f"got {len(depths)} depth maps for {len(images)} images")
+    for k, (depth, image) in enumerate(zip(depths, images, strict=True)):
+        if depth is None:
+            continue
+        ok = depth.ndim == 2 or (depth.ndim == 3 and depth.shape[0] == 1)
+        if not ok or tuple(depth.shape[-2:]) != tuple(image.shape[-2:]):
+            raise ValueError(
+                f"depth {k} has shape {tuple(depth.shape)}; expected [1, H, W] matching "
+                f"its image {tuple(image.shape[-2:])}"
+            )
