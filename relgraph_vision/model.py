@@ -627,9 +627,10 @@ class RelGraphNet(nn.Module):
             head, MSFA and relation head (stage 1 of the two-stage schedule does not train
             them). Ignored in eval mode.
         relation_min_score : float, default 0.0
-            Eval mode: run the relation head only on detections scoring at least this; pairs
-            with a lower-scoring detection get (0, 0, 1). ``detect`` passes its
-            ``score_threshold``, so no time goes to relations of detections it drops.
+            Eval mode: run the relation head (and the mask branch) only on detections scoring
+            at least this; pairs with a lower-scoring detection get (0, 0, 1), and its mask is
+            all zeros. ``detect`` passes its ``score_threshold``, so no time goes to relations
+            or masks of detections it drops.
 
         Returns
         -------
@@ -729,32 +730,22 @@ class RelGraphNet(nn.Module):
 
         anchors = self.grasp_head.anchors(feature_size, stride, device=batch.device)
         grasps = self.grasp_head.postprocess(grasp_pred, anchors)
-        box_masks = None
-        if self.mask_head is not None:
-            box_masks = self._predicted_box_masks(
-                head_input, [d["boxes"] for d in detections], image_list.image_sizes
-            )
-        depth = self._depth_planes(depths, image_list)
         kept = [
             d["scores"] >= relation_min_score if relation_min_score > 0.0 else None
             for d in detections
         ]
+        chosen = [
+            d["boxes"] if k is None else d["boxes"][k]
+            for d, k in zip(detections, kept, strict=True)
+        ]
+        # Masks of the detections the relation head sees (all, or those >= relation_min_score).
+        box_masks = None
+        if self.mask_head is not None:
+            box_masks = self._predicted_box_masks(head_input, chosen, image_list.image_sizes)
         pair_inputs = None
         if self.relation_head.pair_head is not None:
-            pair_inputs = PairInputs(
-                batch,
-                [m if k is None else m[k] for m, k in zip(box_masks, kept, strict=True)],
-                depth,
-            )
-        relations = self.relation_head(
-            relation_map,
-            [
-                d["boxes"] if k is None else d["boxes"][k]
-                for d, k in zip(detections, kept, strict=True)
-            ],
-            spatial_scale,
-            pair_inputs,
-        )
+            pair_inputs = PairInputs(batch, box_masks, self._depth_planes(depths, image_list))
+        relations = self.relation_head(relation_map, chosen, spatial_scale, pair_inputs)
         if relation_min_score > 0.0:
             relations = [_expand(rel, k) for rel, k in zip(relations, kept, strict=True)]
         results = []
@@ -780,7 +771,7 @@ class RelGraphNet(nn.Module):
                 "grasp_object": owner,
             }
             if box_masks is not None:
-                result["masks"] = paste_box_masks(box_masks[index], boxes, original)
+                result["masks"] = _pasted_masks(box_masks[index], boxes, kept[index], original)
             results.append(result)
         return results
 
@@ -795,6 +786,17 @@ def _jitter(boxes: Tensor, sigma: float) -> Tensor:
     top_left = torch.minimum(moved[:, :2], moved[:, 2:])
     bottom_right = torch.maximum(moved[:, :2], moved[:, 2:])
     return torch.cat([top_left, bottom_right], dim=1)
+
+
+def _pasted_masks(
+    probs: Tensor, boxes: Tensor, kept: Tensor | None, image_size: tuple[int, int]
+) -> Tensor:
+    """float [K, 1, H, W] masks of all K detections from the box masks of the ``kept`` ones."""
+    if kept is None:
+        return paste_box_masks(probs, boxes, image_size)
+    out = probs.new_zeros((boxes.shape[0], 1, *image_size), dtype=torch.float32)
+    out[kept] = paste_box_masks(probs, boxes[kept], image_size)
+    return out
 
 
 def _expand(relations: Tensor, kept: Tensor) -> Tensor:
