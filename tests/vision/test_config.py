@@ -98,3 +98,26 @@ def test_presets_put_the_predictor_on_a_hidden_head_and_old_configs_keep_theirs(
     saved = {k: v for k, v in cfg.model_dump().items() if k != "box_predictor_hidden"}
     old = build_model(ModelConfig.model_validate(saved))
     assert isinstance(old.roi_heads.box_head, torch.nn.Flatten)
+
+
+def test_relation_inputs_need_the_mask_branch_and_a_fitting_crop():
+    """relation_input other than paper needs mask_head; the crop side must fit the pair network's strides."""
+    with pytest.raises(pydantic.ValidationError, match="needs mask_head=True"):
+        ModelConfig(relation_input="masks")
+    with pytest.raises(pydantic.ValidationError, match="relation_crop_size 20"):
+        ModelConfig(mask_head=True, relation_input="masks", relation_crop_size=20)
+    cfg = ModelConfig(mask_head=True, relation_input="masks", min_size=64, max_size=64)
+    net = build_model(cfg)
+    assert net.mask_head is not None and not net.relation_head.pair_head.use_depth
+
+
+def test_rgbd_preset_is_the_cpu_network_plus_masks_and_depth():
+    """cpu-rgbd keeps every cpu value and adds the mask branch and the masks+depth relation head."""
+    cpu, rgbd = ModelConfig.preset("cpu"), ModelConfig.preset("cpu-rgbd")
+    assert (rgbd.mask_head, rgbd.relation_input) == (True, "masks+depth")
+    assert (cpu.mask_head, cpu.relation_input) == (False, "paper")
+    changed = {k for k, v in rgbd.model_dump().items() if cpu.model_dump()[k] != v}
+    assert changed == {"mask_head", "relation_input"}
+    assert build_model(
+        rgbd.model_copy(update={"min_size": 64, "max_size": 64})
+    ).relation_head.pair_head.use_depth

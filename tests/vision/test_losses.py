@@ -86,3 +86,33 @@ def test_relation_class_weights_reach_the_training_loss():
     for bad in ((1.0, 1.0), (0.0, 1.0, 1.0), (float("inf"), 1.0, 1.0), (-1.0, 1.0, 1.0)):
         with pytest.raises(pydantic.ValidationError, match="relation_class_weights"):
             ModelConfig(relation_class_weights=bad)
+
+
+def test_mask_loss_is_zero_without_masks_and_learns_the_owner():
+    """No box with a mask: an exact zero that backprops; a box's target is its own object's mask."""
+    from relgraph_vision.losses import mask_loss
+
+    empty = torch.zeros(0, 4, 4, requires_grad=True)
+    zero = mask_loss(empty, [], [], [])
+    assert zero.item() == 0.0
+    zero.backward()
+    masks = torch.zeros(2, 8, 8, dtype=torch.uint8)
+    masks[0] = 1  # object 0 fills the box, object 1 is absent from it
+    box = [torch.tensor([[0.0, 0, 8, 8]])]
+    confident = torch.full((1, 4, 4), 6.0)  # says "all object"
+    right = mask_loss(confident, box, [masks], [torch.tensor([0])])
+    wrong = mask_loss(confident, box, [masks], [torch.tensor([1])])
+    assert right.item() < 0.01 < 5.0 < wrong.item()
+
+
+def test_relation_pair_loss_teaches_direction_on_related_pairs_only():
+    """The direction logit of an unrelated pair costs nothing; of a related one, it does."""
+    from relgraph_vision.losses import relation_pair_loss
+
+    r = torch.zeros(2)
+    base = relation_pair_loss(r, torch.zeros(2), torch.tensor([2, 2]))
+    assert relation_pair_loss(r, torch.tensor([9.0, -9.0]), torch.tensor([2, 2])) == base
+    on = relation_pair_loss(r, torch.tensor([9.0, 0.0]), torch.tensor([0, 2]))
+    under = relation_pair_loss(r, torch.tensor([9.0, 0.0]), torch.tensor([1, 2]))
+    assert on.item() == pytest.approx(base.item(), abs=1e-3)  # a right direction costs ~0
+    assert under.item() > on.item() + 5.0

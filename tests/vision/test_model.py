@@ -350,3 +350,216 @@ def test_relation_levers_train_with_finite_losses():
     assert (
         torch.isfinite(losses["loss_relation"]) and float(losses["loss_relation"].detach()) == 0.0
     )
+
+
+# -- masks, depth and the occlusion-edge relation head ---------------------------------------
+
+
+def _masks(target, size=(90, 120)):
+    """Visible masks of _target()'s boxes (the box less what a later box covers)."""
+    masks = torch.zeros(len(target["boxes"]), *size, dtype=torch.uint8)
+    for k, (x1, y1, x2, y2) in enumerate(target["boxes"].round().int().tolist()):
+        masks[:k, y1 : y2 + 1, x1 : x2 + 1] = 0
+        masks[k, y1 : y2 + 1, x1 : x2 + 1] = 1
+    return masks
+
+
+def _depth(size=(90, 120)):
+    """A table at 0.6 m with a nearer block and some pixels without a reading."""
+    depth = torch.full((1, *size), 0.6)
+    depth[:, 30:80, 30:100] = 0.55
+    depth[:, ::7, ::5] = 0.0
+    return depth
+
+
+def _mask_model(relation_input):
+    torch.manual_seed(0)
+    return build_model(CFG.model_copy(update={"mask_head": True, "relation_input": relation_input}))
+
+
+@pytest.fixture(scope="module")
+def rgbd_model():
+    return _mask_model("masks+depth")
+
+
+@pytest.mark.parametrize("relation_input", ["paper", "masks", "masks+depth"])
+def test_train_losses_finite_for_each_relation_input(relation_input):
+    """With the mask branch, each relation input trains: its loss keys, finite, gradients to its new parts."""
+    from relgraph_vision.model import MASK_LOSS_KEY, PAIR_LOSS_KEY
+
+    net = _mask_model(relation_input).train()
+    target = {**_target(), "masks": _masks(_target())}
+    torch.manual_seed(2)
+    losses = net([torch.rand(3, 90, 120)], [target], depths=[_depth()])
+    pair = relation_input != "paper"
+    assert tuple(losses) == LOSS_KEYS + (MASK_LOSS_KEY,) + ((PAIR_LOSS_KEY,) if pair else ())
+    assert all(v.dim() == 0 and math.isfinite(v.item()) for v in losses.values())
+    assert losses[MASK_LOSS_KEY] > 0
+    sum(losses.values()).backward()
+    assert all(p.grad is not None for p in net.mask_head.parameters())
+    assert (net.relation_head.pair_head is not None) == pair
+    if pair:
+        assert losses[PAIR_LOSS_KEY] > 0
+        assert all(p.grad is not None for p in net.relation_head.pair_head.parameters())
+
+
+def test_targets_without_masks_give_no_mask_loss(rgbd_model):
+    """No masks in the targets (VMRD): the mask loss is an exact zero; mixed with masked images it trains."""
+    rgbd_model.train()
+    torch.manual_seed(3)
+    losses = rgbd_model([torch.rand(3, 90, 120)], [_target()])
+    assert losses["loss_mask"].item() == 0.0
+    assert losses["loss_relation"] > 0 and losses["loss_relation_pair"] > 0
+    mixed = rgbd_model(
+        [torch.rand(3, 90, 120), torch.rand(3, 90, 120)],
+        [_target(), {**_target(), "masks": _masks(_target())}],
+        depths=[None, _depth()],
+    )
+    assert mixed["loss_mask"] > 0 and all(math.isfinite(v.item()) for v in mixed.values())
+    sum(mixed.values()).backward()
+    rgbd_model.zero_grad()
+
+
+def test_empty_targets_with_masks_train(rgbd_model):
+    """An image without objects and its empty masks: zero mask, relation and pair losses."""
+    rgbd_model.train()
+    empty = {**_empty_target(), "masks": torch.zeros(0, 64, 64, dtype=torch.uint8)}
+    losses = rgbd_model([torch.rand(3, 64, 64)], [empty], depths=[torch.full((1, 64, 64), 0.6)])
+    for key in ("loss_mask", "loss_relation", "loss_relation_pair", "loss_box_reg"):
+        assert losses[key].item() == 0.0, key
+    sum(losses.values()).backward()
+    rgbd_model.zero_grad()
+
+
+def test_bad_masks_and_depths_are_named(rgbd_model):
+    """Masks not one per box at the image's size, or a depth map of another size, are errors naming them."""
+    rgbd_model.train()
+    bad = {**_target(), "masks": _masks(_target())[:2]}
+    with pytest.raises(ValueError, match="masks of shape"):
+        rgbd_model([torch.rand(3, 90, 120)], [bad])
+    rgbd_model.eval()
+    with pytest.raises(ValueError, match="depth 0 has shape"):
+        rgbd_model([torch.rand(3, 90, 120)], depths=[torch.zeros(1, 45, 60)])
+    with pytest.raises(ValueError, match="2 depth maps for 1 images"):
+        rgbd_model([torch.rand(3, 90, 120)], depths=[None, None])
+
+
+def test_eval_outputs_contain_masks(rgbd_model):
+    """Eval results carry each detection's mask, float [K, 1, H, W] probabilities in the input's pixels."""
+    rgbd_model.eval()
+    torch.manual_seed(4)
+    images = [torch.rand(3, 90, 120), torch.rand(3, 50, 40)]
+    with torch.no_grad():
+        out = rgbd_model(images, depths=[_depth(), None])
+    for result, image in zip(out, images, strict=True):
+        k = result["boxes"].shape[0]
+        assert result["masks"].shape == (k, 1, *image.shape[-2:])
+        assert result["masks"].dtype == torch.float32
+        assert ((result["masks"] >= 0) & (result["masks"] <= 1)).all()
+        rel = result["relations"]
+        assert torch.allclose(rel, rel.transpose(0, 1)[..., [1, 0, 2]], atol=1e-6)
+    assert out[0]["boxes"].shape[0] > 0
+
+
+def test_masks_and_relations_below_relation_min_score_are_skipped(rgbd_model):
+    """With relation_min_score, kept detections keep their masks and relations; the others get zero masks."""
+    rgbd_model.eval()
+    torch.manual_seed(5)
+    image = [torch.rand(3, 90, 120)]
+    with torch.no_grad():
+        full = rgbd_model(image, depths=[_depth()])[0]
+        threshold = full["scores"].sort(descending=True).values[2].item()
+        part = rgbd_model(image, depths=[_depth()], relation_min_score=threshold)[0]
+    kept = full["scores"] >= threshold
+    assert torch.allclose(part["masks"][kept], full["masks"][kept], atol=1e-6)
+    assert part["masks"][~kept].abs().max() == 0.0
+    inner = full["relations"][kept][:, kept]
+    assert torch.allclose(part["relations"][kept][:, kept], inner, atol=1e-6)
+
+
+def test_depth_is_optional_and_read_by_the_depth_head_only(rgbd_model):
+    """Without depth the RGB-D head answers as with a map of no readings; real depth changes its answer."""
+    head = rgbd_model.relation_head.pair_head
+    torch.nn.init.normal_(head.fc[-1].weight, std=0.5)  # an opinion, as after training
+    rgbd_model.eval()
+    image = [torch.rand(3, 90, 120)]
+    boxes = [_target()["boxes"]]
+    with torch.no_grad():
+        none = rgbd_model.box_relation_logits(image, boxes)[0]
+        blank = rgbd_model.box_relation_logits(image, boxes, depths=[torch.zeros(1, 90, 120)])[0]
+        seen = rgbd_model.box_relation_logits(image, boxes, depths=[_depth()])[0]
+        rgb = rgbd_model(image)[0]
+    assert torch.equal(none["logits_ij"], blank["logits_ij"])
+    assert not torch.allclose(none["logits_ij"], seen["logits_ij"])
+    assert "masks" in rgb
+    torch.nn.init.zeros_(head.fc[-1].weight)
+
+
+def test_depth_dropout_withholds_depth_in_training_only(rgbd_model, monkeypatch):
+    """depth_dropout 1 drops every depth map in training; evaluation always reads it."""
+    from relgraph_vision import model as model_module
+
+    seen = []
+    real = model_module.depth_planes
+    monkeypatch.setattr(
+        model_module, "depth_planes", lambda d, *a: seen.append(list(d)) or real(d, *a)
+    )
+    monkeypatch.setattr(rgbd_model, "depth_dropout", 1.0)
+    rgbd_model.train()
+    rgbd_model([torch.rand(3, 90, 120)], [_target()], depths=[_depth()])
+    rgbd_model.eval()
+    with torch.no_grad():
+        rgbd_model([torch.rand(3, 90, 120)], depths=[_depth()])
+    assert seen[0] == [None] and seen[-1][0] is not None
+
+
+def test_paper_configs_build_the_network_of_older_files():
+    """A config without the new fields builds no mask branch and no pair network: v3 files fit it."""
+    cfg = ModelConfig.preset("cpu", min_size=64, max_size=64)
+    net = build_model(cfg)
+    assert net.mask_head is None and net.relation_head.pair_head is None
+    new_fields = {
+        "mask_head",
+        "mask_layers",
+        "mask_pool_size",
+        "mask_train_proposals",
+        "mask_weight",
+        "relation_input",
+        "relation_crop_size",
+        "relation_pair_channels",
+        "relation_pair_hidden",
+        "relation_predicted_mask_prob",
+        "relation_depth_dropout",
+    }
+    old = {k: v for k, v in cfg.model_dump().items() if k not in new_fields}
+    assert len(old) == len(cfg.model_dump()) - len(new_fields)
+    assert set(build_model(ModelConfig.model_validate(old)).state_dict()) == set(net.state_dict())
+    net.eval()
+    with torch.no_grad():
+        assert "masks" not in net([torch.rand(3, 64, 64)])[0]
+
+
+def test_a_masks_network_starts_from_a_paper_file(tmp_path):
+    """load_weights(strict=False) fills all but the mask branch and pair network, whose fresh parts are the only ones missing; detections are the paper model's."""
+    from relgraph_vision.io import load_weights, save_model
+
+    torch.manual_seed(0)
+    paper = build_model(CFG).eval()
+    path = save_model(paper, tmp_path / "paper.pt")
+    net = build_model(CFG.model_copy(update={"mask_head": True, "relation_input": "masks+depth"}))
+    missing = load_weights(net, path, strict=False)
+    assert missing and all(
+        k.startswith(("mask_head.", "relation_head.pair_head.")) for k in missing
+    )
+    net.eval()
+    image = [torch.rand(3, 90, 120)]
+    with torch.no_grad():
+        a, b = paper(image)[0], net(image, depths=[_depth()])[0]
+    for key in ("boxes", "scores", "labels", "grasps"):
+        assert torch.equal(a[key], b[key]), key
+    # The fresh pair network has no opinion yet (r = d = 0): each order's odds of no_rel are
+    # twice the paper head's, so every pair leans a little further toward no_rel.
+    pairs = net.relation_head.candidate_pairs(b["boxes"]).T
+    if pairs.shape[1]:
+        pa, pb = a["relations"][pairs[0], pairs[1]], b["relations"][pairs[0], pairs[1]]
+        assert (pb[:, 2] >= pa[:, 2] - 1e-6).all()

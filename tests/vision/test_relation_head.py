@@ -145,3 +145,51 @@ def test_same_object_cut_keeps_a_pair_exactly_at_the_threshold():
     boxes = torch.tensor([[0.0, 0, 10, 10], [0.0, 0, 10, 5]])
     assert _head(same_object_iou=0.5).candidate_pairs(boxes).tolist() == [[0, 1]]
     assert _head(same_object_iou=0.49).candidate_pairs(boxes).tolist() == []
+
+
+def _pair_head_and_inputs(feature):
+    from relgraph_vision.pair_head import PairHead, PairInputs, depth_planes
+
+    torch.manual_seed(2)
+    pair = PairHead(use_depth=True, crop_size=16, channels=(4, 8), hidden=8)
+    torch.nn.init.normal_(pair.fc[-1].weight)  # an opinion, as after training
+    head = _head(skip_disjoint=False, pair_head=pair)
+    depth = torch.full((1, 96, 96), 0.6)
+    depth[:, 20:60, 20:50] = 0.55
+    masks = torch.rand(len(BOXES), 14, 14)
+    inputs = PairInputs(
+        torch.rand(1, 3, 96, 96), [masks], depth_planes([depth], [(96, 96)], (96, 96))
+    )
+    return head, inputs, masks
+
+
+def test_pair_head_keeps_the_mirror_and_the_order_of_objects(feature):
+    """With the pair network the output is still mirror-consistent and follows a reordering of the objects."""
+    from relgraph_vision.pair_head import PairInputs
+
+    head, inputs, masks = _pair_head_and_inputs(feature)
+    perm = torch.tensor([2, 0, 3, 1])
+    with torch.no_grad():
+        m = head(feature, [BOXES], 1 / 8, inputs)[0]
+        mp = head(
+            feature, [BOXES[perm]], 1 / 8, PairInputs(inputs.image, [masks[perm]], inputs.depth)
+        )[0]
+        plain = _head(skip_disjoint=False)(feature, [BOXES], 1 / 8)[0]
+    assert torch.allclose(m, m.transpose(0, 1)[..., [1, 0, 2]], atol=1e-6)
+    assert torch.allclose(mp, m[perm][:, perm], atol=1e-5)
+    assert not torch.allclose(m, plain)  # the pair network's opinion reaches the output
+
+
+def test_pair_head_outputs_and_missing_inputs(feature):
+    """pair_outputs gives r and d per pair; a head that reads masks refuses to run without them."""
+    head, inputs, _ = _pair_head_and_inputs(feature)
+    pairs = [torch.tensor([[0, 1], [1, 2]])]
+    out = head.pair_outputs(feature, [BOXES], pairs, 1 / 8, inputs)
+    assert out["related"].shape == out["direction"].shape == (2,)
+    assert out["logits_ij"].shape == out["logits_ji"].shape == (2, 3)
+    assert "related" not in _head().pair_outputs(feature, [BOXES], pairs, 1 / 8)
+    with pytest.raises(ValueError, match="pass pair_inputs"):
+        head.pair_logits(feature, [BOXES], pairs, 1 / 8)
+    short = type(inputs)(inputs.image, [inputs.box_masks[0][:2]], inputs.depth)
+    with pytest.raises(ValueError, match=r"box masks per image \[2\] do not match the boxes \[4\]"):
+        head.pair_logits(feature, [BOXES], pairs, 1 / 8, short)
