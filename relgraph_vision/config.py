@@ -86,15 +86,16 @@ class ModelConfig(BaseModel):
     # the two visible masks; "masks+depth" also depth (optional at inference).
     relation_input: Literal["paper", "masks", "masks+depth"] = "paper"
     relation_crop_size: int = Field(32, gt=0)
-    relation_pair_channels: tuple[Annotated[int, Field(gt=0)], ...] = (16, 32, 64)
+    relation_pair_channels: tuple[Annotated[int, Field(gt=0)], ...] = (8, 16, 32)
     relation_pair_hidden: int = Field(64, gt=0)
     relation_predicted_mask_prob: float = Field(0.5, ge=0.0, le=1.0)
     relation_depth_dropout: float = Field(0.3, ge=0.0, le=1.0)
+    relation_contact_skip: bool = False
 
     # Mask branch (visible instance masks; off in every model before v4).
     mask_head: bool = False
-    mask_layers: tuple[Annotated[int, Field(gt=0)], ...] = (64, 64)
-    mask_pool_size: int = Field(14, gt=0)
+    mask_layers: tuple[Annotated[int, Field(gt=0)], ...] = (32, 32)
+    mask_pool_size: int = Field(7, gt=0)
     mask_train_proposals: int = Field(16, ge=0)
     mask_weight: float = Field(1.0, ge=0.0)
 
@@ -391,6 +392,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         same_object_iou=config.relation_same_object_iou,
         norm=config.relation_norm,
         pair_head=pair_head,
+        contact_skip=config.relation_contact_skip,
     )
     model = RelGraphNet(
         backbone,

@@ -29,7 +29,9 @@ class MaskHead(nn.Module):
     in_channels : int
         Channels of the detector map.
     layers : sequence of int
-        Widths of the conv layers (Mask R-CNN: four of 256; the CPU model uses fewer, narrower).
+        Widths of the conv layers (Mask R-CNN: four of 256 on a 14-cell pool). The default,
+        two of 32 on a 7-cell pool (14 x 14 masks), costs about a third of (64, 64) on 14
+        cells per box on one CPU thread.
     pool_size : int
         RoI-align output side; the masks are ``2 * pool_size`` square.
     sampling_ratio : int
@@ -48,8 +50,8 @@ class MaskHead(nn.Module):
         self,
         in_channels: int,
         *,
-        layers: Sequence[int] = (64, 64),
-        pool_size: int = 14,
+        layers: Sequence[int] = (32, 32),
+        pool_size: int = 7,
         sampling_ratio: int = 2,
     ) -> None:
         super().__init__()

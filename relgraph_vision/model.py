@@ -508,7 +508,7 @@ class RelGraphNet(nn.Module):
 
         The images go through the transform, the backbone and MSFA as in ``forward``; the
         boxes are resized with the images. The pairs scored are those the head scores at
-        inference (``RelationHead.candidate_pairs``: every pair, or only overlapping ones with
+        inference (``RelationHead.scored_pairs``: every pair, or only overlapping ones with
         ``skip_disjoint``); every other pair's output is (0, 0, 1). The head's ``temperature``
         is not applied: these are logits (:func:`~relgraph_vision.relation_head.pair_probabilities`
         turns them into the output's probabilities).
@@ -562,17 +562,17 @@ class RelGraphNet(nn.Module):
             resize_boxes(b.to(batch.device, torch.float32), old, new)
             for b, old, new in zip(boxes, original_sizes, image_list.image_sizes, strict=True)
         ]
-        pairs = [self.relation_head.candidate_pairs(b) for b in resized]
+        pair_inputs = None
+        if self.relation_head.pair_head is not None:
+            head_input = {"0": features[self.detector_stage]}
+            pair_inputs = PairInputs(
+                batch,
+                self._predicted_box_masks(head_input, resized, image_list.image_sizes),
+                self._depth_planes(depths, image_list),
+            )
+        pairs = self.relation_head.scored_pairs(resized, pair_inputs)
         counts = [p.shape[0] for p in pairs]
         if sum(counts):
-            pair_inputs = None
-            if self.relation_head.pair_head is not None:
-                head_input = {"0": features[self.detector_stage]}
-                pair_inputs = PairInputs(
-                    batch,
-                    self._predicted_box_masks(head_input, resized, image_list.image_sizes),
-                    self._depth_planes(depths, image_list),
-                )
             logits_ij, logits_ji = self.relation_head.pair_logits(
                 relation_map, resized, pairs, spatial_scale, pair_inputs
             )

@@ -23,6 +23,7 @@ __all__ = [
     "PairInputs",
     "crop_channels",
     "depth_planes",
+    "masks_touch",
     "pair_crops",
     "pair_evidence",
     "pair_log_probs",
@@ -280,6 +281,35 @@ def pair_evidence(crops: Tensor, use_depth: bool) -> Tensor:
     return torch.stack([contact, overlap, vote, evidence, meets, coverage], dim=1)
 
 
+def masks_touch(crops: Tensor, threshold: float = 0.5) -> Tensor:
+    """Whether each crop's two visible masks, cut at ``threshold``, touch (3x3 neighbours).
+
+    Parameters
+    ----------
+    crops : Tensor
+        float [M, C, S, S] from :func:`pair_crops` (masks in channels 5 and 6).
+    threshold : float
+        Mask probability above which a pixel is the object's.
+
+    Returns
+    -------
+    Tensor
+        bool [M].
+
+    Examples
+    --------
+    >>> crops = torch.zeros(2, 7, 8, 8)
+    >>> crops[:, 5, :, :3] = 1  # mask a: columns 0-2
+    >>> crops[0, 6, :, 3:] = 1  # b from column 3: touching
+    >>> crops[1, 6, :, 5:] = 1  # b from column 5: a gap of two columns
+    >>> masks_touch(crops).tolist()
+    [True, False]
+    """
+    a = (crops[:, 5:6] > threshold).to(crops.dtype)
+    b = (crops[:, 6:7] > threshold).to(crops.dtype)
+    return (F.max_pool2d(a, 3, 1, 1) * b).flatten(1).amax(1) > 0
+
+
 def pair_log_probs(related: Tensor, direction: Tensor) -> Tensor:
     """(on, under, no_rel) log-probabilities from a relatedness and a direction logit.
 
@@ -339,7 +369,7 @@ class PairHead(nn.Module):
         *,
         use_depth: bool,
         crop_size: int = 32,
-        channels: tuple[int, ...] = (16, 32, 64),
+        channels: tuple[int, ...] = (8, 16, 32),
         hidden: int = 64,
     ) -> None:
         super().__init__()

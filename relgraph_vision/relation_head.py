@@ -16,7 +16,7 @@ from torch import Tensor, nn
 from torchvision.ops import box_iou, roi_align
 
 from ._boxes import intersection_boxes, union_boxes
-from .pair_head import PairHead, PairInputs, pair_crops, pair_log_probs
+from .pair_head import PairHead, PairInputs, masks_touch, pair_crops, pair_log_probs
 
 __all__ = [
     "RelationHead",
@@ -212,6 +212,10 @@ class RelationHead(nn.Module):
         log-probabilities (:func:`~relgraph_vision.pair_head.pair_log_probs`) added to the
         pooled-feature logits of both orders (a product of the two experts); the head then
         needs ``pair_inputs``. None: the paper's head.
+    contact_skip : bool
+        With a ``pair_head``, at inference answer pairs whose visible masks do not touch
+        (:func:`~relgraph_vision.pair_head.masks_touch`) with no_rel 1.0 without running the
+        head: a support always touches what it carries. Off: every candidate pair is scored.
 
     Examples
     --------
@@ -236,6 +240,7 @@ class RelationHead(nn.Module):
         temperature: float = 1.0,
         same_object_iou: float | None = None,
         pair_head: PairHead | None = None,
+        contact_skip: bool = False,
     ) -> None:
         super().__init__()
         self.temperature = check_temperature(temperature)
@@ -258,6 +263,7 @@ class RelationHead(nn.Module):
             nn.Linear(hidden, 3),
         )
         self.pair_head = pair_head
+        self.contact_skip = contact_skip
 
     def _pool(self, feature: Tensor, rois: Tensor, spatial_scale: float) -> Tensor:
         return roi_align(
@@ -386,6 +392,42 @@ class RelationHead(nn.Module):
         )
         return head(crops)
 
+    def _crops_of(self, boxes, pairs, pair_inputs) -> Tensor:
+        """The pair network's crops (without depth) of the given per-image index pairs."""
+        all_boxes = torch.cat(list(boxes))
+        starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]]), 0).tolist()
+        first = torch.cat([p[:, 0] + s for p, s in zip(pairs, starts, strict=True)])
+        second = torch.cat([p[:, 1] + s for p, s in zip(pairs, starts, strict=True)])
+        image = torch.cat([torch.full((len(p),), k) for k, p in enumerate(pairs)])
+        masks = torch.cat(list(pair_inputs.box_masks))
+        return pair_crops(
+            all_boxes[first],
+            all_boxes[second],
+            masks[first],
+            masks[second],
+            image.to(all_boxes.device),
+            pair_inputs.image,
+            None,
+            self.pair_head.crop_size,
+            False,
+        )
+
+    def scored_pairs(
+        self, boxes: Sequence[Tensor], pair_inputs: PairInputs | None = None
+    ) -> list[Tensor]:
+        """Per image the unordered pairs the head is run on at inference.
+
+        :meth:`candidate_pairs`, less (with ``contact_skip`` and a pair network) the pairs
+        whose visible masks in ``pair_inputs`` do not touch. Returns int64 [M_b, 2] each.
+        """
+        pairs = [self.candidate_pairs(b) for b in boxes]
+        if not self.contact_skip or self.pair_head is None or pair_inputs is None:
+            return pairs
+        if sum(len(p) for p in pairs) == 0:
+            return pairs
+        touch = masks_touch(self._crops_of(boxes, pairs, pair_inputs))
+        return [p[t] for p, t in zip(pairs, touch.split([len(p) for p in pairs]), strict=True)]
+
     def candidate_pairs(self, boxes: Tensor) -> Tensor:
         """Unordered pairs (i < j) the head is run on at inference.
 
@@ -429,7 +471,7 @@ class RelationHead(nn.Module):
             averaged so [i, j] and [j, i] are mirrors, at ``temperature``; diagonal and skipped
             pairs (0, 0, 1).
         """
-        pairs = [self.candidate_pairs(b) for b in boxes]
+        pairs = self.scored_pairs(boxes, pair_inputs)
         if sum(p.shape[0] for p in pairs) == 0:
             return [
                 relation_matrix(len(b), p, feature.new_zeros((0, 3), dtype=torch.float32))

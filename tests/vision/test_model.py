@@ -530,6 +530,7 @@ def test_paper_configs_build_the_network_of_older_files():
         "relation_pair_hidden",
         "relation_predicted_mask_prob",
         "relation_depth_dropout",
+        "relation_contact_skip",
     }
     old = {k: v for k, v in cfg.model_dump().items() if k not in new_fields}
     assert len(old) == len(cfg.model_dump()) - len(new_fields)

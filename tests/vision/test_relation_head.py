@@ -193,3 +193,23 @@ def test_pair_head_outputs_and_missing_inputs(feature):
     short = type(inputs)(inputs.image, [inputs.box_masks[0][:2]], inputs.depth)
     with pytest.raises(ValueError, match=r"box masks per image \[2\] do not match the boxes \[4\]"):
         head.pair_logits(feature, [BOXES], pairs, 1 / 8, short)
+
+
+def test_contact_skip_answers_pairs_whose_masks_do_not_touch(feature):
+    """contact_skip: overlapping boxes whose visible masks keep apart are no_rel 1.0; touching ones are scored."""
+    head, inputs, _ = _pair_head_and_inputs(feature)
+    boxes = torch.tensor([[0.0, 0, 40, 40], [30.0, 0, 70, 40], [35.0, 0, 90, 40]])
+    masks = torch.zeros(3, 14, 14)
+    masks[0, :, :5] = 1  # box 0's object: its left eighth (x 0-14), far from box 1's object
+    masks[1, :, 7:] = 1  # box 1's object: x 50-70
+    masks[2, :, :] = 1  # box 2's object: x 35-90, touching box 1's
+    from relgraph_vision.pair_head import PairInputs
+
+    inputs = PairInputs(inputs.image, [masks], inputs.depth)
+    assert head.scored_pairs([boxes], inputs)[0].tolist() == [[0, 1], [0, 2], [1, 2]]
+    head.contact_skip = True
+    assert head.scored_pairs([boxes], inputs)[0].tolist() == [[1, 2]]  # 0's object is apart
+    with torch.no_grad():
+        m = head(feature, [boxes], 1 / 8, inputs)[0]
+    assert m[0, 1].tolist() == m[0, 2].tolist() == [0.0, 0.0, 1.0]
+    assert m[1, 2].tolist() != [0.0, 0.0, 1.0]
