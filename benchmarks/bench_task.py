@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from relgraph_vision._image import write_rgb
+from relgraph_vision.images import write_rgb
 from relgraph_vision.io import load_model
 from relgraph_vision.sim import POLICIES, episode_strip, run_episode, run_episodes
 from relgraph_vision.sim.episodes import _world_factory, episode_target

@@ -37,7 +37,7 @@ _EXPORTS: dict[str, str] = {
     "draw_tree": "relgraph_vision.draw",
     "generate_synthetic": "relgraph_vision.datasets",
     "grasp_metrics": "relgraph_vision.metrics",
-    "load_image": "relgraph_vision._image",
+    "load_image": "relgraph_vision.images",
     "load_model": "relgraph_vision.io",
     "load_weights": "relgraph_vision.io",
     "relation_metrics": "relgraph_vision.metrics",

@@ -17,7 +17,7 @@ import numpy as np
 
 import relgraph
 from relgraph._guard import InputError, check_output_path
-from relgraph_vision._image import ImageLike, describe, load_image
+from relgraph_vision.images import ImageLike, describe, load_image
 
 if TYPE_CHECKING:
     import torch
@@ -192,7 +192,7 @@ def _grasps_per_object(result: Mapping[str, Any], keep: np.ndarray) -> list[list
 
 
 def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -> nn.Module:
-    from relgraph_vision._device import check_device
+    from relgraph_vision.device import check_device
 
     # Checked before anything moves: model.to("meta") would throw the weights away.
     checked = None if device is None else check_device(device)

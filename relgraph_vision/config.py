@@ -9,8 +9,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ._classes import VMRD_CLASSES
 from .backbone import BACKBONE_STAGES, DEFAULT_DETECTOR_STAGE, DEFAULT_MSFA_STAGES, build_backbone
+from .classes import VMRD_CLASSES
 from .grasp_head import GraspHead
 from .mask_head import MaskHead
 from .model import RelGraphNet, default_roi_heads, default_rpn

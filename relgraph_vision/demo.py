@@ -184,7 +184,7 @@ def demo(
     >>> result.episode.outcome, result.episode.success, sorted(result.files)
     ('target', True, ['strip'])
     """
-    from relgraph_vision._image import write_rgb
+    from relgraph_vision.images import write_rgb
     from relgraph_vision.sim.episodes import (
         POLICIES,
         _check_min_success,

@@ -13,8 +13,8 @@ import networkx as nx
 import numpy as np
 
 import relgraph
-from relgraph_vision._geometry import grasps_to_corners
-from relgraph_vision._image import ImageLike, load_image
+from relgraph_vision.geometry import grasps_to_corners
+from relgraph_vision.images import ImageLike, load_image
 
 __all__ = ["draw", "draw_tree", "grasp_corners"]
 

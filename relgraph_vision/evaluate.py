@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from relgraph_vision._protocol import resolve_protocol
 from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
+from relgraph_vision.protocol import resolve_protocol
 from relgraph_vision.reporting import markdown_table, percent
 
 __all__ = ["evaluate", "format_table"]

@@ -358,7 +358,7 @@ def load_model(
     >>> loaded.training
     False
     """
-    from relgraph_vision._device import check_device
+    from relgraph_vision.device import check_device
 
     device = check_device(device)  # before the file is read: a bad device fails fast
     path = _resolve(path)

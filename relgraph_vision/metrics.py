@@ -15,7 +15,7 @@ import torch
 
 from relgraph import Scene
 from relgraph_vision._boxes import rotated_iou_pairs
-from relgraph_vision._protocol import PROTOCOLS, Protocol, resolve_protocol
+from relgraph_vision.protocol import PROTOCOLS, Protocol, resolve_protocol
 
 __all__ = [
     "PROTOCOLS",

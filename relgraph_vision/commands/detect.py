@@ -11,8 +11,8 @@ import sys
 from typing import Any
 
 import relgraph
-from relgraph_vision._image import write_rgb
 from relgraph_vision.commands._options import UsageError, add_model_options
+from relgraph_vision.images import write_rgb
 
 __all__ = ["configure_detect", "run_detect"]
 
@@ -52,7 +52,7 @@ def run_detect(args: argparse.Namespace) -> int:
             check_image_output(getattr(args, option), f"--{option}")
     if args.out is not None and args.out == args.tree:
         raise UsageError("--out and --tree name the same file")
-    from relgraph_vision._device import check_device
+    from relgraph_vision.device import check_device
     from relgraph_vision.io import load_model  # imports torch: only once the input is good
 
     device = check_device(args.device, what="--device")

@@ -10,8 +10,8 @@ import json
 from pathlib import Path
 
 from relgraph._guard import check_output_path
-from relgraph_vision._protocol import PROTOCOLS
 from relgraph_vision.commands._options import add_model_options, check_score_threshold
+from relgraph_vision.protocol import PROTOCOLS
 from relgraph_vision.reporting import jsonable
 
 __all__ = ["configure_eval", "run_eval"]
@@ -55,8 +55,8 @@ def run_eval(args: argparse.Namespace) -> int:
     ValueError, OSError
         On a missing or malformed dataset or model file (the CLI prints one line, exit 2).
     """
-    from relgraph_vision._device import check_device
     from relgraph_vision.datasets import VMRD
+    from relgraph_vision.device import check_device
     from relgraph_vision.evaluate import evaluate, format_table
     from relgraph_vision.io import load_model
 

@@ -1,6 +1,6 @@
 """``relgraph-vision synth``: write a synthetic dataset in the VMRD layout (flat or PyBullet piles).
 
-The options are :func:`relgraph_vision.datasets.generate_synthetic`'s arguments.
+The options are :func:`relgraph_vision.sim.generate_dataset`'s arguments.
 """
 
 from __future__ import annotations
@@ -37,9 +37,10 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
 
 def run_synth(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision synth``: generate the dataset and print where it is."""
-    from relgraph_vision.datasets import generate_synthetic
+    from relgraph_vision.sim.worlds import generate_dataset
 
-    root = generate_synthetic(
+    root = generate_dataset(
+        args.world,
         args.out,
         args.n,
         args.seed,
@@ -47,7 +48,6 @@ def run_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         jobs=args.jobs,
         progress=not args.no_progress,
-        world=args.world,
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")

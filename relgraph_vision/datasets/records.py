@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from relgraph import RelGraphError
-from relgraph_vision._geometry import corners_to_grasps, grasps_to_corners
+from relgraph_vision.geometry import corners_to_grasps, grasps_to_corners
 
 __all__ = [
     "DEPTH_MAX_METRES",

@@ -377,7 +377,6 @@ def generate_synthetic(
     test_fraction: float = 0.1,
     jobs: int = 1,
     progress: bool = True,
-    world: str = "flat",
 ) -> Path:
     """Write ``n`` flat synthetic scenes under ``out`` in the VMRD layout.
 
@@ -403,9 +402,6 @@ def generate_synthetic(
         Worker processes (1 = this process).
     progress : bool
         Show a tqdm progress bar.
-    world : {"flat"}
-        Kept until the ``synth`` command calls ``relgraph_vision.sim.generate_dataset``;
-        any other value is refused.
 
     Returns
     -------
@@ -419,11 +415,6 @@ def generate_synthetic(
     >>> sorted(p.name for p in root.iterdir())
     ['Annotations', 'Grasps', 'ImageSets', 'JPEGImages', 'synthetic.json']
     """
-    if world != "flat":
-        raise ValueError(
-            f"generate_synthetic writes the flat world only; got world={world!r} "
-            "(relgraph_vision.sim.generate_dataset writes every world)"
-        )
     meta = {
         "generator": "relgraph_vision.datasets.synthetic",
         "generator_version": GENERATOR_VERSION,

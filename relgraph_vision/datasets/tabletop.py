@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from relgraph_vision._geometry import corners_to_grasps, grasps_to_corners
 from relgraph_vision.datasets._shapes import SHAPES
+from relgraph_vision.geometry import corners_to_grasps, grasps_to_corners
 
 __all__ = [
     "MAX_OCCLUSION",

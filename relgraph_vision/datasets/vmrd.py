@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import Dataset
 
 from relgraph._guard import debug_enabled, quiet_stderr
-from relgraph_vision._classes import VMRD_CLASSES
+from relgraph_vision.classes import VMRD_CLASSES
 from relgraph_vision.datasets.records import (
     NOISE_KINDS,
     DatasetError,

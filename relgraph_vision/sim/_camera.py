@@ -1,6 +1,6 @@
 """The physics world's camera: an oblique view like VMRD's, its light, and exact projection.
 
-Pixel coordinates follow relgraph_vision._geometry: pixel ``c`` is centred at ``c``.
+Pixel coordinates follow relgraph_vision.geometry: pixel ``c`` is centred at ``c``.
 """
 
 from __future__ import annotations

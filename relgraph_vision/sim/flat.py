@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 import relgraph
-from relgraph_vision._geometry import grasps_to_corners
+from relgraph_vision.geometry import grasps_to_corners
 from relgraph_vision.sim._world import MODES, PickResult, check_pile_arguments
 
 __all__ = ["BOX_COVER", "GRASP_COVER", "MODES", "FlatWorld"]

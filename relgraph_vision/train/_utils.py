@@ -194,7 +194,7 @@ class DistContext:
 
 def resolve_device(name: str, local_rank: int) -> torch.device:
     """Turn ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"`` into a device for this process."""
-    from relgraph_vision._device import check_device
+    from relgraph_vision.device import check_device
 
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from relgraph_vision._geometry import grasps_to_corners
 from relgraph_vision.datasets import (
     VMRD,
     ColorJitterHSV,
@@ -15,6 +14,7 @@ from relgraph_vision.datasets import (
     generate_synthetic,
     train_transforms,
 )
+from relgraph_vision.geometry import grasps_to_corners
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of relgraph_vision._image: image loading lives apart from the API and the pictures."""
+"""Tests of relgraph_vision.images: image loading lives apart from the API and the pictures."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 import relgraph_vision
-from relgraph_vision import _image, api
+from relgraph_vision import api, images
 
 PACKAGE = Path(relgraph_vision.__file__).resolve().parent
 
@@ -27,8 +27,8 @@ def _imported_modules(path: Path) -> set[str]:
 
 
 def test_draw_and_image_import_no_api():
-    """Neither draw.py nor _image.py imports relgraph_vision.api, so api <-> draw is no circle."""
-    for name in ("draw.py", "_image.py"):
+    """Neither draw.py nor images.py imports relgraph_vision.api, so api <-> draw is no circle."""
+    for name in ("draw.py", "images.py"):
         assert "relgraph_vision.api" not in _imported_modules(PACKAGE / name), name
 
 
@@ -44,7 +44,7 @@ def test_importing_draw_leaves_api_unloaded():
 
 def test_public_names_still_point_at_the_loader():
     """relgraph_vision.load_image and relgraph_vision.api.load_image are the one loader."""
-    assert relgraph_vision.load_image is _image.load_image is api.load_image
+    assert relgraph_vision.load_image is images.load_image is api.load_image
     assert api.load_image(np.zeros((2, 3), np.uint8)).shape == (2, 3, 3)
 
 
@@ -52,5 +52,5 @@ def test_write_rgb_round_trips_through_load_image(tmp_path):
     """An RGB array written by write_rgb reads back unchanged (PNG, channel order kept)."""
     image = np.zeros((4, 5, 3), np.uint8)
     image[..., 0] = 200  # red
-    _image.write_rgb(tmp_path / "red.png", image, "red.png")
-    assert (_image.load_image(tmp_path / "red.png") == image).all()
+    images.write_rgb(tmp_path / "red.png", image, "red.png")
+    assert (images.load_image(tmp_path / "red.png") == image).all()

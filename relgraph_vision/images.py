@@ -1,6 +1,6 @@
 """Image input and output shared by the inference API, the pictures and the simulated worlds.
 
-Private: ``relgraph_vision.load_image`` (and ``relgraph_vision.api.load_image``) are the public names.
+``relgraph_vision.load_image`` (also ``relgraph_vision.api.load_image``) is the name most callers use.
 """
 
 from __future__ import annotations
