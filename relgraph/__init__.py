@@ -7,17 +7,8 @@ from __future__ import annotations
 
 from relgraph._errors import RelGraphError, SceneError, TargetNotFoundError
 from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
-from relgraph._plan import (
-    Plan,
-    Repair,
-    Resolution,
-    Step,
-    Violation,
-    layers,
-    plan,
-    resolve,
-    validate_plan,
-)
+from relgraph._plan import layers, plan, resolve, validate_plan
+from relgraph._results import Plan, Repair, Resolution, Step, Violation
 from relgraph._scene import Grasp, Relation, RelationProbs, Scene, SceneObject
 from relgraph._value import UncertainPair, uncertain_pairs
 

@@ -13,8 +13,9 @@ import networkx as nx
 from pydantic import ValidationError
 
 from relgraph._errors import SceneError
-from relgraph._plan import Plan, _as_scene, plan
-from relgraph._scene import Relation, Scene, SceneObject, _scene_error
+from relgraph._plan import plan
+from relgraph._results import Plan
+from relgraph._scene import Relation, Scene, SceneObject, _scene_error, as_scene
 
 __all__ = ["from_networkx", "to_dot", "to_networkx", "to_pddl"]
 
@@ -70,7 +71,7 @@ def to_networkx(scene: Scene | Mapping[str, Any]) -> nx.DiGraph:
             "to_networkx takes a Scene; for a Plan use plan.to_networkx() (the resolved graph) "
             "or to_networkx(plan.scene)"
         )
-    scene = _as_scene(scene)
+    scene = as_scene(scene)
     graph = nx.DiGraph()
     for obj in scene.objects:
         graph.add_node(obj.id, **{field: getattr(obj, field) for field in _NODE_FIELDS})

@@ -5,7 +5,7 @@ Pydantic validates at this edge; :class:`Scene` also carries the numpy :class:`P
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from typing import Any
 
@@ -25,7 +25,7 @@ from relgraph._types import (
     RelationKind,
 )
 
-__all__ = ["Grasp", "Relation", "RelationProbs", "Scene", "SceneObject"]
+__all__ = ["Grasp", "Relation", "RelationProbs", "Scene", "SceneObject", "as_scene"]
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 #: A probs record may sum to 1 within this tolerance; it is then renormalised.
@@ -532,3 +532,22 @@ class Scene(BaseModel):
         scene: Scene = _construct(cls, {"objects": objects, "relations": relations})
         scene.__dict__["_table"] = build_table(ids, ii, jj, avg)
         return scene
+
+
+def as_scene(scene: Scene | Mapping[str, Any]) -> Scene:
+    """Return ``scene``, a mapping validated as a :class:`Scene`; anything else is a SceneError.
+
+    Examples
+    --------
+    >>> as_scene({"objects": [{"id": "a", "label": "cup"}]}).ids
+    ('a',)
+    >>> as_scene(["a"])
+    Traceback (most recent call last):
+    ...
+    relgraph._errors.SceneError: expected a Scene or a mapping, got list
+    """
+    if isinstance(scene, Scene):
+        return scene
+    if isinstance(scene, Mapping):
+        return Scene.model_validate(scene)
+    raise SceneError(f"expected a Scene or a mapping, got {type(scene).__name__}")

@@ -13,9 +13,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from relgraph._errors import SceneError
-from relgraph._plan import _as_scene, _check_floor, _Resolved, _resolved, _risks, _select
+from relgraph._floor import check_floor
+from relgraph._order import step_risks
+from relgraph._plan import select
 from relgraph._probability import PairTable
-from relgraph._scene import RelationProbs, Scene, _construct
+from relgraph._resolved import Resolved, resolved
+from relgraph._scene import RelationProbs, Scene, _construct, as_scene
 from relgraph._types import ObjectId, Probability
 
 __all__ = ["UncertainPair", "uncertain_pairs"]
@@ -117,14 +120,14 @@ def uncertain_pairs(
     Knowing "box on tape" (30 %) the plan picks the box first and succeeds with 0.9 where
     the plain plan fails; the other states keep the plan: 0.3 × 0.9 = 0.27.
     """
-    scene = _as_scene(scene)
-    floor = _check_floor(min_success)
+    scene = as_scene(scene)
+    floor = check_floor(min_success)
     if top is not None and (isinstance(top, bool) or not isinstance(top, (int, np.integer))):
         raise SceneError(f"top must be a non-negative int, got {top!r}")
     if top is not None and top < 0:
         raise SceneError(f"top must be a non-negative int, got {top!r}")
-    res = _resolved(scene)
-    base = _select(scene, res, target, floor)
+    res = resolved(scene)
+    base = select(scene, res, target, floor)
     table = res.table
     ids = table.ids
     rows: list[tuple[float, str, str, int, float]] = []
@@ -135,8 +138,8 @@ def uncertain_pairs(
                 if weight <= 0.0:
                     continue
                 fixed = _fixed(res, r, state)
-                choice = _select(scene, fixed, target, floor)
-                before = float(np.prod(1.0 - _risks(fixed, base.order)))
+                choice = select(scene, fixed, target, floor)
+                before = float(np.prod(1.0 - step_risks(fixed, base.order)))
                 value += weight * (choice.success - before)
                 known += weight * choice.success
         else:
@@ -164,10 +167,10 @@ def uncertain_pairs(
     return out
 
 
-def _fixed(res: _Resolved, row: int, state: int) -> _Resolved:
+def _fixed(res: Resolved, row: int, state: int) -> Resolved:
     """The resolved arrays of the table with pair ``row`` fixed to ``state``."""
     table = res.table
     p = table.p.copy()
     p[row] = 0.0
     p[row, state] = 1.0
-    return _Resolved(PairTable(table.ids, table.rank, table.a, table.b, p))
+    return Resolved(PairTable(table.ids, table.rank, table.a, table.b, p))

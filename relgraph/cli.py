@@ -31,7 +31,8 @@ from relgraph._guard import (
     one_line,
     read_json,
 )
-from relgraph._plan import Plan, plan
+from relgraph._plan import plan
+from relgraph._results import Plan
 from relgraph._scene import Scene
 
 __all__ = ["main"]
