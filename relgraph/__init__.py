@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from relgraph._errors import RelGraphError, SceneError, TargetNotFoundError
 from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
+from relgraph._format import format_plan
 from relgraph._plan import layers, plan, resolve, validate_plan
 from relgraph._results import Plan, Repair, Resolution, Step, Violation
 from relgraph._scene import Grasp, Relation, RelationProbs, Scene, SceneObject
@@ -27,6 +28,7 @@ __all__ = [
     "TargetNotFoundError",
     "UncertainPair",
     "Violation",
+    "format_plan",
     "from_networkx",
     "layers",
     "plan",

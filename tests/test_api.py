@@ -23,6 +23,7 @@ EXPECTED = [
     "TargetNotFoundError",
     "UncertainPair",
     "Violation",
+    "format_plan",
     "from_networkx",
     "layers",
     "plan",
@@ -81,6 +82,7 @@ def test_docstring_examples_run():
         "_order",
         "_floor",
         "_plan",
+        "_format",
         "_value",
         "testing",
     ):

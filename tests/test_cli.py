@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import doctest
 import io
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,8 +17,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import relgraph.cli as cli
-from relgraph import Scene, plan
-from relgraph.cli import main
+from relgraph import Scene, TargetNotFoundError, plan
+from relgraph.cli import (
+    EXIT_BUG,
+    OneLineParser,
+    add_debug_option,
+    last_resort,
+    main,
+    run_command,
+)
+from relgraph.guard import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 TAPE = ROOT / "examples" / "tape.json"
@@ -216,7 +226,7 @@ def test_unknown_target_exit_1_lists_labels() -> None:
     result = _run("plan", "examples/tape.json", "--target", "hammer")
     assert result.returncode == 1
     assert result.stderr.count("\n") == 1
-    assert "hammer" in result.stderr
+    assert result.stderr.startswith("relgraph: error: examples/tape.json: unknown object 'hammer'")
     for label in ("box", "toothpaste", "tape"):
         assert label in result.stderr
     assert "Traceback" not in result.stderr
@@ -470,3 +480,186 @@ def test_plan_bad_min_success_exits_2(bad: str, capsys: pytest.CaptureFixture[st
     """A --min-success outside [0, 1] or not a number is a usage error."""
     assert main(["plan", str(TAPE), "--target", "tape", "--min-success", bad]) == 2
     assert "--min-success" in capsys.readouterr().err
+
+
+# -- the shared plumbing: parser, last resort, run_command ---------------------------------------
+
+
+def test_one_line_parser_errors() -> None:
+    """A usage error is one line ending in a --help hint, exit status 2."""
+    parser = OneLineParser(prog="tool")
+    parser.add_argument("--n", type=int)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as stop:
+        parser.parse_args(["--n", "x\ny"])
+    assert stop.value.code == 2
+    assert err.getvalue().count("\n") == 1 and "tool --help" in err.getvalue()
+
+
+def test_last_resort_one_line_or_traceback() -> None:
+    """Without debug one line naming --debug and RELGRAPH_DEBUG; with it the traceback; 70."""
+    try:
+        raise KeyError("boom\nsecond line")
+    except KeyError as caught:
+        err = caught
+    quiet = io.StringIO()
+    with contextlib.redirect_stderr(quiet):
+        assert last_resort("tool", err) == EXIT_BUG == 70
+    text = quiet.getvalue()
+    assert text.count("\n") == 1 and "bug" in text and "--debug" in text
+    assert "RELGRAPH_DEBUG=1" in text and "KeyError" in text
+    loud = io.StringIO()
+    with contextlib.redirect_stderr(loud):
+        assert last_resort("tool", err, debug=True) == 70
+    assert "Traceback (most recent call last)" in loud.getvalue()
+
+
+def _toy_parser(run=None, build=None):
+    """A parser factory for run_command: subcommand ``go`` with ``--n N`` and ``--debug``."""
+
+    def factory() -> OneLineParser:
+        if build is not None:
+            build()
+        top = OneLineParser(prog="toy")
+        add_debug_option(top)
+        sub = top.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+        child = sub.add_parser("go")
+        child.add_argument("--n", type=int, default=0)
+        add_debug_option(child, top=False)
+        if run is not None:
+            child.set_defaults(run=run)
+        return top
+
+    return factory
+
+
+def _toy(argv, *, run=None, build=None, **kwargs) -> tuple[int, str]:
+    """Run the toy command line in-process; return its status and stderr."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = run_command("toy", _toy_parser(run, build), argv, **kwargs)
+    return status, err.getvalue()
+
+
+def _raise(error: BaseException):
+    def run(*args: object) -> None:
+        raise error
+
+    return run
+
+
+def test_run_command_exit_statuses(monkeypatch: pytest.MonkeyPatch) -> None:
+    """0 / None, 1 target, 2 usage and bad input, 70 bug, each failure one line with WHERE."""
+    monkeypatch.delenv("RELGRAPH_DEBUG", raising=False)
+    where = {"where": lambda args: f"toy {args.command}"}
+    assert _toy(["go"], run=lambda args: None) == (0, "")
+    assert _toy(["go", "--n", "3"], run=lambda args: args.n) == (3, "")
+    assert _toy(["go"], run=_raise(TargetNotFoundError("no 'cup'")), **where) == (
+        1,
+        "toy go: error: no 'cup'\n",
+    )
+    assert _toy(["go"], run=_raise(InputError("x.json:\n bad")), **where) == (
+        2,
+        "toy go: error: x.json: bad\n",
+    )
+    status, err = _toy(["go", "--n", "x"], run=lambda args: 0)
+    assert status == 2 and err.count("\n") == 1 and "toy go --help" in err
+    assert _toy(["go"], run=_raise(OSError("disk")), usage_errors=(OSError,)) == (
+        2,
+        "toy: error: disk\n",
+    )
+    status, err = _toy(["go"], run=_raise(ZeroDivisionError("oops")), **where)
+    assert status == EXIT_BUG and err.count("\n") == 1 and err.startswith("toy go: internal error")
+    status, err = _toy(["go"], run=lambda args: "done")
+    assert status == EXIT_BUG and "'done'" in err and err.count("\n") == 1
+    status, err = _toy(["go"])  # the parser sets no run= and none was given
+    assert status == EXIT_BUG and err.count("\n") == 1
+
+
+def test_run_command_ctrl_c_anywhere_is_130_and_one_line() -> None:
+    """Ctrl-C while the parser is built (a module loading), while parsing or running: 130, one line."""
+
+    def parse_interrupted(text: str) -> int:
+        raise KeyboardInterrupt
+
+    def factory() -> OneLineParser:
+        parser = OneLineParser(prog="toy")
+        parser.add_argument("n", type=parse_interrupted)
+        return parser
+
+    assert _toy(["go"], build=_raise(KeyboardInterrupt())) == (130, "toy: interrupted\n")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert run_command("toy", factory, ["1"]) == 130
+    assert err.getvalue() == "toy: interrupted\n"
+    where = {"where": lambda args: f"toy {args.command}"}
+    assert _toy(["go"], run=_raise(KeyboardInterrupt()), **where) == (130, "toy go: interrupted\n")
+
+
+def test_run_command_parser_that_breaks_is_a_bug() -> None:
+    """An exception while building the parser exits 70 with one line, not a traceback."""
+    status, err = _toy(["go"], build=_raise(ImportError("no module named 'torch'")))
+    assert status == EXIT_BUG and err.count("\n") == 1 and "ImportError" in err
+    status, err = _toy(["go"], build=_raise(InputError("bad option")))
+    assert (status, err) == (2, "toy: error: bad option\n")
+
+
+def test_run_command_debug_shows_tracebacks_and_sets_the_variable(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """--debug (before or after the command) prints the traceback of bad input and sets
+    RELGRAPH_DEBUG=1 while the command runs only, restoring the old value."""
+    monkeypatch.setenv("RELGRAPH_DEBUG", "0")
+    seen = []
+
+    def run(args) -> int:
+        seen.append(os.environ.get("RELGRAPH_DEBUG"))
+        raise InputError("refused")
+
+    for argv in (["--debug", "go"], ["go", "--debug"]):
+        status, err = _toy(argv, run=run)
+        assert status == 2 and "Traceback (most recent call last)" in err
+        assert err.endswith("toy: error: refused\n")
+    assert seen == ["1", "1"] and os.environ["RELGRAPH_DEBUG"] == "0"
+    assert _toy(["go"], run=run) == (2, "toy: error: refused\n") and seen[-1] == "0"
+
+
+def test_run_command_closed_pipe_exits_0_quietly() -> None:
+    """The reader of stdout going away (``| head -1``) exits 0 with nothing on stderr."""
+    assert _toy(["go"], run=_raise(BrokenPipeError())) == (0, "")
+    code = (
+        "import sys\n"
+        "from relgraph.cli import OneLineParser, run_command\n"
+        "def run(args):\n"
+        "    for i in range(10**6):\n"
+        "        print('line', i)\n"
+        "def parser():\n"
+        "    p = OneLineParser(prog='toy')\n"
+        "    p.set_defaults(run=run)\n"
+        "    return p\n"
+        "sys.exit(run_command('toy', parser, []))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=ROOT,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline() == b"line 0\n"
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0 and err == b""
+
+
+def test_argparse_lives_in_command_line_modules_only() -> None:
+    """No relgraph module but relgraph.cli imports argparse."""
+    users = []
+    for path in sorted((ROOT / "relgraph").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            if any(name.split(".")[0] == "argparse" for name in names):
+                users.append(path.name)
+    assert sorted(set(users)) == ["cli.py"], users

@@ -1,8 +1,7 @@
-"""Tests of relgraph._guard: bounded JSON, output-path checks, one-line errors, the last resort."""
+"""Tests of relgraph.guard: bounded JSON, output-path checks, one-line messages, quiet stderr."""
 
 from __future__ import annotations
 
-import contextlib
 import doctest
 import io
 import os
@@ -11,13 +10,11 @@ import sys
 import pytest
 
 import relgraph
-from relgraph import _guard
-from relgraph._guard import (
-    EXIT_BUG,
+from relgraph import guard
+from relgraph.guard import (
     InputError,
-    OneLineParser,
     check_output_path,
-    last_resort,
+    debug_enabled,
     one_line,
     parse_json,
     quiet_stderr,
@@ -28,8 +25,8 @@ ROOT_USER = hasattr(os, "geteuid") and os.geteuid() == 0
 
 
 def test_docstring_examples_run() -> None:
-    """The doctests in relgraph._guard pass."""
-    result = doctest.testmod(_guard)
+    """The doctests in relgraph.guard pass."""
+    result = doctest.testmod(guard)
     assert result.attempted > 0 and result.failed == 0
 
 
@@ -128,37 +125,22 @@ def test_one_line_escapes_controls() -> None:
     assert one_line("") == "str"
 
 
-def test_one_line_parser_errors() -> None:
-    """A usage error is one line ending in a --help hint, exit status 2."""
-    parser = OneLineParser(prog="tool")
-    parser.add_argument("--n", type=int)
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as stop:
-        parser.parse_args(["--n", "x\ny"])
-    assert stop.value.code == 2
-    assert err.getvalue().count("\n") == 1 and "tool --help" in err.getvalue()
-
-
-def test_last_resort_one_line_or_traceback(monkeypatch) -> None:
-    """Without debug one line naming --debug and RELGRAPH_DEBUG; with it the traceback; 70."""
-    try:
-        raise KeyError("boom\nsecond line")
-    except KeyError as caught:
-        err = caught
-    quiet = io.StringIO()
-    with contextlib.redirect_stderr(quiet):
-        assert last_resort("tool", err) == EXIT_BUG == 70
-    text = quiet.getvalue()
-    assert text.count("\n") == 1 and "bug" in text and "--debug" in text
-    assert "RELGRAPH_DEBUG=1" in text and "KeyError" in text
-    loud = io.StringIO()
-    with contextlib.redirect_stderr(loud):
-        assert last_resort("tool", err, debug=True) == 70
-    assert "Traceback (most recent call last)" in loud.getvalue()
+def test_debug_switch_reads_the_environment(monkeypatch) -> None:
+    """RELGRAPH_DEBUG turns debugging on unless empty or 0; the flag always does."""
     monkeypatch.setenv("RELGRAPH_DEBUG", "1")
-    assert _guard.debug_enabled()
-    monkeypatch.setenv("RELGRAPH_DEBUG", "0")
-    assert not _guard.debug_enabled()
+    assert debug_enabled()
+    for off in ("0", ""):
+        monkeypatch.setenv("RELGRAPH_DEBUG", off)
+        assert not debug_enabled() and debug_enabled(True)
+
+
+def test_old_private_names_still_import() -> None:
+    """relgraph._guard still offers every name it had, the same objects as the public homes."""
+    from relgraph import _guard, cli
+
+    for name in _guard.__all__:
+        home = guard if name in guard.__all__ else cli
+        assert getattr(_guard, name) is getattr(home, name), name
 
 
 def test_quiet_stderr_hides_fd2_unless_shown(capfd) -> None:
