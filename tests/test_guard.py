@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import doctest
 import io
+import json
 import os
+import shutil
+import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -104,6 +109,86 @@ def test_check_output_path_refuses_before_writing(tmp_path) -> None:
     assert check_output_path(tmp_path / "a" / "b.json", "--json", create_parents=True).name == (
         "b.json"
     )
+
+
+def test_check_output_path_extensions_ignore_case(tmp_path) -> None:
+    """Extensions match whatever their case: tree.PNG and tree.Jpg pass (.png, .jpg), and
+    suffixes given in capitals accept lower-case names."""
+    for name in ("tree.PNG", "tree.Jpg", "tree.png"):
+        assert check_output_path(tmp_path / name, "--tree", (".png", ".jpg")).name == name
+    assert check_output_path(tmp_path / "tree.png", "--tree", (".PNG",)).name == "tree.png"
+    with pytest.raises(InputError, match="unsupported extension '.GIF'; use .png or .jpg"):
+        check_output_path(tmp_path / "tree.GIF", "--tree", (".png", ".JPG"))
+
+
+_UNPRIVILEGED = 65534  # "nobody" on Linux
+_CHECK_AS_NOBODY = """
+import json, sys
+from relgraph.guard import InputError, check_output_path
+print("ready", flush=True)
+out = {}
+for path in sys.argv[1:]:
+    try:
+        check_output_path(path, "--out")
+        out[path] = "accepted"
+    except InputError as err:
+        out[path] = str(err)
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "setuid"), reason="needs POSIX users")
+def test_check_output_path_refuses_unwritable_as_an_unprivileged_user(tmp_path_factory) -> None:
+    """A read-only folder and a read-only file are refused as not writable, checked by a child
+    process running as an unprivileged user, so that this runs as root too (CI)."""
+    # As root, drop to "nobody" in the child (setpriv where present, else Popen's user=);
+    # as any other user the child runs as that user, who may not write 0o555 folders either.
+    command, drop = [sys.executable], {}
+    if os.geteuid() == 0:
+        setpriv = shutil.which("setpriv")
+        if setpriv:
+            ids = [f"--reuid={_UNPRIVILEGED}", f"--regid={_UNPRIVILEGED}", "--clear-groups"]
+            command = [setpriv, *ids, sys.executable]
+        else:
+            drop = {"user": _UNPRIVILEGED, "group": _UNPRIVILEGED, "extra_groups": []}
+    base = Path(tempfile.mkdtemp(prefix="relgraph-unwritable-"))
+    try:
+        base.chmod(0o755)  # the child may look in, and write nowhere
+        locked = base / "locked"
+        locked.mkdir()
+        frozen = base / "frozen.png"
+        frozen.write_text("x")
+        free = base / "free"
+        free.mkdir()
+        free.chmod(0o777)
+        locked.chmod(0o555)
+        frozen.chmod(0o444)
+        paths = [str(locked / "out.png"), str(frozen), str(free / "out.png")]
+        root = Path(__file__).resolve().parents[1]
+        try:
+            result = subprocess.run(
+                [*command, "-c", _CHECK_AS_NOBODY, *paths],
+                capture_output=True,
+                text=True,
+                cwd=base,
+                env={**os.environ, "PYTHONPATH": str(root)},
+                timeout=120,
+                **drop,
+            )
+        except PermissionError as err:  # the unprivileged user may not execute this Python
+            pytest.skip(f"an unprivileged user cannot run this Python here: {err}")
+        if not result.stdout.startswith("ready"):
+            pytest.skip(f"an unprivileged user cannot run this Python here: {result.stderr[-200:]}")
+        assert result.returncode == 0, result.stderr
+        got = json.loads(result.stdout.splitlines()[1])
+        assert got[paths[0]] == f"--out {paths[0]}: folder '{locked}' is not writable"
+        assert got[paths[1]] == f"--out {paths[1]}: the file is not writable"
+        assert got[paths[2]] == "accepted"
+    finally:
+        locked.chmod(0o755)
+        for path in sorted(base.rglob("*"), reverse=True):
+            path.unlink() if path.is_file() else path.rmdir()
+        base.rmdir()
 
 
 @pytest.mark.skipif(ROOT_USER, reason="root may write anywhere")

@@ -103,6 +103,51 @@ def test_heuristic_order_is_a_permutation_that_follows_a_dag():
     assert heuristic_order(gain) == list(range(n))[::-1]
 
 
+def _value(gain: np.ndarray, order: list[int]) -> float:
+    """Sum of gain[u, v] over the pairs with u before v, written out (independent of order_value)."""
+    return float(sum(gain[u, v] for i, u in enumerate(order) for v in order[i + 1 :]))
+
+
+def _best_insertion_gain(gain: np.ndarray, order: list[int]) -> float:
+    """The largest rise of the order's value that moving one item to another place gives."""
+    base = _value(gain, order)
+    best = 0.0
+    for i, x in enumerate(order):
+        rest = order[:i] + order[i + 1 :]
+        for place in range(len(order)):
+            if place != i:
+                best = max(best, _value(gain, rest[:place] + [x] + rest[place:]) - base)
+    return best
+
+
+@st.composite
+def gain_matrices(draw: st.DrawFn, *, min_size: int = 8, max_size: int = 20) -> np.ndarray:
+    """A random n x n gain matrix: normal, log-probability-like (<= 0), or integers with ties."""
+    n = draw(st.integers(min_size, max_size))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kind = draw(st.sampled_from(["normal", "log", "ties", "sparse"]))
+    if kind == "normal":
+        return rng.normal(size=(n, n))
+    if kind == "log":  # as resolve_table builds it: max(log P(on), log P(none)) per ordered pair
+        return np.log(rng.uniform(1e-3, 1.0, size=(n, n)))
+    if kind == "ties":
+        return rng.integers(-2, 3, size=(n, n)).astype(float)
+    return rng.normal(size=(n, n)) * (rng.uniform(size=(n, n)) < 0.2)
+
+
+@given(gain_matrices())
+def test_heuristic_order_leaves_no_improving_insertion_move(gain):
+    """On random 8-20-item instances the heuristic's local search ends in a local optimum: no
+    single item moved to another place raises the order's value."""
+    order = heuristic_order(gain)
+    assert sorted(order) == list(range(len(gain)))
+    value = _value(gain, order)
+    assert _best_insertion_gain(gain, order) <= 1e-9 * (1.0 + abs(value))
+    # hence (moving each item to the back) it is worth at least its reverse, i.e. at least the
+    # average value of a random order
+    assert value >= _value(gain, order[::-1]) - 1e-9 * (1.0 + abs(value))
+
+
 @given(consistent_scenes(max_objects=8))
 def test_consistent_scene_is_never_changed(scene):
     """A consistent scene resolves to its most likely states, with no repairs."""
