@@ -5,6 +5,7 @@ from __future__ import annotations
 import doctest
 import json
 import logging
+import re
 from pathlib import Path
 
 import networkx as nx
@@ -198,6 +199,62 @@ def test_to_dot_marks_repairs() -> None:
         assert f'"{u}" -> "{v}"' in text
 
 
+def _two_contradictions() -> Scene:
+    """Two 3-cycles: in a-b-c the weak pair is reversed (a on c), in x-y-z it is dropped.
+
+    "a on b" is recorded from b's side (``b under a``) so that both record orientations are met.
+    """
+    objects = [{"id": x, "label": x} for x in "abcxyz"]
+    relations = [
+        {"subject": "b", "object": "a", "kind": "under", "confidence": 0.9},
+        {"subject": "b", "object": "c", "kind": "on", "confidence": 0.9},
+        {"subject": "c", "object": "a", "probs": {"on": 0.5, "under": 0.45, "no_rel": 0.05}},
+        {"subject": "x", "object": "y", "kind": "on", "confidence": 0.9},
+        {"subject": "y", "object": "z", "kind": "on", "confidence": 0.9},
+        {"subject": "z", "object": "x", "probs": {"on": 0.6, "under": 0.0, "no_rel": 0.4}},
+    ]
+    return Scene.model_validate({"objects": objects, "relations": relations})
+
+
+_DOT_ARROW = re.compile(r'^  "([^"]+)" -> "([^"]+)"(?: \[(.*)\])?;$')
+
+
+def _dot_arrows(text: str) -> list[tuple[str, str, str]]:
+    """Every arrow of DOT text, sorted: (tail, head, "plain" / "repaired p = P" / "dropped p = P")."""
+    arrows = []
+    for line in text.splitlines():
+        match = _DOT_ARROW.match(line)
+        if match is None:
+            assert " -> " not in line or line.lstrip().startswith("//"), line
+            continue
+        tail, head, attrs = match.groups()
+        label = re.search(r'label="([^"]*)"', attrs or "")
+        kind = label.group(1) if label else "plain"
+        if kind.startswith("repaired"):
+            assert "color=red" in attrs and "style=dashed" in attrs, line
+        if kind.startswith("dropped"):
+            assert "style=dotted" in attrs and "constraint=false" in attrs, line
+        arrows.append((tail, head, kind))
+    return sorted(arrows)
+
+
+def test_to_dot_arrow_directions_with_dropped_and_repaired_relations() -> None:
+    """Every arrow of a known scene points from the upper object to the lower: resolved edges
+    plain, the reversed pair red from a to c, the predictions given up dotted and grey in the
+    direction they were predicted (c on a, z on x)."""
+    the_plan = plan(_two_contradictions())
+    assert the_plan.on_edges == (("a", "b"), ("a", "c"), ("b", "c"), ("x", "y"), ("y", "z"))
+    assert _dot_arrows(to_dot(the_plan)) == [
+        ("a", "b", "plain"),
+        ("a", "c", "repaired p = 0.45"),
+        ("b", "c", "plain"),
+        ("c", "a", "dropped p = 0.50"),
+        ("x", "y", "plain"),
+        ("y", "z", "plain"),
+        ("z", "x", "dropped p = 0.60"),
+    ]
+
+
 def test_to_dot_quotes_odd_ids() -> None:
     """Ids and labels with quotes or backslashes are escaped."""
     scene = Scene.model_validate({"objects": [{"id": 'a"b', "label": "x\\y"}], "relations": []})
@@ -222,6 +279,28 @@ def test_to_pddl_structure() -> None:
     # the transitive reduction: tape waits for toothpaste only
     assert "(blocked-by-1 tape toothpaste)" in problem
     assert "(:goal (and (picked box) (picked toothpaste) (picked tape)))" in problem
+
+
+def test_to_pddl_blocked_by_facts_are_the_transitive_reduction() -> None:
+    """A chain with shortcut edges (a on b on c on e, a on c, a on e, d on e): each object is
+    blocked by exactly the objects resting on it in the transitive reduction, no more."""
+    objects = [{"id": x, "label": x} for x in "abcde"]
+    pairs = [("a", "b"), ("b", "c"), ("a", "c"), ("c", "e"), ("d", "e"), ("a", "e")]
+    relations = [{"subject": u, "object": v, "kind": "on"} for u, v in pairs]
+    scene = Scene.model_validate({"objects": objects, "relations": relations})
+    assert plan(scene).on_edges == tuple(sorted(pairs))
+    domain, problem = to_pddl(scene)
+    facts = re.findall(r"\((?:blocked-by-\d+|clear)[^()]*\)", problem.split("(:init", 1)[1])
+    assert sorted(facts) == [
+        "(blocked-by-1 b a)",
+        "(blocked-by-1 c b)",
+        "(blocked-by-2 e c d)",
+        "(clear a)",
+        "(clear d)",
+    ]
+    assert re.findall(r"\(:action (pick\S*)", domain) == ["pick", "pick-1", "pick-2"]
+    for u, v in pairs:  # the readers' (on ...) facts keep every resolved edge
+        assert f"(on {u} {v})" in problem
 
 
 def test_to_pddl_names_are_safe_and_unique() -> None:
@@ -290,9 +369,9 @@ def test_pddl_optimal_plan_is_safe(tmp_path: Path) -> None:
     assert relgraph.validate_plan(scene, order) == []
 
 
-@settings(
-    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+# The profile's number of examples (40 in ci): pyperplan's search on <= 6 objects takes under
+# 0.1 s an example (3 s for 40 on a loaded 2-core machine); the 15 it once had saved little.
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(scene=noisy_scenes(min_objects=3, max_objects=6) | consistent_scenes(max_objects=6))
 def test_pddl_optimal_length_property(tmp_path: Path, scene: Scene) -> None:
     """On random consistent and contradictory scenes the optimal PDDL plan has len(steps) actions."""
@@ -301,7 +380,7 @@ def test_pddl_optimal_length_property(tmp_path: Path, scene: Scene) -> None:
         assert _optimal_length(tmp_path, domain, problem) == len(plan(scene, target).steps)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)  # the profile's number of examples: a round trip takes milliseconds
 @given(scene=noisy_scenes(max_objects=7) | consistent_scenes(max_objects=7))
 def test_networkx_round_trip_property(scene: Scene) -> None:
     """from_networkx(to_networkx(s)) == s for random scenes."""
