@@ -8,11 +8,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from hypothesis import strategies as st
 
 from relgraph._scene import Scene
 
-__all__ = ["consistent_scenes", "noisy_scenes", "unsure_scenes"]
+__all__ = ["consistent_scenes", "large_scenes", "noisy_scenes", "unsure_scenes"]
 
 _LABELS = ("box", "tape", "toothpaste", "cup", "can")
 
@@ -263,5 +264,95 @@ def unsure_scenes(
         return Scene.model_validate(
             {"objects": objects, "relations": draw(st.permutations(relations))}
         )
+
+    return build()
+
+
+def large_scenes(
+    *,
+    min_objects: int = 13,
+    max_objects: int = 40,
+    cycle_objects: tuple[int, int] | None = None,
+    unsure: bool = False,
+    labels: Sequence[str] = _LABELS,
+) -> st.SearchStrategy[Scene]:
+    """Draw scenes above the planner's exact limits: many objects, optionally one long cycle.
+
+    A random height order with "on" records along it (a density drawn per scene), some
+    "no relation" records, and optionally weak "maybe on" records on the other pairs (as
+    :func:`unsure_scenes`) and one cycle "c0 on c1 on ... on c0" through ``cycle_objects``
+    objects. Orders of more than 12 objects are chosen greedily, components of more than 14
+    heuristically: these scenes reach both paths. Hypothesis draws the sizes, the density and
+    a seed; a numpy generator of that seed draws the records, so a failure shrinks to a smaller
+    scene but not to fewer records.
+
+    Parameters
+    ----------
+    min_objects, max_objects : int
+        Bounds on the number of objects (ids ``"o00"``, ``"o01"``, ...).
+    cycle_objects : (int, int), optional
+        Bounds on the length of the planted cycle (at least 3, and ``min_objects`` at least
+        the lower bound); None plants none, so the scene is consistent.
+    unsure : bool
+        Give each pair without a record, with probability 0.3, P(on) in [0.05, 0.45] for the
+        higher object.
+    labels : sequence of str
+        Labels to draw from.
+
+    Examples
+    --------
+    >>> from hypothesis import given, settings
+    >>> from relgraph import plan, resolve
+    >>> @settings(max_examples=5)
+    ... @given(large_scenes(min_objects=15, max_objects=20, cycle_objects=(15, 15)))
+    ... def test_heuristic(scene):
+    ...     assert not resolve(scene).exact and len(plan(scene).steps) == len(scene.ids)
+    >>> test_heuristic()
+    """
+    if cycle_objects is not None:
+        low, high = cycle_objects
+        if not 3 <= low <= high or low > min_objects:
+            raise ValueError(
+                f"cycle_objects must be (low, high) with 3 <= low <= high and low <= "
+                f"min_objects={min_objects}, got {cycle_objects!r}"
+            )
+    if not 1 <= min_objects <= max_objects:
+        raise ValueError(f"need 1 <= min_objects <= max_objects, got {min_objects}, {max_objects}")
+
+    @st.composite
+    def build(draw: st.DrawFn) -> Scene:
+        n = draw(st.integers(min_objects, max_objects))
+        density = draw(st.sampled_from((0.05, 0.15, 0.3)))
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        m = np.zeros((n, n, 3))
+        m[:, :, 2] = 1.0
+        height = rng.permutation(n)  # height[0] is the top of every pile
+        for a in range(n):
+            for b in range(a + 1, n):
+                top, bottom = int(height[a]), int(height[b])
+                roll = rng.random()
+                if roll < density:
+                    on = rng.uniform(0.55, 0.99)
+                    back = rng.uniform(0.0, 1.0 - on)
+                    m[top, bottom] = (on, back, 1.0 - on - back)
+                elif roll < density + 0.1:
+                    none = rng.uniform(0.55, 1.0)
+                    on = rng.uniform(0.0, 1.0 - none)
+                    m[top, bottom] = (on, 1.0 - none - on, none)
+                elif unsure and roll < density + 0.4:
+                    on, back = rng.uniform(0.05, 0.45), rng.uniform(0.0, 0.05)
+                    m[top, bottom] = (on, back, 1.0 - on - back)
+                m[bottom, top] = m[top, bottom][[1, 0, 2]]
+        if cycle_objects is not None:
+            length = draw(st.integers(cycle_objects[0], min(cycle_objects[1], n)))
+            members = rng.permutation(n)[:length].tolist()
+            for k, top in enumerate(members):
+                bottom = members[(k + 1) % length]
+                on = rng.uniform(0.55, 0.95)
+                back = rng.uniform(0.0, 1.0 - on)
+                m[top, bottom] = (on, back, 1.0 - on - back)
+                m[bottom, top] = m[top, bottom][[1, 0, 2]]
+        names = [str(label) for label in rng.choice(list(labels), size=n)]
+        return Scene.from_matrix(names, m, ids=[f"o{k:02d}" for k in range(n)])
 
     return build()

@@ -21,9 +21,10 @@ from relgraph import (
     _plan,
     layers,
     plan,
+    resolve,
     validate_plan,
 )
-from relgraph.testing import consistent_scenes, noisy_scenes, unsure_scenes
+from relgraph.testing import consistent_scenes, large_scenes, noisy_scenes, unsure_scenes
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tape.json"
 any_scene = st.one_of(consistent_scenes(max_objects=9), noisy_scenes(max_objects=9))
@@ -31,6 +32,10 @@ small_scene = st.one_of(
     unsure_scenes(max_objects=6), consistent_scenes(max_objects=6), noisy_scenes(max_objects=6)
 )
 floors = st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.5, 0.9, 0.95, 0.99, 1.0]))
+# Above the exact limits: greedy orders (> 12 objects), heuristic resolution (> 14 in a cycle).
+large_scene = st.one_of(
+    large_scenes(), large_scenes(min_objects=15, max_objects=30, cycle_objects=(15, 20))
+)
 
 
 def _risks(scene: Scene, order: list[str]) -> list[float]:
@@ -517,3 +522,81 @@ def test_floor_plan_depends_only_on_ids(scene, data, floor):
     again = plan(renamed, rename[target], min_success=floor)
     assert again.order == tuple(rename[x] for x in p.order)
     assert again.added == tuple(rename[x] for x in p.added)
+
+
+def _check_lowest_risk_first(scene: Scene, p: Plan) -> None:
+    """Each step's risk is the formula's, and no object pickable then had a lower risk.
+
+    The formula on to_matrix, independent of the planner: risk(x) = 1 - prod(1 - P(k on x))
+    over the objects k of the scene not yet picked; pickable: in the plan, not yet picked, and
+    nothing not yet picked resting on it in the resolved scene.
+    """
+    on = scene.to_matrix()[:, :, 0]
+    index = {i: k for k, i in enumerate(scene.ids)}
+    above = {x: list(p.to_networkx().predecessors(x)) for x in scene.ids}
+    left = np.ones(len(scene.ids), dtype=bool)
+    members = set(p.order)
+
+    def risk(x: str) -> float:
+        column = on[:, index[x]] * left
+        column[index[x]] = 0.0
+        return float(1.0 - np.prod(1.0 - column))
+
+    for step in p.steps:
+        pickable = [
+            x for x in members if left[index[x]] and not any(left[index[u]] for u in above[x])
+        ]
+        assert step.object_id in pickable
+        assert step.risk == pytest.approx(risk(step.object_id), abs=1e-12)
+        assert step.risk <= min(risk(x) for x in pickable) + 1e-9
+        left[index[step.object_id]] = False
+    assert p.success_probability == pytest.approx(
+        float(np.prod([1.0 - s.risk for s in p.steps])), rel=1e-9, abs=1e-300
+    )
+
+
+def _deepest(p: Plan) -> str:
+    """The object with the most objects resting on it, transitively (ties to the smaller id)."""
+    graph = p.to_networkx()
+    return max(sorted(graph), key=lambda x: len(nx.ancestors(graph, x)))
+
+
+@given(large_scene, st.data())
+def test_large_scenes_are_planned_leaf_first_and_lowest_risk_first(scene, data):
+    """13-40 objects: the full plan and a target plan are leaf-first over the right objects,
+    and (more than 12 to order) each step takes a lowest-risk pickable object."""
+    whole = plan(scene)
+    assert sorted(whole.order) == sorted(scene.ids) and validate_plan(scene, whole.order) == []
+    assert whole.exact == resolve(scene).exact
+    _check_lowest_risk_first(scene, whole)
+    graph = whole.to_networkx()
+    for target in (_deepest(whole), data.draw(st.sampled_from(scene.ids))):
+        part = plan(scene, target)
+        assert part.order[-1] == target and validate_plan(scene, part.order) == []
+        assert set(part.order[:-1]) == nx.ancestors(graph, target)
+        if len(part.order) > _plan.ORDER_EXACT_LIMIT:
+            _check_lowest_risk_first(scene, part)
+        else:
+            assert part.success_probability == pytest.approx(
+                float(np.prod([1 - r for r in _risks(scene, list(part.order))])), abs=1e-12
+            )
+
+
+@given(large_scenes(unsure=True), st.data(), floors)
+def test_large_floor_plans_are_sound(scene, data, floor):
+    """13-40 objects with weak 'maybe on' records, a floor on a deep or a drawn target: the plan
+    ends with the target, is leaf-first, holds the plain plan, is never less safe than it,
+    marks exactly the objects it added, and says truly whether it meets the floor."""
+    plain_whole = plan(scene)
+    target = data.draw(st.sampled_from([_deepest(plain_whole), *scene.ids]))
+    p = plan(scene, target, min_success=floor)
+    plain = plan(scene, target)
+    assert p.order[-1] == target and validate_plan(scene, p.order) == []
+    assert set(plain.order) <= set(p.order)
+    assert set(p.added) == set(p.order) - set(plain.order)
+    assert p.success_probability >= plain.success_probability - 1e-12
+    assert p.min_success_met == (p.success_probability >= floor)
+    if plain.success_probability >= floor:
+        assert p.order == plain.order
+    expected = _risks(scene, list(p.order))
+    assert [s.risk for s in p.steps] == pytest.approx(expected, abs=1e-12)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from relgraph import Repair, Scene, plan, resolve
 from relgraph._probability import A_ON_B, B_ON_A, NONE, log_probs
 from relgraph._resolve import best_order, heuristic_order, order_value, strong_components
-from relgraph.testing import consistent_scenes, noisy_scenes
+from relgraph.testing import consistent_scenes, large_scenes, noisy_scenes
 
 
 def _brute_force_log_likelihood(scene: Scene) -> float:
@@ -274,3 +274,28 @@ def test_resolve_accepts_a_mapping():
     """resolve validates a mapping as a Scene."""
     res = resolve({"objects": [{"id": "a", "label": "x"}]})
     assert res.on_edges == () and res.repairs == () and res.log_likelihood == 0.0
+
+
+@given(large_scenes(min_objects=15, max_objects=30, cycle_objects=(15, 20)))
+def test_large_cyclic_components_resolve_soundly(scene):
+    """A cycle of 15-20 objects is resolved heuristically (exact is False) into a DAG whose
+    states give the reported log-likelihood, with one repair per changed pair, and no worse
+    than a random order on average (what a local optimum of the order guarantees)."""
+    res = resolve(scene)
+    assert not res.exact
+    edges = set(res.on_edges)
+    assert nx.is_directed_acyclic_graph(nx.DiGraph(res.on_edges))
+    table = scene._table
+    ids = table.ids
+    logs = np.log(np.maximum(table.p, 1e-6))
+    chosen = [
+        A_ON_B if (ids[a], ids[b]) in edges else B_ON_A if (ids[b], ids[a]) in edges else NONE
+        for a, b in zip(table.a.tolist(), table.b.tolist(), strict=True)
+    ]
+    rows = np.arange(len(chosen))
+    assert res.log_likelihood == pytest.approx(float(logs[rows, chosen].sum()), abs=1e-9)
+    assert len(res.repairs) == int((np.argmax(table.p, axis=1) != np.array(chosen)).sum())
+    forward = np.maximum(logs[:, A_ON_B], logs[:, NONE])
+    backward = np.maximum(logs[:, B_ON_A], logs[:, NONE])
+    average = float((forward + backward).sum()) / 2
+    assert res.log_likelihood >= average - 1e-9 * (1.0 + abs(average))
