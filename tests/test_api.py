@@ -23,6 +23,7 @@ EXPECTED = [
     "TargetNotFoundError",
     "UncertainPair",
     "Violation",
+    "format_plan",
     "from_networkx",
     "layers",
     "plan",

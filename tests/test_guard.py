@@ -1,22 +1,24 @@
-"""Tests of relgraph._guard: bounded JSON, output-path checks, one-line errors, the last resort."""
+"""Tests of relgraph.guard: bounded JSON, output-path checks, one-line messages, quiet stderr."""
 
 from __future__ import annotations
 
-import contextlib
 import io
+import json
 import os
+import shutil
+import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 
 import relgraph
-from relgraph import _guard
-from relgraph._guard import (
-    EXIT_BUG,
+from relgraph import guard
+from relgraph.guard import (
     InputError,
-    OneLineParser,
     check_output_path,
-    last_resort,
+    debug_enabled,
     one_line,
     parse_json,
     quiet_stderr,
@@ -102,6 +104,86 @@ def test_check_output_path_refuses_before_writing(tmp_path) -> None:
     )
 
 
+def test_check_output_path_extensions_ignore_case(tmp_path) -> None:
+    """Extensions match whatever their case: tree.PNG and tree.Jpg pass (.png, .jpg), and
+    suffixes given in capitals accept lower-case names."""
+    for name in ("tree.PNG", "tree.Jpg", "tree.png"):
+        assert check_output_path(tmp_path / name, "--tree", (".png", ".jpg")).name == name
+    assert check_output_path(tmp_path / "tree.png", "--tree", (".PNG",)).name == "tree.png"
+    with pytest.raises(InputError, match="unsupported extension '.GIF'; use .png or .jpg"):
+        check_output_path(tmp_path / "tree.GIF", "--tree", (".png", ".JPG"))
+
+
+_UNPRIVILEGED = 65534  # "nobody" on Linux
+_CHECK_AS_NOBODY = """
+import json, sys
+from relgraph.guard import InputError, check_output_path
+print("ready", flush=True)
+out = {}
+for path in sys.argv[1:]:
+    try:
+        check_output_path(path, "--out")
+        out[path] = "accepted"
+    except InputError as err:
+        out[path] = str(err)
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "setuid"), reason="needs POSIX users")
+def test_check_output_path_refuses_unwritable_as_an_unprivileged_user(tmp_path_factory) -> None:
+    """A read-only folder and a read-only file are refused as not writable, checked by a child
+    process running as an unprivileged user, so that this runs as root too (CI)."""
+    # As root, drop to "nobody" in the child (setpriv where present, else Popen's user=);
+    # as any other user the child runs as that user, who may not write 0o555 folders either.
+    command, drop = [sys.executable], {}
+    if os.geteuid() == 0:
+        setpriv = shutil.which("setpriv")
+        if setpriv:
+            ids = [f"--reuid={_UNPRIVILEGED}", f"--regid={_UNPRIVILEGED}", "--clear-groups"]
+            command = [setpriv, *ids, sys.executable]
+        else:
+            drop = {"user": _UNPRIVILEGED, "group": _UNPRIVILEGED, "extra_groups": []}
+    base = Path(tempfile.mkdtemp(prefix="relgraph-unwritable-"))
+    try:
+        base.chmod(0o755)  # the child may look in, and write nowhere
+        locked = base / "locked"
+        locked.mkdir()
+        frozen = base / "frozen.png"
+        frozen.write_text("x")
+        free = base / "free"
+        free.mkdir()
+        free.chmod(0o777)
+        locked.chmod(0o555)
+        frozen.chmod(0o444)
+        paths = [str(locked / "out.png"), str(frozen), str(free / "out.png")]
+        root = Path(__file__).resolve().parents[1]
+        try:
+            result = subprocess.run(
+                [*command, "-c", _CHECK_AS_NOBODY, *paths],
+                capture_output=True,
+                text=True,
+                cwd=base,
+                env={**os.environ, "PYTHONPATH": str(root)},
+                timeout=120,
+                **drop,
+            )
+        except PermissionError as err:  # the unprivileged user may not execute this Python
+            pytest.skip(f"an unprivileged user cannot run this Python here: {err}")
+        if not result.stdout.startswith("ready"):
+            pytest.skip(f"an unprivileged user cannot run this Python here: {result.stderr[-200:]}")
+        assert result.returncode == 0, result.stderr
+        got = json.loads(result.stdout.splitlines()[1])
+        assert got[paths[0]] == f"--out {paths[0]}: folder '{locked}' is not writable"
+        assert got[paths[1]] == f"--out {paths[1]}: the file is not writable"
+        assert got[paths[2]] == "accepted"
+    finally:
+        locked.chmod(0o755)
+        for path in sorted(base.rglob("*"), reverse=True):
+            path.unlink() if path.is_file() else path.rmdir()
+        base.rmdir()
+
+
 @pytest.mark.skipif(ROOT_USER, reason="root may write anywhere")
 def test_check_output_path_refuses_unwritable(tmp_path) -> None:
     """A folder this process may not write is refused."""
@@ -121,37 +203,22 @@ def test_one_line_escapes_controls() -> None:
     assert one_line("") == "str"
 
 
-def test_one_line_parser_errors() -> None:
-    """A usage error is one line ending in a --help hint, exit status 2."""
-    parser = OneLineParser(prog="tool")
-    parser.add_argument("--n", type=int)
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as stop:
-        parser.parse_args(["--n", "x\ny"])
-    assert stop.value.code == 2
-    assert err.getvalue().count("\n") == 1 and "tool --help" in err.getvalue()
-
-
-def test_last_resort_one_line_or_traceback(monkeypatch) -> None:
-    """Without debug one line naming --debug and RELGRAPH_DEBUG; with it the traceback; 70."""
-    try:
-        raise KeyError("boom\nsecond line")
-    except KeyError as caught:
-        err = caught
-    quiet = io.StringIO()
-    with contextlib.redirect_stderr(quiet):
-        assert last_resort("tool", err) == EXIT_BUG == 70
-    text = quiet.getvalue()
-    assert text.count("\n") == 1 and "bug" in text and "--debug" in text
-    assert "RELGRAPH_DEBUG=1" in text and "KeyError" in text
-    loud = io.StringIO()
-    with contextlib.redirect_stderr(loud):
-        assert last_resort("tool", err, debug=True) == 70
-    assert "Traceback (most recent call last)" in loud.getvalue()
+def test_debug_switch_reads_the_environment(monkeypatch) -> None:
+    """RELGRAPH_DEBUG turns debugging on unless empty or 0; the flag always does."""
     monkeypatch.setenv("RELGRAPH_DEBUG", "1")
-    assert _guard.debug_enabled()
-    monkeypatch.setenv("RELGRAPH_DEBUG", "0")
-    assert not _guard.debug_enabled()
+    assert debug_enabled()
+    for off in ("0", ""):
+        monkeypatch.setenv("RELGRAPH_DEBUG", off)
+        assert not debug_enabled() and debug_enabled(True)
+
+
+def test_old_private_names_still_import() -> None:
+    """relgraph._guard still offers every name it had, the same objects as the public homes."""
+    from relgraph import _guard, cli
+
+    for name in _guard.__all__:
+        home = guard if name in guard.__all__ else cli
+        assert getattr(_guard, name) is getattr(home, name), name
 
 
 def test_quiet_stderr_hides_fd2_unless_shown(capfd) -> None:

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from relgraph import Repair, Scene, plan, resolve
 from relgraph._probability import A_ON_B, B_ON_A, NONE, log_probs
 from relgraph._resolve import best_order, heuristic_order, order_value, strong_components
-from relgraph.testing import consistent_scenes, noisy_scenes
+from relgraph.testing import consistent_scenes, large_scenes, noisy_scenes
 
 
 def _brute_force_log_likelihood(scene: Scene) -> float:
@@ -101,6 +101,51 @@ def test_heuristic_order_is_a_permutation_that_follows_a_dag():
     n = 20
     gain = np.triu(np.ones((n, n)), k=1)[::-1, ::-1]  # prefer higher index first
     assert heuristic_order(gain) == list(range(n))[::-1]
+
+
+def _value(gain: np.ndarray, order: list[int]) -> float:
+    """Sum of gain[u, v] over the pairs with u before v, written out (independent of order_value)."""
+    return float(sum(gain[u, v] for i, u in enumerate(order) for v in order[i + 1 :]))
+
+
+def _best_insertion_gain(gain: np.ndarray, order: list[int]) -> float:
+    """The largest rise of the order's value that moving one item to another place gives."""
+    base = _value(gain, order)
+    best = 0.0
+    for i, x in enumerate(order):
+        rest = order[:i] + order[i + 1 :]
+        for place in range(len(order)):
+            if place != i:
+                best = max(best, _value(gain, rest[:place] + [x] + rest[place:]) - base)
+    return best
+
+
+@st.composite
+def gain_matrices(draw: st.DrawFn, *, min_size: int = 8, max_size: int = 20) -> np.ndarray:
+    """A random n x n gain matrix: normal, log-probability-like (<= 0), or integers with ties."""
+    n = draw(st.integers(min_size, max_size))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kind = draw(st.sampled_from(["normal", "log", "ties", "sparse"]))
+    if kind == "normal":
+        return rng.normal(size=(n, n))
+    if kind == "log":  # as resolve_table builds it: max(log P(on), log P(none)) per ordered pair
+        return np.log(rng.uniform(1e-3, 1.0, size=(n, n)))
+    if kind == "ties":
+        return rng.integers(-2, 3, size=(n, n)).astype(float)
+    return rng.normal(size=(n, n)) * (rng.uniform(size=(n, n)) < 0.2)
+
+
+@given(gain_matrices())
+def test_heuristic_order_leaves_no_improving_insertion_move(gain):
+    """On random 8-20-item instances the heuristic's local search ends in a local optimum: no
+    single item moved to another place raises the order's value."""
+    order = heuristic_order(gain)
+    assert sorted(order) == list(range(len(gain)))
+    value = _value(gain, order)
+    assert _best_insertion_gain(gain, order) <= 1e-9 * (1.0 + abs(value))
+    # hence (moving each item to the back) it is worth at least its reverse, i.e. at least the
+    # average value of a random order
+    assert value >= _value(gain, order[::-1]) - 1e-9 * (1.0 + abs(value))
 
 
 @given(consistent_scenes(max_objects=8))
@@ -229,3 +274,28 @@ def test_resolve_accepts_a_mapping():
     """resolve validates a mapping as a Scene."""
     res = resolve({"objects": [{"id": "a", "label": "x"}]})
     assert res.on_edges == () and res.repairs == () and res.log_likelihood == 0.0
+
+
+@given(large_scenes(min_objects=15, max_objects=30, cycle_objects=(15, 20)))
+def test_large_cyclic_components_resolve_soundly(scene):
+    """A cycle of 15-20 objects is resolved heuristically (exact is False) into a DAG whose
+    states give the reported log-likelihood, with one repair per changed pair, and no worse
+    than a random order on average (what a local optimum of the order guarantees)."""
+    res = resolve(scene)
+    assert not res.exact
+    edges = set(res.on_edges)
+    assert nx.is_directed_acyclic_graph(nx.DiGraph(res.on_edges))
+    table = scene._table
+    ids = table.ids
+    logs = np.log(np.maximum(table.p, 1e-6))
+    chosen = [
+        A_ON_B if (ids[a], ids[b]) in edges else B_ON_A if (ids[b], ids[a]) in edges else NONE
+        for a, b in zip(table.a.tolist(), table.b.tolist(), strict=True)
+    ]
+    rows = np.arange(len(chosen))
+    assert res.log_likelihood == pytest.approx(float(logs[rows, chosen].sum()), abs=1e-9)
+    assert len(res.repairs) == int((np.argmax(table.p, axis=1) != np.array(chosen)).sum())
+    forward = np.maximum(logs[:, A_ON_B], logs[:, NONE])
+    backward = np.maximum(logs[:, B_ON_A], logs[:, NONE])
+    average = float((forward + backward).sum()) / 2
+    assert res.log_likelihood >= average - 1e-9 * (1.0 + abs(average))
