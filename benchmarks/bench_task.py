@@ -21,7 +21,7 @@ import torch
 from relgraph_vision.images import write_rgb
 from relgraph_vision.io import load_model
 from relgraph_vision.sim import POLICIES, episode_strip, run_episode, run_episodes
-from relgraph_vision.sim.episodes import _world_factory, episode_target
+from relgraph_vision.sim.episodes import episode_target, world_factory
 
 
 def main() -> int:
@@ -77,7 +77,7 @@ def main() -> int:
         args.json.write_text(json.dumps(summaries, indent=2) + "\n")
 
     if args.strip is not None:
-        _, make_world = _world_factory(args.world)
+        _, make_world = world_factory(args.world)
         i = args.strip_episode
         label = episode_target(args.seed, i)
         world = make_world(args.seed, i, mode="stack", under=label, size=args.size)

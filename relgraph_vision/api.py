@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import relgraph
-from relgraph._guard import InputError, check_output_path
+from relgraph.guard import InputError, check_output_path
 from relgraph_vision.images import ImageLike, describe, load_image
 
 if TYPE_CHECKING:
@@ -419,7 +419,7 @@ def check_image_output(path: str | os.PathLike, option: str) -> Path:
 
     Raises
     ------
-    relgraph._guard.InputError
+    relgraph.guard.InputError
         A ``ValueError`` whose one-line message starts with ``option`` and the path.
 
     Examples
@@ -429,7 +429,7 @@ def check_image_output(path: str | os.PathLike, option: str) -> Path:
     >>> check_image_output("annotated.svg", "--out")
     Traceback (most recent call last):
     ...
-    relgraph._guard.InputError: --out annotated.svg: OpenCV has no writer for '.svg' files; use .png or .jpg
+    relgraph.guard.InputError: --out annotated.svg: OpenCV has no writer for '.svg' files; use .png or .jpg
     """
     import cv2
 

@@ -18,20 +18,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 from collections.abc import Sequence
 
-from relgraph._guard import (
-    DEBUG_ENV,
-    EXIT_TARGET,
-    EXIT_USAGE,
-    OneLineParser,
-    add_debug_option,
-    debug_enabled,
-    last_resort,
-    one_line,
-)
+from relgraph.cli import OneLineParser, add_debug_option, run_command
 from relgraph_vision.commands import UsageError
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
@@ -166,63 +156,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _selected(argv)
-    try:
-        parser = build_parser(command)
-    except _Unavailable as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except Exception as err:  # a configure_NAME that breaks is a bug too
-        return last_resort(PROG, err, debug=debug_enabled("--debug" in argv))
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:  # --help, --version and argparse errors
-        return exit_.code if isinstance(exit_.code, int) else 2
-    if args.command is None:
-        print(
-            f"{PROG}: error: missing COMMAND, one of {', '.join(COMMANDS)} (try '{PROG} --help')",
-            file=sys.stderr,
-        )
-        return 2
 
-    from relgraph import RelGraphError, TargetNotFoundError
+    from relgraph import RelGraphError
 
-    debug = debug_enabled(args.debug)
-    saved_env = os.environ.get(DEBUG_ENV)
-    if args.debug:  # library code (C-library warnings) reads the switch from the environment
-        os.environ[DEBUG_ENV] = "1"
-    try:
-        run = _load(args.command, "run")
-        status = run(args)
-    except _Unavailable as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except BrokenPipeError:  # output piped into e.g. `head`, which closed early
-        return 0
-    except TargetNotFoundError as err:  # as `relgraph plan`: a valid request with no answer
-        print(f"{PROG} {args.command}: error: {one_line(err)}", file=sys.stderr)
-        return EXIT_TARGET
-    except (ValueError, OSError, LookupError, RelGraphError) as err:
-        if debug:
-            import traceback
+    def run(args: argparse.Namespace) -> int | None:
+        if args.command is None:
+            raise UsageError(f"missing COMMAND, one of {', '.join(COMMANDS)} (try '{PROG} --help')")
+        return _load(args.command, "run")(args)
 
-            traceback.print_exc()
-        print(f"{PROG} {args.command}: error: {one_line(err)}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as err:  # the last resort: whatever escaped is a bug, not bad input
-        return last_resort(f"{PROG} {args.command}", err, debug=debug)
-    finally:
-        if args.debug:
-            if saved_env is None:
-                os.environ.pop(DEBUG_ENV, None)
-            else:
-                os.environ[DEBUG_ENV] = saved_env
-    if status is not None and not isinstance(status, int):
-        return last_resort(
-            f"{PROG} {args.command}",
-            TypeError(f"run_{args.command} returned {status!r}, not an exit status"),
-            debug=False,
-        )
-    return 0 if status is None else int(status)
+    def where(args: argparse.Namespace) -> str:
+        return PROG if args.command is None else f"{PROG} {args.command}"
+
+    return run_command(
+        PROG,
+        lambda: build_parser(command),
+        argv,
+        run=run,
+        usage_errors=(UsageError, ValueError, OSError, LookupError, RelGraphError, _Unavailable),
+        where=where,
+    )

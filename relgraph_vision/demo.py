@@ -85,7 +85,7 @@ def check_output_folder(out: str | Path, option: str = "out") -> Path:
     ------
     NotADirectoryError
         If ``out`` exists and is not a folder; the message starts with ``option``.
-    relgraph._guard.InputError
+    relgraph.guard.InputError
         If ``episode.png`` could not be written there.
 
     Examples
@@ -93,7 +93,7 @@ def check_output_folder(out: str | Path, option: str = "out") -> Path:
     >>> check_output_folder("demo-out").name
     'demo-out'
     """
-    from relgraph._guard import check_output_path
+    from relgraph.guard import check_output_path
 
     folder = Path(out)
     if folder.exists() and not folder.is_dir():
@@ -187,10 +187,10 @@ def demo(
     from relgraph_vision.images import write_rgb
     from relgraph_vision.sim.episodes import (
         POLICIES,
-        _check_min_success,
-        _world_factory,
+        check_min_success,
         make_policy,
         run_episode,
+        world_factory,
     )
     from relgraph_vision.sim.strip import episode_panels, episode_strip
 
@@ -199,9 +199,9 @@ def demo(
         raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
-    _check_min_success(min_success)
+    check_min_success(min_success)
     out = check_output_folder(out)
-    world_name, make_world = _world_factory(world)
+    world_name, make_world = world_factory(world)
     if policy != "oracle" and model is None:
         from relgraph_vision.io import load_model
 
@@ -269,7 +269,7 @@ def _seen(scene: relgraph.Scene) -> str:
 
 
 def _outcome(result: DemoResult, labels: dict[str, str], never_seen: bool) -> str:
-    from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES
+    from relgraph_vision.sim import DISTURB_DEGREES, DISTURB_METRES
 
     episode = result.episode
     target = episode.target

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from relgraph._guard import debug_enabled, quiet_stderr
+from relgraph.guard import debug_enabled, quiet_stderr
 
 __all__ = ["ImageLike", "describe", "load_image", "write_rgb"]
 

@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 
 import relgraph
-from relgraph import guard
 from relgraph.guard import (
     InputError,
     check_output_path,
@@ -210,15 +209,6 @@ def test_debug_switch_reads_the_environment(monkeypatch) -> None:
     for off in ("0", ""):
         monkeypatch.setenv("RELGRAPH_DEBUG", off)
         assert not debug_enabled() and debug_enabled(True)
-
-
-def test_old_private_names_still_import() -> None:
-    """relgraph._guard still offers every name it had, the same objects as the public homes."""
-    from relgraph import _guard, cli
-
-    for name in _guard.__all__:
-        home = guard if name in guard.__all__ else cli
-        assert getattr(_guard, name) is getattr(home, name), name
 
 
 def test_quiet_stderr_hides_fd2_unless_shown(capfd) -> None:

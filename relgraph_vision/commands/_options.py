@@ -133,9 +133,9 @@ def check_target(args: argparse.Namespace) -> None:
 def check_world(args: argparse.Namespace, hint: str = "") -> None:
     """``--world`` can be built here (the physics world needs pybullet); ``hint`` ends the line."""
     # The world table lives with the worlds; it says what a world needs to be built.
-    from relgraph_vision.sim.episodes import _world_factory
+    from relgraph_vision.sim.episodes import world_factory
 
     try:
-        _world_factory(args.world)
+        world_factory(args.world)
     except ImportError as err:
         raise UsageError(f"--world {args.world}: {err}{hint}") from err

@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from relgraph._guard import check_output_path
+from relgraph.guard import check_output_path
 from relgraph_vision.commands._options import add_model_options, check_score_threshold
 from relgraph_vision.protocol import PROTOCOLS
 from relgraph_vision.reporting import jsonable

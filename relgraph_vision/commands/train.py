@@ -117,7 +117,7 @@ def config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> T
     if args.preset is not None or args.config is None:
         saved = run_dir / "config.json" if run_dir is not None else None
         if args.preset is None and saved is not None and saved.exists():
-            from relgraph._guard import read_json
+            from relgraph.guard import read_json
 
             values = read_json(saved, what="TrainConfig JSON object")
             if not isinstance(values, dict):
@@ -125,7 +125,7 @@ def config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> T
         else:
             values = {"model": args.preset or "cpu", **PRESETS[args.preset or "cpu"]}
     if args.config is not None:
-        from relgraph._guard import InputError, read_json
+        from relgraph.guard import InputError, read_json
 
         loaded = read_json(args.config, what="TrainConfig JSON object")  # one-line errors
         if not isinstance(loaded, dict):

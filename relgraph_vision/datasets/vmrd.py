@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from relgraph._guard import debug_enabled, quiet_stderr
+from relgraph.guard import debug_enabled, quiet_stderr
 from relgraph_vision.classes import VMRD_CLASSES
 from relgraph_vision.datasets.records import (
     NOISE_KINDS,

@@ -29,11 +29,13 @@ __all__ = [
     "OpenLoopPolicy",
     "OraclePolicy",
     "Policy",
+    "check_min_success",
     "episode_target",
     "make_policy",
     "run_episode",
     "run_episodes",
     "summary_table",
+    "world_factory",
 ]
 
 #: Policy names, as ``relgraph-vision task --policy`` takes them.
@@ -88,8 +90,17 @@ class Policy(Protocol):
         ...
 
 
-def _check_min_success(min_success: float | None) -> None:
-    """Refuse a bad success floor."""
+def check_min_success(min_success: float | None) -> None:
+    """Refuse a bad success floor: None or a number in [0, 1] (not a bool).
+
+    Examples
+    --------
+    >>> check_min_success(0.9)
+    >>> check_min_success(1.5)
+    Traceback (most recent call last):
+    ...
+    ValueError: min_success must be None or a number in [0, 1]; got 1.5
+    """
     if min_success is None:
         return
     if (
@@ -137,7 +148,7 @@ class OraclePolicy:
     needs_model = False
 
     def __init__(self, *, min_success: float | None = None) -> None:
-        _check_min_success(min_success)
+        check_min_success(min_success)
         self.min_success = min_success
         self.target = ""
 
@@ -166,7 +177,7 @@ class _Detecting:
         min_success: float | None = None,
         score_threshold: float = 0.5,
     ) -> None:
-        _check_min_success(min_success)
+        check_min_success(min_success)
         if not 0.0 <= float(score_threshold) <= 1.0:
             raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
         self.model = model
@@ -483,8 +494,15 @@ def run_episode(
 
 
 # -- many episodes ----------------------------------------------------------------------------
-def _world_factory(world: str | Callable[..., World]) -> tuple[str, Callable[..., World]]:
-    """(name, constructor) of a world given by name (:func:`world_class`) or as a constructor."""
+def world_factory(world: str | Callable[..., World]) -> tuple[str, Callable[..., World]]:
+    """(name, constructor) of a world given by name (:func:`~relgraph_vision.sim.worlds.world_class`)
+    or as a constructor (its ``__name__`` is the name).
+
+    Examples
+    --------
+    >>> world_factory("flat")[1].__name__
+    'FlatWorld'
+    """
     if callable(world):
         return getattr(world, "__name__", type(world).__name__), world
     return world, world_class(world)
@@ -607,8 +625,8 @@ def run_episodes(
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
     check_class(target)
-    _check_min_success(min_success)
-    world_name, make_world = _world_factory(world)
+    check_min_success(min_success)
+    world_name, make_world = world_factory(world)
     net = _load(model) if policy != "oracle" else None
     chosen = make_policy(
         policy, model=net, min_success=min_success, score_threshold=score_threshold

@@ -149,7 +149,7 @@ def test_run_demo_prints_the_steps_the_outcome_and_the_files(
     plan and the files, on the flat world."""
     monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
     monkeypatch.setattr(
-        "relgraph_vision.sim.episodes._world_factory",
+        "relgraph_vision.sim.episodes.world_factory",
         lambda world: ("flat", _recording(truthful_detect, FlatWorld)),
     )
     parser = argparse.ArgumentParser()
