@@ -22,9 +22,11 @@ from typing import TYPE_CHECKING, Any
 # Public name -> the module that defines it. Only this table and ``__all__`` change when the
 # public surface changes (a test pins ``__all__``).
 _EXPORTS: dict[str, str] = {
+    "BoxError": "relgraph_vision.external",
     "ModelConfig": "relgraph_vision.config",
     "ModelFileError": "relgraph_vision.io",
     "ModelNotFoundError": "relgraph_vision.io",
+    "OnnxModel": "relgraph_vision.onnx_runtime",
     "RelGraphNet": "relgraph_vision.model",
     "TrainConfig": "relgraph_vision.train",
     "VMRD": "relgraph_vision.datasets",
@@ -35,11 +37,14 @@ _EXPORTS: dict[str, str] = {
     "detection_map": "relgraph_vision.metrics",
     "draw": "relgraph_vision.draw",
     "draw_tree": "relgraph_vision.draw",
+    "export_onnx": "relgraph_vision.export",
     "generate_synthetic": "relgraph_vision.datasets",
     "grasp_metrics": "relgraph_vision.metrics",
     "load_image": "relgraph_vision._image",
     "load_model": "relgraph_vision.io",
+    "load_onnx": "relgraph_vision.onnx_runtime",
     "load_weights": "relgraph_vision.io",
+    "relate": "relgraph_vision.external",
     "relation_metrics": "relgraph_vision.metrics",
     "render_scene": "relgraph_vision.datasets",
     "result_to_scene": "relgraph_vision.api",
@@ -47,9 +52,11 @@ _EXPORTS: dict[str, str] = {
 }
 
 __all__ = [
+    "BoxError",
     "ModelConfig",
     "ModelFileError",
     "ModelNotFoundError",
+    "OnnxModel",
     "RelGraphNet",
     "TrainConfig",
     "VMRD",
@@ -60,11 +67,14 @@ __all__ = [
     "detection_map",
     "draw",
     "draw_tree",
+    "export_onnx",
     "generate_synthetic",
     "grasp_metrics",
     "load_image",
     "load_model",
+    "load_onnx",
     "load_weights",
+    "relate",
     "relation_metrics",
     "render_scene",
     "result_to_scene",
@@ -76,6 +86,8 @@ if TYPE_CHECKING:  # static checkers see the real names; at run time they load l
     from relgraph_vision.config import ModelConfig, build_model
     from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic, render_scene
     from relgraph_vision.draw import draw, draw_tree
+    from relgraph_vision.export import export_onnx
+    from relgraph_vision.external import BoxError, relate
     from relgraph_vision.io import (
         ModelFileError,
         ModelNotFoundError,
@@ -85,6 +97,7 @@ if TYPE_CHECKING:  # static checkers see the real names; at run time they load l
     )
     from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
     from relgraph_vision.model import RelGraphNet
+    from relgraph_vision.onnx_runtime import OnnxModel, load_onnx
     from relgraph_vision.train import TrainConfig
 
 

@@ -349,14 +349,16 @@ def detect(
     image : str, os.PathLike or numpy.ndarray
         A path to an image file (read with OpenCV, converted to RGB), or a uint8 array
         (H, W, 3) in RGB order; grayscale (H, W) / (H, W, 1) and RGBA (H, W, 4) are converted.
-    model : RelGraphNet, optional
+    model : RelGraphNet, str or os.PathLike, optional
         The network (``load_model(...)`` or ``build_model(...)``). Default: the shipped default
-        model, loaded once and cached.
+        model, loaded once and cached. A path ending in ``.onnx`` (``relgraph-vision
+        export``) or an ``onnx_runtime.OnnxModel`` runs through onnxruntime on the CPU
+        without importing torch; the image must then be of the export's size.
     score_threshold : float, default 0.5
         Detections scoring below it are dropped.
     device : str or torch.device, optional
         Where to run. Default: where ``model`` is (CPU for the default model). A given
-        ``model`` is moved there.
+        ``model`` is moved there. Not for an ONNX model.
 
     Returns
     -------
@@ -389,6 +391,12 @@ def detect(
     True
     """
     image = load_image(image)  # here, so errors do not carry detect_batch's "images[0]:"
+    from relgraph_vision.onnx_runtime import detect_onnx, is_onnx_model
+
+    if is_onnx_model(model):  # an export: onnxruntime on the CPU, no torch
+        if device is not None:
+            raise ValueError(f"device={device!r}: an ONNX model runs on the CPU (onnxruntime)")
+        return detect_onnx(image, model, score_threshold=score_threshold)
     try:
         return detect_batch(
             [image], model, score_threshold=score_threshold, device=device, batch_size=1

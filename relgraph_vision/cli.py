@@ -55,6 +55,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "relgraph_vision.calibration",
         "fit the relation temperature on held-out ground truth; report ECE and accuracy",
     ),
+    "relate": (
+        "relgraph_vision.commands.relate",
+        "relations and grasps for boxes another detector found; prints the Scene JSON",
+    ),
+    "export": (
+        "relgraph_vision.commands.export",
+        "write the whole network as ONNX, to run without PyTorch",
+    ),
 }
 
 

@@ -8,6 +8,11 @@ import sys
 import relgraph_vision
 
 EXPECTED = {
+    "BoxError",
+    "OnnxModel",
+    "export_onnx",
+    "load_onnx",
+    "relate",
     "ModelConfig",
     "ModelFileError",
     "ModelNotFoundError",
