@@ -1,0 +1,184 @@
+"""Tests of the ONNX export (relgraph_vision.export, `relgraph-vision export`) and its torch-free runtime.
+
+One export of the shipped model per module, through the command line; its outputs are compared with
+the torch network's on held-out physics scenes.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime", reason="the onnx extra is not installed")
+pytest.importorskip("onnx", reason="the onnx extra is not installed")
+
+import relgraph  # noqa: E402
+from relgraph_vision import BoxError, detect, load_model, load_onnx, relate  # noqa: E402
+from relgraph_vision.cli import main  # noqa: E402
+
+pytestmark = pytest.mark.slow  # one export of the shipped model, a few seconds
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Physics-world scenes used for no training and no other test (training used seed 100, the
+#: model card 101, the default-model floors 103).
+SEED, COUNT = 104, 3
+
+
+@pytest.fixture(scope="module")
+def onnx_path(tmp_path_factory) -> Path:
+    """The shipped model exported by `relgraph-vision export` for 320 x 320 images."""
+    path = tmp_path_factory.mktemp("onnx") / "model.onnx"
+    assert main(["export", "--format", "onnx", "--out", str(path)]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def images() -> list[np.ndarray]:
+    pytest.importorskip("pybullet", reason="the held-out scenes come from the physics world")
+    from relgraph_vision.sim.physics import physics_scene
+
+    return [physics_scene(SEED, i, 320)[0] for i in range(COUNT)]
+
+
+def _assert_same_scene(torch_scene: relgraph.Scene, onnx_scene: relgraph.Scene) -> None:
+    """Same objects (ids, labels), boxes within 2 px, relations within 0.02, grasps per object."""
+    assert onnx_scene.ids == torch_scene.ids
+    for a, b in zip(torch_scene.objects, onnx_scene.objects, strict=True):
+        assert a.label == b.label
+        assert np.abs(np.subtract(a.bbox, b.bbox)).max() <= 2.0
+        assert abs(a.score - b.score) <= 0.02
+        assert len(a.grasps) == len(b.grasps)
+    assert np.abs(onnx_scene.to_matrix() - torch_scene.to_matrix()).max() <= 0.02
+
+
+def test_export_writes_a_relgraph_graph(onnx_path):
+    """The file holds opset >= 17, the fixed size and the model's classes in its metadata."""
+    import onnx
+
+    proto = onnx.load(str(onnx_path))
+    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    model = load_onnx(onnx_path, threads=1)
+    assert (model.height, model.width, model.max_boxes) == (320, 320, 32)
+    assert model.classes == load_model().config.classes
+
+
+def test_onnx_detect_and_relate_run_without_torch(onnx_path, images, shipped, tmp_path, one_thread):
+    """In a process where importing torch fails, detect and relate on the export give the torch
+    network's objects (boxes within 2 px) and relation probabilities (within 0.02)."""
+    arrays = []
+    for k, image in enumerate(images):
+        arrays.append(tmp_path / f"image{k}.npy")
+        np.save(arrays[-1], image)
+    code = f"""
+import json, sys
+sys.modules["torch"] = None  # any `import torch` now raises ImportError
+import numpy as np
+import relgraph_vision
+out = []
+for path in {[str(p) for p in arrays]!r}:
+    image = np.load(path)
+    scene = relgraph_vision.detect(image, model={str(onnx_path)!r})
+    objects = scene.objects
+    related = relgraph_vision.relate(
+        image, [o.bbox for o in objects], [o.label for o in objects],
+        scores=[o.score for o in objects], ids=list(scene.ids), model={str(onnx_path)!r})
+    out.append([scene.model_dump_json(), related.model_dump_json()])
+assert sys.modules.get("torch") is None, "torch was imported"
+print(json.dumps(out))
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        env={"OMP_NUM_THREADS": "1", "PATH": "", "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads(proc.stdout)
+    for image, (detected, related) in zip(images, results, strict=True):
+        expected = detect(image, shipped)
+        assert len(expected.objects) >= 2
+        _assert_same_scene(expected, relgraph.Scene.model_validate_json(detected))
+        expected_related = relate(image, model=shipped, **_given(expected))
+        _assert_same_scene(expected_related, relgraph.Scene.model_validate_json(related))
+
+
+def _given(scene: relgraph.Scene) -> dict:
+    objects = scene.objects
+    return {
+        "boxes": [o.bbox for o in objects],
+        "labels": [o.label for o in objects],
+        "scores": [o.score for o in objects],
+        "ids": list(scene.ids),
+    }
+
+
+def test_onnx_relate_with_unknown_labels_and_no_boxes(onnx_path, images, shipped, one_thread):
+    """Labels the model lacks attach grasps to any box, as with torch; no boxes, no objects."""
+    boxes = [[20, 20, 200, 200], [100, 100, 300, 310]]
+    onnx_scene = relate(images[0], boxes, ["mug", "plate"], model=onnx_path)
+    _assert_same_scene(relate(images[0], boxes, ["mug", "plate"], model=shipped), onnx_scene)
+    assert relate(images[0], np.zeros((0, 4)), model=onnx_path).objects == ()
+
+
+def test_onnx_blank_image_has_no_objects(onnx_path):
+    """A blank image gives an empty scene (the graph copes with no detections)."""
+    assert detect(np.zeros((320, 320, 3), np.uint8), model=onnx_path).objects == ()
+
+
+def test_onnx_errors_are_clear(onnx_path, tmp_path):
+    """Wrong image size, too many boxes, a device, a foreign or missing file: clear errors."""
+    with pytest.raises(ValueError, match="takes 320x320 images; got 200x100"):
+        detect(np.zeros((100, 200, 3), np.uint8), model=onnx_path)
+    with pytest.raises(BoxError, match="relates at most 32"):
+        relate(np.zeros((320, 320, 3), np.uint8), [[0, 0, 5, 5]] * 33, model=onnx_path)
+    with pytest.raises(ValueError, match="runs on the CPU"):
+        detect(np.zeros((320, 320, 3), np.uint8), model=onnx_path, device="cpu")
+    with pytest.raises(FileNotFoundError, match="no such ONNX model"):
+        detect(np.zeros((320, 320, 3), np.uint8), model=tmp_path / "missing.onnx")
+    bogus = tmp_path / "bogus.onnx"
+    bogus.write_bytes(b"not a protobuf")
+    with pytest.raises(ValueError, match="not a loadable ONNX model"):
+        load_onnx(bogus)
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["--out", "m.txt"], "'.txt'"),
+        (["--out", "m.onnx", "--max-boxes", "3"], "max_boxes"),
+        (["--out", "m.onnx", "--size", "8", "8"], "size"),
+        (["--out", "no/such/dir/m.onnx"], "no/such/dir"),
+    ],
+)
+def test_export_command_bad_options_exit_2(argv, words, capsys, tmp_path, monkeypatch):
+    """Bad export options are one line on stderr and exit 2."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "--format", "onnx", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err, err
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["relgraph_vision.onnx_runtime", "relgraph_vision.commands.export"],
+)
+def test_docstring_examples_run(module):
+    """The Examples in the module's docstrings pass as doctests."""
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
