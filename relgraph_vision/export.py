@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
 from torchvision.ops import box_iou
 
-from ._boxes import intersection_boxes, rotated_iou_pairs
+from ._boxes import intersection_boxes, rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
 from .relation_head import pair_probabilities, relation_matrix
 
@@ -57,9 +57,9 @@ class OnnxGraph(nn.Module):
       padding; the graph marks the pairs the head answers at inference
       (``RelationHead.candidate_pairs``: overlapping, not one object) and gives them their
       probabilities, every other pair (0, 0, 1);
-    - grasps: the ``pre_nms_top_n`` most confident cells are decoded, whatever their score;
-      the score threshold and the greedy pass of the rotated NMS run outside the graph, on
-      the graph's pairwise suppression matrix (rotated IoU above the threshold, same label);
+    - grasps: the ``pre_nms_top_n`` most confident cells above the score threshold are
+      decoded; the greedy pass of the rotated NMS runs outside the graph, on the graph's
+      pairwise suppression matrix (rotated IoU above the threshold, same label);
     - grasp owners are found among the detections and the given boxes plus one padding box
       that holds nothing, so that neither set is ever empty.
 
@@ -190,7 +190,7 @@ class OnnxGraph(nn.Module):
         return relation_matrix(s, pairs.T, probs).float()
 
     def _grasp_candidates(self, detector_map: Tensor, batch: Tensor, resized) -> tuple[Tensor, ...]:
-        """The ``pre_nms_top_n`` best decoded grasps in image pixels and their suppression matrix."""
+        """The decoded grasp candidates in image pixels, best first, and their suppression matrix."""
         head = self.net.grasp_head
         pred = head(detector_map)[0].float()
         feature_size = tuple(detector_map.shape[-2:])
@@ -199,14 +199,14 @@ class OnnxGraph(nn.Module):
         bins = head.angle_bins
         conf = torch.sigmoid(pred[:, 4])
         scores, top = conf.topk(min(head.pre_nms_top_n, conf.shape[0]))
+        above = scores > head.score_thresh
+        scores, top = scores[above], top[above]
         sel = pred[top]
         angle = sel[:, 5 : 5 + bins].argmax(dim=1)
         labels = sel[:, 5 + bins :].argmax(dim=1) + 1
         grasps = decode_grasps(sel[:, :4], angle, anchors[top], bins)
-        g = grasps.shape[0]
-        a, b = torch.meshgrid(torch.arange(g), torch.arange(g), indexing="ij")
-        iou = rotated_iou_pairs(grasps[a.reshape(-1)], grasps[b.reshape(-1)]).reshape(g, g)
-        suppress = (iou > head.nms_thresh) & (labels[:, None] == labels[None, :])
+        overlap = rotated_iou(grasps, grasps) > head.nms_thresh
+        suppress = overlap & (labels[:, None] == labels[None, :])
         ry, rx = self.height / resized[0], self.width / resized[1]
         scale = (rx * ry) ** 0.5
         grasps = grasps * grasps.new_tensor([rx, ry, scale, scale, 1.0])
@@ -218,12 +218,21 @@ def _deg2rad(g, x):
     return g.op("Mul", x, g.op("Constant", value_t=torch.tensor(math.pi / 180.0)))
 
 
+def _hypot(g, x, y):
+    """ONNX for ``torch.hypot`` (the rotated IoU's), which the exporter lacks."""
+    return g.op("Sqrt", g.op("Add", g.op("Mul", x, x), g.op("Mul", y, y)))
+
+
+#: Symbolics for the aten ops of the rotated IoU that the TorchScript exporter lacks.
+_SYMBOLICS = {"aten::deg2rad": _deg2rad, "aten::hypot": _hypot}
+
+
 def export_onnx(
     model: nn.Module,
     path: str | os.PathLike,
     *,
     size: tuple[int, int] = (320, 320),
-    max_boxes: int = 32,
+    max_boxes: int | None = None,
     opset: int = ONNX_OPSET,
 ) -> Path:
     """Write ``model`` as one ONNX graph for images of one ``size``: detector, grasps, relations.
@@ -242,9 +251,10 @@ def export_onnx(
         Where to write the ``.onnx`` file.
     size : (int, int), default (320, 320)
         Image height and width the graph takes (the physics and flat scenes' 320 x 320).
-    max_boxes : int, default 32
-        Relation slots: at least the model's detections per image; the most boxes
-        ``relate`` takes.
+    max_boxes : int, optional
+        Relation slots: at least the model's detections per image (the default; 20 for the
+        shipped model); the most boxes ``relate`` takes. The relation head scores all pairs
+        of the slots, so the graph's cost grows with its square.
     opset : int, default 17
 
     Returns
@@ -264,6 +274,7 @@ def export_onnx(
     if min(height, width) < 32 or max(height, width) > 4096:
         raise ValueError(f"size must be 32 to 4096 pixels a side; got {height}x{width}")
     per_image = int(model.roi_heads.detections_per_img)
+    max_boxes = per_image if max_boxes is None else max_boxes
     if int(max_boxes) < per_image or int(max_boxes) > 256:
         raise ValueError(
             f"max_boxes must be from the model's {per_image} detections per image to 256; "
@@ -274,7 +285,8 @@ def export_onnx(
     out = check_output_path(path, "path")
     net = copy.deepcopy(model).float().eval()
     graph = OnnxGraph(net, height, width, int(max_boxes)).eval()
-    torch.onnx.register_custom_op_symbolic("aten::deg2rad", _deg2rad, int(opset))
+    for name, symbolic in _SYMBOLICS.items():
+        torch.onnx.register_custom_op_symbolic(name, symbolic, int(opset))
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tracer's warnings are about the constants above
         torch.onnx.export(

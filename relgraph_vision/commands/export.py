@@ -38,9 +38,9 @@ def configure_export(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-boxes",
         type=int,
-        default=32,
         metavar="N",
-        help="relation slots: most boxes `relate` takes (default 32)",
+        help="relation slots: most boxes `relate` takes (default: the model's detections per "
+        "image, 20 for the shipped model)",
     )
 
 
@@ -56,5 +56,6 @@ def run_export(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     export_onnx(model, out, size=tuple(args.size), max_boxes=args.max_boxes)
-    print(f"wrote {out} ({args.size[0]}x{args.size[1]} images, {args.max_boxes} box slots)")
+    slots = args.max_boxes or model.roi_heads.detections_per_img
+    print(f"wrote {out} ({args.size[0]}x{args.size[1]} images, {slots} box slots)")
     return 0

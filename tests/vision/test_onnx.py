@@ -52,13 +52,16 @@ def images() -> list[np.ndarray]:
 
 
 def _assert_same_scene(torch_scene: relgraph.Scene, onnx_scene: relgraph.Scene) -> None:
-    """Same objects (ids, labels), boxes within 2 px, relations within 0.02, grasps per object."""
+    """Same objects (ids, labels), boxes and grasps within 2 px, relations within 0.02."""
     assert onnx_scene.ids == torch_scene.ids
     for a, b in zip(torch_scene.objects, onnx_scene.objects, strict=True):
         assert a.label == b.label
         assert np.abs(np.subtract(a.bbox, b.bbox)).max() <= 2.0
         assert abs(a.score - b.score) <= 0.02
         assert len(a.grasps) == len(b.grasps)
+        for g, h in zip(a.grasps, b.grasps, strict=True):
+            assert max(abs(g.x - h.x), abs(g.y - h.y), abs(g.w - h.w), abs(g.h - h.h)) <= 2.0
+            assert abs(g.theta - h.theta) <= 1e-3
     assert np.abs(onnx_scene.to_matrix() - torch_scene.to_matrix()).max() <= 0.02
 
 
@@ -69,7 +72,7 @@ def test_export_writes_a_relgraph_graph(onnx_path):
     proto = onnx.load(str(onnx_path))
     assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
     model = load_onnx(onnx_path, threads=1)
-    assert (model.height, model.width, model.max_boxes) == (320, 320, 32)
+    assert (model.height, model.width, model.max_boxes) == (320, 320, 20)
     assert model.classes == load_model().config.classes
 
 
@@ -142,8 +145,8 @@ def test_onnx_errors_are_clear(onnx_path, tmp_path):
     """Wrong image size, too many boxes, a device, a foreign or missing file: clear errors."""
     with pytest.raises(ValueError, match="takes 320x320 images; got 200x100"):
         detect(np.zeros((100, 200, 3), np.uint8), model=onnx_path)
-    with pytest.raises(BoxError, match="relates at most 32"):
-        relate(np.zeros((320, 320, 3), np.uint8), [[0, 0, 5, 5]] * 33, model=onnx_path)
+    with pytest.raises(BoxError, match="relates at most 20"):
+        relate(np.zeros((320, 320, 3), np.uint8), [[0, 0, 5, 5]] * 21, model=onnx_path)
     with pytest.raises(ValueError, match="runs on the CPU"):
         detect(np.zeros((320, 320, 3), np.uint8), model=onnx_path, device="cpu")
     with pytest.raises(FileNotFoundError, match="no such ONNX model"):
