@@ -132,6 +132,7 @@ class OnnxGraph(nn.Module):
         det_boxes = resize_boxes(det["boxes"], resized, original)
 
         relations = self._relations(features, batch, det, boxes, relation_min_score, resized)
+        # One padding grasp, last, far outside the image: no branch of the trace sees no grasp.
         grasps, grasp_scores, grasp_labels, suppress = self._grasp_candidates(
             detector_map, batch, resized
         )
@@ -142,7 +143,7 @@ class OnnxGraph(nn.Module):
             torch.cat([det_boxes, nowhere]),
             torch.cat([det["labels"], det["labels"].new_zeros(1)]),
             torch.cat([det["scores"], det["scores"].new_zeros(1)]),
-        )
+        )[:-1]
         any_class = (box_labels == 0).all()
         owner_box = attach_grasps(
             grasps,
@@ -150,7 +151,8 @@ class OnnxGraph(nn.Module):
             torch.cat([boxes.to(torch.float32), nowhere]),
             torch.cat([box_labels, box_labels.new_zeros(1)]),
             torch.cat([box_scores.to(torch.float32), box_scores.new_zeros(1)]),
-        )
+        )[:-1]
+        grasps, grasp_labels = grasps[:-1], grasp_labels[:-1]
         return (
             det_boxes,
             det["labels"],
@@ -190,7 +192,8 @@ class OnnxGraph(nn.Module):
         return relation_matrix(s, pairs.T, probs).float()
 
     def _grasp_candidates(self, detector_map: Tensor, batch: Tensor, resized) -> tuple[Tensor, ...]:
-        """The decoded grasp candidates in image pixels, best first, and their suppression matrix."""
+        """The decoded grasp candidates in image pixels, best first, then the padding grasp
+        (label 0); their scores and suppression matrix (without the padding grasp)."""
         head = self.net.grasp_head
         pred = head(detector_map)[0].float()
         feature_size = tuple(detector_map.shape[-2:])
@@ -205,8 +208,11 @@ class OnnxGraph(nn.Module):
         angle = sel[:, 5 : 5 + bins].argmax(dim=1)
         labels = sel[:, 5 + bins :].argmax(dim=1) + 1
         grasps = decode_grasps(sel[:, :4], angle, anchors[top], bins)
-        overlap = rotated_iou(grasps, grasps) > head.nms_thresh
-        suppress = overlap & (labels[:, None] == labels[None, :])
+        grasps = torch.cat([grasps, grasps.new_tensor([[-1.0e4, -1.0e4, 1.0, 1.0, 0.0]])])
+        labels = torch.cat([labels, labels.new_zeros(1)])
+        # In network pixels, as GraspHead.postprocess: the IoU is not invariant to the resize.
+        overlap = rotated_iou(grasps, grasps)[:-1, :-1] > head.nms_thresh
+        suppress = overlap & (labels[:-1, None] == labels[None, :-1])
         ry, rx = self.height / resized[0], self.width / resized[1]
         scale = (rx * ry) ** 0.5
         grasps = grasps * grasps.new_tensor([rx, ry, scale, scale, 1.0])

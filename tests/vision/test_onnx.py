@@ -136,6 +136,19 @@ def test_onnx_relate_with_unknown_labels_and_no_boxes(onnx_path, images, shipped
     assert relate(images[0], np.zeros((0, 4)), model=onnx_path).objects == ()
 
 
+def test_untrained_network_exports_and_matches(tmp_path, one_thread):
+    """A network with no grasp above its threshold (untrained) still exports a graph whose
+    relate and detect match the torch network's: no branch of the trace is baked in empty."""
+    from relgraph_vision import ModelConfig, build_model, export_onnx
+
+    net = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
+    path = export_onnx(net, tmp_path / "tiny.onnx", size=(64, 64))
+    image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    boxes = [[0, 0, 30, 30], [20, 20, 60, 60], [25, 0, 63, 40]]
+    _assert_same_scene(relate(image, boxes, model=net), relate(image, boxes, model=path))
+    _assert_same_scene(detect(image, net), detect(image, path))
+
+
 def test_onnx_blank_image_has_no_objects(onnx_path):
     """A blank image gives an empty scene (the graph copes with no detections)."""
     assert detect(np.zeros((320, 320, 3), np.uint8), model=onnx_path).objects == ()
