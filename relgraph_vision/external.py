@@ -198,7 +198,7 @@ def _ignore_depth(depth: np.ndarray | None, uses_depth: bool) -> None:
         warnings.warn(
             "this model takes no depth input: the depth image is checked and ignored",
             UserWarning,
-            stacklevel=3,
+            stacklevel=4,  # the caller of relate
         )
 
 
