@@ -59,7 +59,12 @@ def _id_list(ids: Iterable[str], limit: int = 20) -> str:
 def _scene_error(err: ValidationError) -> SceneError:
     """Turn pydantic's error into a one-line SceneError naming the field."""
     first = err.errors()[0]
-    loc = ".".join(str(part) for part in first["loc"])
+    # A key is user text: one with a newline or an escape (or an empty one) is shown quoted, so
+    # the message stays one line that names it.
+    loc = ".".join(
+        str(part) if str(part).isprintable() and str(part) else repr(str(part))
+        for part in first["loc"]
+    )
     msg = first["msg"].removeprefix("Value error, ")
     text = f"{loc}: {msg}" if loc else msg
     if err.error_count() > 1:

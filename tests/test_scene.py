@@ -456,6 +456,22 @@ _DOCUMENTS = st.one_of(
 )
 
 
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ('{"objects": [], "relations": [], "\\n": null}', "'\\n': Extra inputs"),
+        ('{"objects": [], "a\\u001bb": 1}', "'a\\x1bb': Extra inputs"),
+        ('{"objects": [{"id": "a", "label": "a", "x\\ny": 1}]}', "objects.0.'x\\ny': Extra"),
+        ('{"objects": [], "": 1}', "'': Extra inputs"),
+    ],
+)
+def test_unknown_key_with_a_control_character_is_named_on_one_line(text, named):
+    """An unknown key holding a newline or an escape (or empty) is quoted in the one-line error."""
+    with pytest.raises(SceneError) as info:
+        Scene.model_validate_json(text)
+    assert str(info.value).startswith(named) and str(info.value).isprintable()
+
+
 @settings(max_examples=2000)
 @given(_DOCUMENTS)
 def test_fuzz_scene_documents_end_in_a_scene_or_a_scene_error(text):
