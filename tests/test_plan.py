@@ -600,3 +600,20 @@ def test_large_floor_plans_are_sound(scene, data, floor):
         assert p.order == plain.order
     expected = _risks(scene, list(p.order))
     assert [s.risk for s in p.steps] == pytest.approx(expected, abs=1e-12)
+
+
+def test_floor_rank_prefers_fewest_steps_reaching_the_floor_then_the_safest():
+    """Plans reaching the floor rank first, by fewest steps, then success; below it by success."""
+    from relgraph._floor import floor_rank
+    from relgraph._order import Choice
+
+    def choice(steps: int, success: float) -> Choice:
+        return Choice(0, list(range(steps)), np.zeros(steps), success, frozenset(), True)
+
+    short, long_safe = choice(2, 0.91), choice(4, 0.99)
+    unsafe_short, unsafe_safer = choice(1, 0.5), choice(3, 0.8)
+    ranked = sorted(
+        [unsafe_short, long_safe, unsafe_safer, short], key=lambda c: floor_rank(c, 0.9)
+    )
+    assert ranked == [short, long_safe, unsafe_safer, unsafe_short]
+    assert floor_rank(choice(2, 0.95), 0.9) < floor_rank(short, 0.9)

@@ -84,6 +84,24 @@ def test_best_order_respects_blockers_and_prefers_smaller_index_on_ties():
     assert best_order(np.zeros((3, 3)), blockers=np.array([0b100, 0, 0])) == [1, 2, 0]
 
 
+def test_best_order_waits_for_every_blocker():
+    """An item with two blockers goes after both, even when the gains prefer it earlier."""
+    gain = np.zeros((3, 3))
+    gain[2, 0] = gain[2, 1] = 5.0  # item 2 would rather go first
+    gain[0, 1] = 1.0
+    assert best_order(gain, blockers=np.array([0, 0, 0b011])) == [0, 1, 2]
+    assert best_order(gain, blockers=np.array([0, 0, 0b001])) == [0, 2, 1]
+
+
+def test_strong_components_leave_a_node_between_two_cycles_out():
+    """A node on a path from one cycle to another is on no cycle: label -1."""
+    src = np.array([0, 1, 2, 2, 3, 4, 5])
+    dst = np.array([1, 2, 0, 3, 4, 5, 4])
+    labels = strong_components(6, src, dst).tolist()
+    assert labels[3] == -1 and labels[0] == labels[1] == labels[2] >= 0
+    assert labels[4] == labels[5] >= 0 and labels[4] != labels[0]
+
+
 @pytest.mark.parametrize("n", [8, 10, 12])
 def test_exact_is_at_least_heuristic_on_mid_size_components(n):
     """On mid-size random components the exact value is >= the heuristic one."""
