@@ -2,7 +2,7 @@
 
 ``detect`` / ``detect_batch`` run the network; ``result_to_scene`` turns one result dict into a Scene.
 
-``scene_text`` / ``plan_text`` say a Scene and a Plan in words (``relgraph-vision detect``, the demo).
+``scene_text`` says a Scene in words (``relgraph-vision detect``); plans are worded by ``relgraph.format_plan``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ __all__ = [
     "detect_batch",
     "check_image_output",
     "load_image",
-    "plan_text",
     "result_to_scene",
     "scene_text",
 ]
@@ -487,37 +486,4 @@ def scene_text(scene: relgraph.Scene) -> str:
     if relations:
         lines.append("relations:")
         lines.extend(f"  {r}" for r in relations)
-    return "\n".join(lines)
-
-
-def plan_text(plan: relgraph.Plan, *, one_line: bool = False) -> str:
-    """A human-readable pick order: numbered steps with risks, then repairs.
-
-    With ``one_line`` only the order: labels joined by arrows, each with its risk, the steps a
-    success floor added marked (the demo's sentences use it).
-
-    Examples
-    --------
-    >>> scene = relgraph.Scene.from_matrix(["box"], np.array([[[0, 0, 1.0]]]), ids=["box-0"])
-    >>> print(plan_text(relgraph.plan(scene, target="box-0")))
-    plan for box-0 (success probability 1.00):
-      1. pick box-0 (box)  risk 0.00
-    >>> plan_text(relgraph.plan(scene, target="box-0"), one_line=True)
-    'box (risk 0.00)'
-    """
-    if one_line:
-        added = ", added for the floor"
-        return " -> ".join(
-            f"{s.label} (risk {s.risk:.2f}{added if s.added else ''})" for s in plan.steps
-        )
-    head = f"plan for {plan.target}" if plan.target is not None else "pick order"
-    lines = [f"{head} (success probability {plan.success_probability:.2f}):"]
-    for number, step in enumerate(plan.steps, 1):
-        line = f"  {number}. pick {step.object_id} ({step.label})  risk {step.risk:.2f}"
-        if step.blocked_by:
-            line += "  blocked by " + ", ".join(step.blocked_by)
-        lines.append(line)
-    if plan.repairs:
-        lines.append("repairs (relations dropped to make the scene consistent):")
-        lines.extend(f"  {repair}" for repair in plan.repairs)
     return "\n".join(lines)

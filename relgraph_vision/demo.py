@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 
 import relgraph
-from relgraph_vision.api import plan_text
 
 __all__ = ["DemoResult", "check_output_folder", "demo", "demo_report"]
 
@@ -232,6 +231,11 @@ def demo(
 
 
 # -- the printout ------------------------------------------------------------------------------
+def _order(plan: relgraph.Plan) -> str:
+    """The plan's steps on one line, in the core's words (``relgraph.format_plan``)."""
+    return relgraph.format_plan(plan, digits=2, oneline=True, summary=False, repairs=False)
+
+
 def _floor(plan: relgraph.Plan) -> str:
     if plan.min_success is None:
         return ""
@@ -352,7 +356,7 @@ def demo_report(result: DemoResult) -> list[str]:
         if decision.plan is not None:
             plan = decision.plan
             lines.append(
-                f"  plan to the {target}: {plan_text(plan, one_line=True)}; success probability "
+                f"  plan to the {target}: {_order(plan)}; success probability "
                 f"{plan.success_probability:.2f}{_floor(plan)}"
                 + (f"; {len(plan.repairs)} relations dropped" if plan.repairs else "")
             )
@@ -380,7 +384,7 @@ def demo_report(result: DemoResult) -> list[str]:
     if episode.outcome == "target":
         verdict = " (the same objects)" if sorted(removed) == sorted(oracle) else " (other objects)"
     lines.append(
-        f"ground truth: the oracle's plan at the start was {plan_text(result.truth_plan, one_line=True)}; "
+        f"ground truth: the oracle's plan at the start was {_order(result.truth_plan)}; "
         f"the {result.policy} policy took {_names(labels, removed) or 'nothing'}{verdict}"
     )
     decisions = episode.decision_ms

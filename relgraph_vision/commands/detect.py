@@ -44,7 +44,7 @@ def run_detect(args: argparse.Namespace) -> int:
     Prints the scene (or with ``--target`` the plan) as text or ``--json``; ``--out`` writes
     the annotated image, ``--tree`` the relationship tree.
     """
-    from relgraph_vision.api import check_image_output, detect, load_image, plan_text, scene_text
+    from relgraph_vision.api import check_image_output, detect, load_image, scene_text
 
     image = load_image(args.image)
     for option in ("out", "tree"):  # fail before the slow part, not after it
@@ -69,7 +69,7 @@ def run_detect(args: argparse.Namespace) -> int:
     else:
         print(scene_text(scene))
         if plan is not None:
-            print(plan_text(plan))
+            print(relgraph.format_plan(plan), end="")
 
     if args.out is not None or args.tree is not None:
         from relgraph_vision.draw import draw, draw_tree

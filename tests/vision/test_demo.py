@@ -107,12 +107,12 @@ def test_a_pick_that_disturbs_an_object_is_reported_as_a_collapse(truthful_detec
     assert truthful_detect[-1].closed
     assert result.episode.outcome == "collapse" and not result.episode.success
     report = "\n".join(demo_module.demo_report(result))
-    assert "plan to the tape: box (risk 0.00) -> tape (risk 0.00)" in report
+    assert "plan to the tape: box [d2] (risk 0.00) -> tape [d1] (risk 0.00)" in report
     assert "success probability 1.00; floor 0.90 met" in report
     assert "MOVED: cup #3 3.1 cm, 22°" in report
     assert "outcome: COLLAPSE at pick 1: taking the box moved cup #3" in report
     assert "the tape was not retrieved" in report
-    assert "ground truth: the oracle's plan at the start was box (risk 0.00)" in report
+    assert "ground truth: the oracle's plan at the start was box [2] (risk 0.00)" in report
 
 
 def test_a_target_never_detected_is_said_plainly(monkeypatch, tmp_path):
