@@ -143,7 +143,7 @@ def bench_relations(
     rows = []
     with torch.inference_mode():
         features = model.backbone(batch)
-        relation_map = model._relation_map(features)
+        relation_map = model.relation_map(features)
         scale = relation_map.shape[-1] / batch.shape[-1]
         generator = torch.Generator().manual_seed(0)
         for k in counts:
@@ -158,7 +158,7 @@ def bench_relations(
                     row["touching"] = int(head.candidate_pairs(boxes[0]).shape[0])
             rows.append(row)
         head.skip_disjoint = cfg.skip_disjoint_pairs
-        msfa_ms = min(_time(lambda: model._relation_map(features), device) for _ in range(repeats))
+        msfa_ms = min(_time(lambda: model.relation_map(features), device) for _ in range(repeats))
     return rows, msfa_ms
 
 

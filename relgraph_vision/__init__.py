@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 # Public name -> the module that defines it. Only this table and ``__all__`` change when the
 # public surface changes (a test pins ``__all__``).
 _EXPORTS: dict[str, str] = {
-    "BoxError": "relgraph_vision.external",
+    "BoxError": "relgraph_vision.scenes",
     "ModelConfig": "relgraph_vision.config",
     "ModelFileError": "relgraph_vision.io",
     "ModelNotFoundError": "relgraph_vision.io",
@@ -47,7 +47,7 @@ _EXPORTS: dict[str, str] = {
     "relate": "relgraph_vision.external",
     "relation_metrics": "relgraph_vision.metrics",
     "render_scene": "relgraph_vision.datasets",
-    "result_to_scene": "relgraph_vision.api",
+    "result_to_scene": "relgraph_vision.scenes",
     "save_model": "relgraph_vision.io",
 }
 
@@ -82,12 +82,12 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # static checkers see the real names; at run time they load lazily
-    from relgraph_vision.api import detect, detect_batch, load_image, result_to_scene
+    from relgraph_vision.api import detect, detect_batch, load_image
     from relgraph_vision.config import ModelConfig, build_model
     from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic, render_scene
     from relgraph_vision.draw import draw, draw_tree
     from relgraph_vision.export import export_onnx
-    from relgraph_vision.external import BoxError, relate
+    from relgraph_vision.external import relate
     from relgraph_vision.io import (
         ModelFileError,
         ModelNotFoundError,
@@ -98,6 +98,7 @@ if TYPE_CHECKING:  # static checkers see the real names; at run time they load l
     from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metrics
     from relgraph_vision.model import RelGraphNet
     from relgraph_vision.onnx_runtime import OnnxModel, load_onnx
+    from relgraph_vision.scenes import BoxError, result_to_scene
     from relgraph_vision.train import TrainConfig
 
 

@@ -1,23 +1,25 @@
 """Inference API: an RGB image in, a ``relgraph.Scene`` out (objects, grasps, relation probs).
 
-``detect`` / ``detect_batch`` run the network; ``result_to_scene`` turns one result dict into a Scene.
+``detect`` / ``detect_batch`` run the network; ``result_to_scene`` (from
+:mod:`relgraph_vision.scenes`) turns one result dict into a Scene.
 
 ``scene_text`` / ``plan_text`` say a Scene and a Plan in words (``relgraph-vision detect``, the demo).
 """
 
 from __future__ import annotations
 
-import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 import relgraph
 from relgraph.guard import InputError, check_output_path
+from relgraph_vision.forward import check_resizable, model_device, resolve_model, to_tensor
 from relgraph_vision.images import ImageLike, describe, load_image
+from relgraph_vision.scenes import check_score_threshold, result_to_scene
 
 if TYPE_CHECKING:
     import torch
@@ -32,228 +34,6 @@ __all__ = [
     "result_to_scene",
     "scene_text",
 ]
-
-_RESULT_KEYS = ("boxes", "labels", "scores", "relations")
-
-
-def _to_tensor(image: np.ndarray) -> torch.Tensor:
-    """uint8 (H, W, 3) -> float [3, H, W] in [0, 1], the network's input."""
-    import torch
-
-    return torch.from_numpy(image).permute(2, 0, 1).float().div_(255.0)
-
-
-def _numpy(value: Any, dtype: Any) -> np.ndarray:
-    if hasattr(value, "detach"):  # a torch tensor, possibly on a GPU
-        value = (
-            value.detach().float().cpu().numpy() if dtype is float else value.detach().cpu().numpy()
-        )
-    return np.asarray(value, dtype=np.float64 if dtype is float else dtype)
-
-
-def _check_score_threshold(score_threshold: float) -> None:
-    if not 0.0 <= float(score_threshold) <= 1.0:
-        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
-
-
-def result_to_scene(
-    result: Mapping[str, Any], classes: Sequence[str], score_threshold: float = 0.5
-) -> relgraph.Scene:
-    """Turn one eval-mode result dict of the network into a :class:`relgraph.Scene`.
-
-    Detections scoring below ``score_threshold`` are dropped. Objects are listed by descending
-    score and get ids ``"<label>-<n>"``, numbered per label from 0 in that order (the most
-    confident tape is ``"tape-0"``). Each object carries its box, score and the grasps attached
-    to it (best first); every pair of objects gets its (on, under, no_rel) probabilities.
-
-    Parameters
-    ----------
-    result : mapping
-        Tensors or arrays, coordinates in input-image pixels: ``boxes`` float [K, 4]
-        (x1, y1, x2, y2), ``labels`` int [K] (1-based into ``classes``), ``scores`` float [K],
-        ``relations`` float [K, K, 3] ((on, under, no_rel) of "i ... j", mirrored), and
-        optionally ``grasps`` float [G, 5] (x, y, w, h, theta degrees), ``grasp_scores``
-        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none).
-    classes : sequence of str
-        Class names; label ``l`` is ``classes[l - 1]``.
-    score_threshold : float, default 0.5
-        Minimum detection score kept, in [0, 1].
-
-    Returns
-    -------
-    relgraph.Scene
-
-    Raises
-    ------
-    ValueError
-        If a key is missing, shapes disagree, a label is outside ``classes`` or
-        ``score_threshold`` is outside [0, 1].
-
-    Examples
-    --------
-    >>> result = {
-    ...     "boxes": np.array([[0, 0, 50, 40], [10, 20, 90, 60], [200, 0, 220, 9]], float),
-    ...     "labels": np.array([1, 2, 2]), "scores": np.array([0.9, 0.8, 0.2]),
-    ...     "relations": np.tile([0.0, 0.0, 1.0], (3, 3, 1)),
-    ...     "grasps": np.array([[25, 20, 30, 10, 0.0]]), "grasp_scores": np.array([0.7]),
-    ...     "grasp_object": np.array([0]),
-    ... }
-    >>> result["relations"][0, 1] = [0.8, 0.1, 0.1]  # box on tape
-    >>> result["relations"][1, 0] = [0.1, 0.8, 0.1]
-    >>> scene = result_to_scene(result, ["box", "tape"])
-    >>> scene.ids
-    ('box-0', 'tape-0')
-    >>> len(scene.get("box-0").grasps)
-    1
-    >>> [round(float(p), 2) for p in scene.to_matrix()[0, 1]]
-    [0.8, 0.1, 0.1]
-    """
-    _check_score_threshold(score_threshold)
-    missing = [k for k in _RESULT_KEYS if k not in result]
-    if missing:
-        raise ValueError(
-            f"result dict lacks {', '.join(missing)}; it has {', '.join(map(str, result)) or 'no keys'}"
-        )
-    boxes = _numpy(result["boxes"], float).reshape(-1, 4)
-    labels = _numpy(result["labels"], np.int64).reshape(-1)
-    scores = _numpy(result["scores"], float).reshape(-1)
-    k = len(labels)
-    relations = _numpy(result["relations"], float)
-    if len(boxes) != k or len(scores) != k or relations.shape != (k, k, 3):
-        raise ValueError(
-            f"result shapes disagree: boxes {boxes.shape}, labels {labels.shape}, "
-            f"scores {scores.shape}, relations {relations.shape} (want [K, 4], [K], [K], [K, K, 3])"
-        )
-    bad = labels[(labels < 1) | (labels > len(classes))]
-    if bad.size:
-        raise ValueError(
-            f"result label {int(bad[0])} is outside the {len(classes)} classes (labels are 1-based)"
-        )
-
-    keep = np.flatnonzero(scores >= score_threshold)
-    keep = keep[np.argsort(-scores[keep], kind="stable")]
-    names = [str(classes[label - 1]) for label in labels[keep]]
-    counts: dict[str, int] = {}
-    ids = []
-    for name in names:
-        ids.append(f"{name}-{counts.get(name, 0)}")
-        counts[name] = counts.get(name, 0) + 1
-
-    probs = relations[np.ix_(keep, keep)]
-    # fp16 weights and float32 softmax leave sums a hair off 1; the core checks probabilities
-    probs = np.clip(probs, 0.0, 1.0)
-    probs /= np.maximum(probs.sum(axis=-1, keepdims=True), 1e-12)
-    diagonal = np.arange(len(keep))
-    probs[diagonal, diagonal] = (0.0, 0.0, 1.0)
-
-    return relgraph.Scene.from_matrix(
-        names,
-        probs,
-        ids=ids,
-        scores=np.clip(scores[keep], 0.0, 1.0),
-        boxes=boxes[keep],
-        grasps=_grasps_per_object(result, keep),
-    )
-
-
-def _grasps_per_object(result: Mapping[str, Any], keep: np.ndarray) -> list[list[relgraph.Grasp]]:
-    """For each kept detection, its attached grasps as ``relgraph.Grasp``, best first."""
-    per_object: list[list[relgraph.Grasp]] = [[] for _ in keep]
-    if "grasps" not in result or "grasp_object" not in result:
-        return per_object
-    grasps = _numpy(result["grasps"], float).reshape(-1, 5)
-    owner = _numpy(result["grasp_object"], np.int64).reshape(-1)
-    g = len(grasps)
-    gscores = (
-        _numpy(result["grasp_scores"], float).reshape(-1)
-        if "grasp_scores" in result
-        else np.ones(g)
-    )
-    if len(owner) != g or len(gscores) != g:
-        raise ValueError(
-            f"result grasp shapes disagree: grasps {grasps.shape}, grasp_object {owner.shape}, "
-            f"grasp_scores {gscores.shape}"
-        )
-    slot = {int(det): n for n, det in enumerate(keep)}
-    for index in np.argsort(-gscores, kind="stable"):
-        n = slot.get(int(owner[index]))
-        if n is None:  # attached to no object, or to a detection below the threshold
-            continue
-        x, y, w, h, theta = (float(v) for v in grasps[index])
-        if not (w > 0 and h > 0 and math.isfinite(x + y + w + h + theta)):
-            continue  # a degenerate decode is no grasp a robot can execute
-        theta -= 180.0 * math.ceil((theta - 90.0) / 180.0)  # into (-90, 90]; symmetric mod 180
-        per_object[n].append(
-            relgraph.Grasp(
-                x=x, y=y, w=w, h=h, theta=theta, score=float(np.clip(gscores[index], 0, 1))
-            )
-        )
-    return per_object
-
-
-def _resolve_model(model: nn.Module | None, device: str | torch.device | None) -> nn.Module:
-    from relgraph_vision.device import check_device
-
-    # Checked before anything moves: model.to("meta") would throw the weights away.
-    checked = None if device is None else check_device(device)
-    if model is None:
-        from relgraph_vision.io import load_model
-
-        return _default_model(str(checked or "cpu"), load_model)
-    if not hasattr(model, "config") or not callable(model):
-        raise TypeError(
-            "model must be a relgraph_vision network (as build_model or load_model return); "
-            f"got {describe(model)}"
-        )
-    if checked is not None:
-        model.to(checked)
-    return model
-
-
-def _check_resizable(image: np.ndarray, model: nn.Module) -> None:
-    """Refuse an image so elongated that the model's resize would make it 0 pixels wide or tall.
-
-    The network's transform scales the short side to ``min_size`` unless the long side would
-    then pass ``max_size``; a 10000 x 10 image at ``max_size`` 1000 would be 1 x 0 pixels.
-    """
-    transform = getattr(model, "transform", None)
-    min_size, max_size = getattr(transform, "min_size", None), getattr(transform, "max_size", None)
-    if min_size is None or max_size is None:
-        return  # another transform: it knows its own limits
-    target = min(min_size) if isinstance(min_size, (tuple, list)) else min_size
-    h, w = image.shape[:2]
-    short, long = min(h, w), max(h, w)
-    # As torchvision's GeneralizedRCNNTransform: a float32 scale, then floor(side * scale).
-    scale = min(np.float32(target) / np.float32(short), np.float32(max_size) / np.float32(long))
-    if math.floor(short * float(scale)) < 1:
-        raise ValueError(
-            f"image of {w}x{h} pixels is too elongated for this model: resized to at most "
-            f"{max_size} pixels on its long side it would be under 1 pixel on its short side; "
-            f"crop or pad it to an aspect ratio below {max_size}:1"
-        )
-
-
-_DEFAULT_CACHE: dict[tuple[str, str, int], nn.Module] = {}
-
-
-def _default_model(device: str, load_model: Any) -> nn.Module:
-    """The default model on ``device``, loaded once per file version (path and mtime)."""
-    from relgraph_vision import io
-
-    path = Path(io.DEFAULT_MODEL_PATH)
-    key = (str(path), device, path.stat().st_mtime_ns if path.exists() else -1)
-    if key not in _DEFAULT_CACHE:
-        _DEFAULT_CACHE.clear()
-        _DEFAULT_CACHE[key] = load_model(None, device=device)
-    return _DEFAULT_CACHE[key]
-
-
-def _model_device(model: nn.Module) -> torch.device:
-    import torch
-
-    for tensor in model.parameters():
-        return tensor.device
-    return torch.device("cpu")
 
 
 def detect_batch(
@@ -299,7 +79,7 @@ def detect_batch(
         )
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1; got {batch_size!r}")
-    _check_score_threshold(score_threshold)
+    check_score_threshold(score_threshold)
     arrays = []
     for index, image in enumerate(images):
         try:
@@ -323,13 +103,13 @@ def _detect_arrays(
 
     from relgraph_vision.model import RelGraphNet
 
-    model = _resolve_model(model, device)
+    model = resolve_model(model, device)
     for prefix, array in zip(where, arrays, strict=True):
         try:
-            _check_resizable(array, model)
+            check_resizable(array, model)
         except ValueError as err:
             raise ValueError(f"{prefix}{err}") from err
-    target = _model_device(model)
+    target = model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
     model.eval()
@@ -341,7 +121,7 @@ def _detect_arrays(
     try:
         with torch.inference_mode():
             for start in range(0, len(arrays), batch_size):
-                batch = [_to_tensor(a).to(target) for a in arrays[start : start + batch_size]]
+                batch = [to_tensor(a).to(target) for a in arrays[start : start + batch_size]]
                 for result in model(batch, **options):
                     scenes.append(result_to_scene(result, classes, score_threshold))
     finally:
@@ -405,7 +185,7 @@ def detect(
     True
     """
     image = load_image(image)
-    _check_score_threshold(score_threshold)
+    check_score_threshold(score_threshold)
     from relgraph_vision.onnx_runtime import detect_onnx, is_onnx_model
 
     if is_onnx_model(model):  # an export: onnxruntime on the CPU, no torch

@@ -128,7 +128,7 @@ class OnnxGraph(nn.Module):
         detections, _ = net.roi_heads(head_input, proposals, image_list.image_sizes)
         det = detections[0]
         if net.agnostic_nms_thresh is not None:
-            det = net._suppress_across_labels(det)
+            det = net.suppress_across_labels(det)
         det_boxes = resize_boxes(det["boxes"], resized, original)
 
         relations = self._relations(features, batch, det, boxes, relation_min_score, resized)
@@ -169,7 +169,7 @@ class OnnxGraph(nn.Module):
     def _relations(self, features, batch, det, boxes, relation_min_score, resized) -> Tensor:
         """The [S, S, 3] relation matrix of the slots (class docstring)."""
         head = self.net.relation_head
-        relation_map = self.net._relation_map(features)
+        relation_map = self.net.relation_map(features)
         spatial_scale = relation_map.shape[-1] / batch.shape[-1]
         given = resize_boxes(boxes.to(torch.float32), (self.height, self.width), resized)
         kept = det["boxes"][det["scores"] >= relation_min_score]
@@ -197,7 +197,7 @@ class OnnxGraph(nn.Module):
         head = self.net.grasp_head
         pred = head(detector_map)[0].float()
         feature_size = tuple(detector_map.shape[-2:])
-        stride = self.net._stride(detector_map, batch)
+        stride = self.net.stride(detector_map, batch)
         anchors = head.anchors(feature_size, stride, device=pred.device)
         bins = head.angle_bins
         conf = torch.sigmoid(pred[:, 4])

@@ -345,13 +345,33 @@ class RelGraphNet(nn.Module):
 
     # -- helpers -------------------------------------------------------------------------------
 
-    def _relation_map(self, features: dict[str, Tensor]) -> Tensor:
+    def relation_map(self, features: dict[str, Tensor]) -> Tensor:
+        """The feature map the relation head reads: the MSFA fusion of ``msfa_stages``, or the
+        detector's stage without an MSFA.
+
+        Parameters
+        ----------
+        features : dict of str to Tensor
+            The backbone's stages of one batch, as ``self.backbone(batch)`` returns them.
+
+        Returns
+        -------
+        Tensor
+            float [B, C, h, w].
+        """
         if self.msfa is None:
             return features[self.detector_stage]
         return self.msfa([features[s] for s in self.msfa_stages])
 
     @staticmethod
-    def _stride(feature: Tensor, batch: Tensor) -> tuple[float, float]:
+    def stride(feature: Tensor, batch: Tensor) -> tuple[float, float]:
+        """(y, x) input pixels per cell of ``feature`` [B, C, h, w] over ``batch`` [B, 3, H, W].
+
+        Examples
+        --------
+        >>> RelGraphNet.stride(torch.zeros(1, 8, 4, 5), torch.zeros(1, 3, 64, 80))
+        (16.0, 16.0)
+        """
         return batch.shape[-2] / feature.shape[-2], batch.shape[-1] / feature.shape[-1]
 
     def _grasp_targets(self, targets, scales, feature_size, stride):
@@ -556,7 +576,7 @@ class RelGraphNet(nn.Module):
         image_list, _ = self.transform(images)
         batch = image_list.tensors
         features = self.backbone(batch)
-        relation_map = self._relation_map(features)
+        relation_map = self.relation_map(features)
         spatial_scale = relation_map.shape[-1] / batch.shape[-1]
         resized = [
             resize_boxes(b.to(batch.device, torch.float32), old, new)
@@ -591,8 +611,20 @@ class RelGraphNet(nn.Module):
             out.append({"pairs": p, "logits_ij": l_ij, "logits_ji": l_ji, "cells_per_pixel": scale})
         return out
 
-    def _suppress_across_labels(self, detection: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Class-agnostic NMS of one image's detections (``agnostic_nms_thresh``), by score."""
+    def suppress_across_labels(self, detection: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Class-agnostic NMS of one image's detections (``agnostic_nms_thresh``), by score.
+
+        Parameters
+        ----------
+        detection : dict of str to Tensor
+            One image's eval-mode detections: ``boxes`` float [K, 4] (x1, y1, x2, y2),
+            ``scores`` float [K], and any other per-detection tensors of length K.
+
+        Returns
+        -------
+        dict of str to Tensor
+            The same keys, holding only the detections the NMS keeps, best first.
+        """
         keep = nms(
             detection["boxes"].float(), detection["scores"].float(), self.agnostic_nms_thresh
         )
@@ -664,11 +696,11 @@ class RelGraphNet(nn.Module):
             losses = {**rpn_losses, **det_losses}
             return {key: losses[key] for key in LOSS_KEYS[:4]}
         if not self.training and self.agnostic_nms_thresh is not None:
-            detections = [self._suppress_across_labels(d) for d in detections]
+            detections = [self.suppress_across_labels(d) for d in detections]
         grasp_pred = self.grasp_head(detector_map)
         feature_size = tuple(detector_map.shape[-2:])
-        stride = self._stride(detector_map, batch)
-        relation_map = self._relation_map(features)
+        stride = self.stride(detector_map, batch)
+        relation_map = self.relation_map(features)
         spatial_scale = relation_map.shape[-1] / batch.shape[-1]
 
         if self.training:

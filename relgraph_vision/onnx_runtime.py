@@ -14,6 +14,14 @@ import numpy as np
 
 import relgraph
 from relgraph_vision.images import ImageLike, load_image
+from relgraph_vision.scenes import (
+    BoxError,
+    CheckedBoxes,
+    check_score_threshold,
+    relation_scene,
+    result_to_scene,
+    warn_ignored_depth,
+)
 
 __all__ = ["ONNX_FORMAT", "OnnxModel", "detect_onnx", "is_onnx_model", "load_onnx", "relate_onnx"]
 
@@ -200,10 +208,7 @@ def detect_onnx(
     ValueError
         If the image is not of the export's size, or ``score_threshold`` is outside [0, 1].
     """
-    from relgraph_vision.api import result_to_scene
-
-    if not 0.0 <= float(score_threshold) <= 1.0:
-        raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+    check_score_threshold(score_threshold)
     image = load_image(image)
     net = _session(model)
     none = np.zeros((0,))
@@ -226,13 +231,15 @@ def detect_onnx(
 
 
 def relate_onnx(
-    image: np.ndarray, checked: Any, model: OnnxModel | str | os.PathLike, *, depth=None
+    image: np.ndarray,
+    checked: CheckedBoxes,
+    model: OnnxModel | str | os.PathLike,
+    *,
+    depth: np.ndarray | None = None,
 ) -> relgraph.Scene:
     """``relate`` through onnxruntime, for boxes already checked by ``check_boxes``."""
-    from relgraph_vision.external import BoxError, _ignore_depth, relation_scene
-
     net = _session(model)
-    _ignore_depth(depth, net.uses_depth)
+    warn_ignored_depth(depth, net.uses_depth)
     if len(checked) > net.max_boxes:
         raise BoxError(
             f"got {len(checked)} boxes; {net.path.name} relates at most {net.max_boxes} "

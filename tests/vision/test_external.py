@@ -173,7 +173,10 @@ def test_relate_command_bad_boxes_exit_2(tmp_path, capsys):
     assert err.count("\n") == 1 and "x2 < x1" in err
 
 
-@pytest.mark.parametrize("module", ["relgraph_vision.external", "relgraph_vision.commands.relate"])
+@pytest.mark.parametrize(
+    "module",
+    ["relgraph_vision.external", "relgraph_vision.scenes", "relgraph_vision.commands.relate"],
+)
 def test_docstring_examples_run(module):
     """The Examples in the module's docstrings pass as doctests."""
     import doctest
