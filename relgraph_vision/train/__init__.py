@@ -17,6 +17,7 @@ from relgraph_vision.train.ablations import ABLATION_VARIANTS, ablation, format_
 from relgraph_vision.train.config import (
     DETECTOR_LOSSES,
     HEAD_LOSSES,
+    MASK_LOSSES,
     PAPER_SCHEDULE,
     PRESETS,
     TrainConfig,
@@ -27,6 +28,7 @@ __all__ = [
     "ABLATION_VARIANTS",
     "DETECTOR_LOSSES",
     "HEAD_LOSSES",
+    "MASK_LOSSES",
     "PAPER_SCHEDULE",
     "PRESETS",
     "TrainConfig",

@@ -12,11 +12,13 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from relgraph_vision.config import ModelConfig
+from relgraph_vision.model import MASK_LOSS_KEY, PAIR_LOSS_KEY
 
 __all__ = [
     "DETECTOR_LOSSES",
     "DETECTOR_PREFIXES",
     "HEAD_LOSSES",
+    "MASK_LOSSES",
     "PAPER_SCHEDULE",
     "PRESETS",
     "STAGE_LOSSES",
@@ -35,20 +37,23 @@ HEAD_LOSSES = (
     "loss_grasp_offset",
     "loss_relation",
 )
+#: The mask branch's and the pair network's losses, summed in stage 2 by a model that has them
+#: (v4's; a stage sums the keys the model returns, so older models train as before).
+MASK_LOSSES = (MASK_LOSS_KEY, PAIR_LOSS_KEY)
 #: The losses each stage sums, and the modules it trains (3: the joint stage).
 STAGE_LOSSES: dict[int, tuple[str, ...]] = {
     1: DETECTOR_LOSSES,
-    2: HEAD_LOSSES,
-    3: DETECTOR_LOSSES + HEAD_LOSSES,
+    2: HEAD_LOSSES + MASK_LOSSES,
+    3: DETECTOR_LOSSES + HEAD_LOSSES + MASK_LOSSES,
 }
 STAGE_MODULES: dict[int, tuple[str, ...]] = {
     1: ("backbone", "rpn", "roi_heads"),
-    2: ("msfa", "grasp_head", "relation_head"),
+    2: ("msfa", "grasp_head", "relation_head", "mask_head"),
 }
 STAGE_MODULES[3] = STAGE_MODULES[1] + STAGE_MODULES[2]
 DETECTOR_PREFIXES = tuple(f"{name}." for name in STAGE_MODULES[1])
 
-PresetName = Literal["cpu", "vgg16", "resnet101"]
+PresetName = Literal["cpu", "cpu-rgbd", "vgg16", "resnet101"]
 
 #: Iterations of one epoch of VMRD's 4,233 trainval images at the paper's batch 8 (rounded down).
 _VMRD_EPOCH_ITERS = 4233 // 8
@@ -91,6 +96,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "vgg16": dict(PAPER_SCHEDULE),
     "resnet101": dict(PAPER_SCHEDULE),
 }
+#: "cpu"'s schedule for "cpu"'s network with the mask branch and the relation head that reads
+#: masks and depth (v4).
+PRESETS["cpu-rgbd"] = dict(PRESETS["cpu"])
 
 
 class TrainConfig(BaseModel):
@@ -101,7 +109,7 @@ class TrainConfig(BaseModel):
     data : str
         A dataset folder in the VMRD layout (``ImageSets/Main/trainval.txt`` and ``test.txt``),
         a real VMRD copy or one written by ``relgraph-vision synth``.
-    model : ModelConfig or {"cpu", "vgg16", "resnet101"}, default "cpu"
+    model : ModelConfig or {"cpu", "cpu-rgbd", "vgg16", "resnet101"}, default "cpu"
         The network, or the name of a ``ModelConfig`` preset.
     batch_size : int, default 8
         Images per iteration over all processes (the paper's 8); under torchrun each of the
@@ -222,7 +230,7 @@ class TrainConfig(BaseModel):
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> TrainConfig:
-        """The preset ``name`` ("cpu", "vgg16", "resnet101") with ``overrides`` applied.
+        """The preset ``name`` ("cpu", "cpu-rgbd", "vgg16", "resnet101") with ``overrides`` applied.
 
         Parameters
         ----------
@@ -247,7 +255,7 @@ class TrainConfig(BaseModel):
         >>> TrainConfig.preset("tiny", data="d")
         Traceback (most recent call last):
         ...
-        ValueError: unknown preset 'tiny'; presets are cpu, resnet101, vgg16
+        ValueError: unknown preset 'tiny'; presets are cpu, cpu-rgbd, resnet101, vgg16
         """
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; presets are {', '.join(sorted(PRESETS))}")

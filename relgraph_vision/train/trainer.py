@@ -387,8 +387,12 @@ class Trainer:
         config, device, stage = self.config, self.ctx.device, self.stage
         tic = time.perf_counter()
         images, targets = _to_device(*next(data), device)
+        # depth is an input of the model, not a target (None for data without depth/)
+        depths = [t.pop("depth", None) for t in targets]
+        if all(d is None for d in depths):
+            depths = None
         with torch.autocast(device.type, dtype=self.amp_dtype, enabled=config.amp):
-            losses = self.model(images, targets, detector_only=stage == 1)
+            losses = self.model(images, targets, depths=depths, detector_only=stage == 1)
         loss, parts = _stage_loss(losses, stage, self.iteration + 1)
         optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()

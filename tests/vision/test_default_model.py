@@ -23,6 +23,8 @@ V2_LINEAGE = ["default-model-train.json"] + [
     f"default-model-finetune-{k}.json" for k in range(1, 7)
 ]
 LINEAGE = V2_LINEAGE + ["default-model-v3-1.json", "default-model-v3-2.json"]
+#: The v4 runs, in training order: not shipped yet, each starts from the shipped file of its time.
+V4_RUNS = ["default-model-v4-1.json"]
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
 #: (seed 100) nor for the model card's held-out set (seed 101).
@@ -89,7 +91,7 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     v2's runs chain through their run folders (``runs/default...``); each v3 run starts from the
     package's default file of its time (v2, then the first v3 run's calibrated file).
     """
-    assert sorted(p.name for p in CONFIGS.glob("*.json")) == sorted(LINEAGE)
+    assert sorted(p.name for p in CONFIGS.glob("*.json")) == sorted(LINEAGE + V4_RUNS)
     configs = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in LINEAGE]
     assert configs[0].init is None
     for config in configs[1 : len(V2_LINEAGE)]:
@@ -98,3 +100,12 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
         assert config.init == "relgraph_vision/weights/default.pt"
     assert configs[-1].resolved_model() == model.config
     assert all(config.data.startswith("data/") for config in configs)
+
+
+def test_v4_config_is_the_shipped_network_with_masks_and_depth(model):
+    """The v4 run config starts from the shipped file and builds its network plus the mask
+    branch and the relation head that reads masks and depth, so every shipped weight fits."""
+    (config,) = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V4_RUNS]
+    assert config.init == "relgraph_vision/weights/default.pt" and config.data.startswith("data/")
+    new = {"mask_head": True, "relation_input": "masks+depth"}
+    assert config.resolved_model() == model.config.model_copy(update=new)

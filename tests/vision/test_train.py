@@ -18,6 +18,7 @@ from relgraph_vision import train as train_module  # noqa: E402
 from relgraph_vision.commands.train import config_from_args, configure_train  # noqa: E402
 from relgraph_vision.config import ModelConfig, build_model  # noqa: E402
 from relgraph_vision.datasets import generate_synthetic  # noqa: E402
+from relgraph_vision.io import load_weights  # noqa: E402
 from relgraph_vision.train import (  # noqa: E402
     TrainConfig,
     ablation,
@@ -226,7 +227,8 @@ def test_joint_stage_trains_everything_and_resumes_exactly(full_run, config, tmp
     records = [r for r in tu.read_jsonl(tmp_path / "whole" / "metrics.jsonl")]
     train_records = [r for r in records if r["kind"] == "train"]
     assert [r["stage"] for r in train_records] == [2, 3, 3]
-    assert set(train_records[-1]["losses"]) == set(config_module.STAGE_LOSSES[3])
+    paper_losses = set(config_module.STAGE_LOSSES[3]) - set(config_module.MASK_LOSSES)
+    assert set(train_records[-1]["losses"]) == paper_losses  # a model without mask branch
     assert train_records[-1]["lr"] == 1e-3
     assert [r["stage"] for r in records if r["kind"] == "eval"] == [2, 3]
 
@@ -429,3 +431,82 @@ def test_ablation_runs_four_variants(tmp_path: Path, config: TrainConfig) -> Non
     again = ablation(short, tmp_path / "abl", resume=True, eval_max_images=1)
     assert [r["OR"] for r in again] == [r["OR"] for r in rows]
     assert model.stat().st_mtime_ns == stamp
+
+
+def _add_masks_and_depth(root: Path) -> Path:
+    """Give every scene of a synthetic dataset masks/ (its boxes, drawn in order) and depth/."""
+    import numpy as np
+
+    from relgraph_vision.datasets import VMRD, records
+
+    data = VMRD(root, split="all")
+    for i in range(len(data)):
+        rec = data.record(i)
+        instance = np.zeros((rec.height, rec.width), np.uint16)
+        depth = np.full((rec.height, rec.width), 0.8)
+        for k, box in enumerate(rec.boxes.tolist()):
+            x1, y1, x2, y2 = (int(round(v)) for v in box)
+            instance[y1:y2, x1:x2] = k + 1
+            depth[y1:y2, x1:x2] -= 0.02
+        records.write_masks(root, rec.image_id, instance)
+        records.write_depth(root, rec.image_id, depth)
+    return root
+
+
+def test_rgbd_stage2_trains_the_mask_branch_and_pair_network_on_depth(
+    full_run, config: TrainConfig, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A cpu-rgbd model initialised from an RGB file: the new parts start fresh, stage 2 trains
+    them on the mask and pair losses with the dataset's depth as the model's input, and the
+    detector stays as the file had it."""
+    import shutil
+
+    from relgraph_vision.model import MASK_LOSS_KEY, PAIR_LOSS_KEY, RelGraphNet
+
+    out, _ = full_run
+    data = _add_masks_and_depth(shutil.copytree(config.data, tmp_path / "rgbd"))
+    rgbd = TINY_MODEL.model_copy(update={"mask_head": True, "relation_input": "masks+depth"})
+    seen: list[list] = []
+    forward = RelGraphNet.forward
+
+    def spy(self, images, targets=None, **kwargs):
+        if self.training:
+            seen.append([d is not None for d in kwargs.get("depths") or [None]])
+            assert all("depth" not in t for t in targets)  # an input, not a target
+        return forward(self, images, targets, **kwargs)
+
+    monkeypatch.setattr(RelGraphNet, "forward", spy)
+    tuned = config.model_copy(
+        update={
+            "data": str(data),
+            "model": rgbd,
+            "init": str(out / "model.pt"),
+            "stage1_iters": 0,
+            "stage2_iters": 2,
+            "eval_every": 0,
+        }
+    )
+    result = train(tuned, tmp_path / "run")
+    assert result["finished"] and seen and all(all(s) for s in seen)
+    records = tu.read_jsonl(tmp_path / "run" / "metrics.jsonl")
+    (init,) = [r for r in records if r["kind"] == "init"]
+    assert {k.split(".")[0] for k in init["fresh"]} == {"mask_head", "relation_head"}
+    assert all(".pair_head." in k for k in init["fresh"] if k.startswith("relation_head"))
+    losses = [r["losses"] for r in records if r["kind"] == "train"]
+    assert all({MASK_LOSS_KEY, PAIR_LOSS_KEY} <= set(parts) for parts in losses)
+    start, final = _weights(out / "model.pt"), _weights(tmp_path / "run" / "model.pt")
+    assert all(torch.equal(start[k], final[k]) for k in start if k.startswith(DETECTOR))
+    tu.seed_everything(tuned.seed)  # the run's initial network: seeded, built, then init
+    initial = build_model(rgbd)
+    load_weights(initial, out / "model.pt", strict=False)
+    initial = initial.state_dict()
+    for part in ("mask_head.", "relation_head.pair_head."):
+        assert any(not torch.equal(initial[k], final[k]) for k in initial if k.startswith(part))
+
+
+def test_rgbd_preset_trains_on_the_cpu_schedule() -> None:
+    """TrainConfig's cpu-rgbd preset: the cpu schedule for ModelConfig's cpu-rgbd network."""
+    rgbd = TrainConfig.preset("cpu-rgbd", data="d")
+    cpu = TrainConfig.preset("cpu", data="d")
+    assert rgbd.model_dump(exclude={"model"}) == cpu.model_dump(exclude={"model"})
+    assert rgbd.resolved_model() == ModelConfig.preset("cpu-rgbd")
