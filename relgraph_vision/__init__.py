@@ -40,6 +40,7 @@ _EXPORTS: dict[str, str] = {
     "export_onnx": "relgraph_vision.export",
     "generate_synthetic": "relgraph_vision.datasets",
     "grasp_metrics": "relgraph_vision.metrics",
+    "load_depth": "relgraph_vision.images",
     "load_image": "relgraph_vision.images",
     "load_model": "relgraph_vision.io",
     "load_onnx": "relgraph_vision.onnx_runtime",
@@ -70,6 +71,7 @@ __all__ = [
     "export_onnx",
     "generate_synthetic",
     "grasp_metrics",
+    "load_depth",
     "load_image",
     "load_model",
     "load_onnx",
@@ -82,7 +84,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # static checkers see the real names; at run time they load lazily
-    from relgraph_vision.api import detect, detect_batch, load_image, result_to_scene
+    from relgraph_vision.api import detect, detect_batch, load_depth, load_image, result_to_scene
     from relgraph_vision.config import ModelConfig, build_model
     from relgraph_vision.datasets import VMRD, collate_fn, generate_synthetic, render_scene
     from relgraph_vision.draw import draw, draw_tree

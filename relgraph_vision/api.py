@@ -1,14 +1,17 @@
-"""Inference API: an RGB image in, a ``relgraph.Scene`` out (objects, grasps, relation probs).
+"""Inference API: an RGB image (and optionally depth) in, a ``relgraph.Scene`` out.
 
 ``detect`` / ``detect_batch`` run the network; ``result_to_scene`` turns one result dict into a Scene.
+``load_depth`` reads a 16-bit millimetre depth PNG as metres.
 
 ``scene_text`` / ``plan_text`` say a Scene and a Plan in words (``relgraph-vision detect``, the demo).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,7 +20,7 @@ import numpy as np
 
 import relgraph
 from relgraph.guard import InputError, check_output_path
-from relgraph_vision.images import ImageLike, describe, load_image
+from relgraph_vision.images import ImageLike, check_depth, describe, load_depth, load_image
 
 if TYPE_CHECKING:
     import torch
@@ -27,6 +30,7 @@ __all__ = [
     "detect",
     "detect_batch",
     "check_image_output",
+    "load_depth",
     "load_image",
     "plan_text",
     "result_to_scene",
@@ -49,6 +53,48 @@ def _numpy(value: Any, dtype: Any) -> np.ndarray:
             value.detach().float().cpu().numpy() if dtype is float else value.detach().cpu().numpy()
         )
     return np.asarray(value, dtype=np.float64 if dtype is float else dtype)
+
+
+def _check_depth(depth: Any, image: np.ndarray) -> np.ndarray | None:
+    """``depth`` (array, path or None) checked as float32 [H, W] metres aligned with ``image``."""
+    if isinstance(depth, (str, os.PathLike)):
+        depth = load_depth(depth)
+    return check_depth(depth, image.shape)
+
+
+def _ignore_unused_depth(
+    uses: bool, depths: Sequence[np.ndarray | None], *, stacklevel: int = 4
+) -> bool:
+    """Whether the depth maps are used: False (with a warning) for a model that reads none.
+
+    As ``relate``: the warning shows once per calling line (Python's default filter).
+    """
+    given = any(d is not None for d in depths)
+    if given and not uses:
+        warnings.warn(
+            "this model takes no depth input: the depth image is checked and ignored",
+            UserWarning,
+            stacklevel=stacklevel,  # the caller of detect / detect_batch
+        )
+        return False
+    return given
+
+
+@contextlib.contextmanager
+def _sensor_temperature(model: Any, sensor: str):
+    """Run a block with the relation temperature ``model`` has for ``sensor``."""
+    from relgraph_vision.io import relation_temperature
+
+    head = getattr(model, "relation_head", None)
+    if head is None or not hasattr(head, "temperature"):
+        yield
+        return
+    saved = head.temperature
+    head.temperature = relation_temperature(model, sensor)
+    try:
+        yield
+    finally:
+        head.temperature = saved
 
 
 def _check_score_threshold(score_threshold: float) -> None:
@@ -260,6 +306,7 @@ def detect_batch(
     images: Sequence[ImageLike],
     model: nn.Module | None = None,
     *,
+    depths: Sequence[Any] | None = None,
     score_threshold: float = 0.5,
     device: str | torch.device | None = None,
     batch_size: int = 4,
@@ -272,6 +319,10 @@ def detect_batch(
         Each as :func:`detect` accepts; sizes may differ.
     model, score_threshold, device
         As :func:`detect`.
+    depths : sequence, optional
+        One depth image per image, each as :func:`detect`'s ``depth`` (None for an image
+        without). Images with depth use the model's ``rgbd`` temperature, the others its
+        ``rgb`` one.
     batch_size : int, default 4
         Images per forward pass.
 
@@ -300,18 +351,29 @@ def detect_batch(
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1; got {batch_size!r}")
     _check_score_threshold(score_threshold)
-    arrays = []
+    if depths is not None and (
+        isinstance(depths, (str, os.PathLike, np.ndarray)) or len(depths) != len(images)
+    ):
+        raise ValueError(
+            f"depths must be a sequence of one depth image (or None) per image: "
+            f"{len(images)} images, depths {describe(depths)}"
+        )
+    arrays, depth_arrays = [], []
     for index, image in enumerate(images):
         try:
             arrays.append(load_image(image))
+            depth_arrays.append(None if depths is None else _check_depth(depths[index], arrays[-1]))
         except (TypeError, ValueError, OSError) as err:
             raise type(err)(f"images[{index}]: {err}") from err
     where = [f"images[{index}]: " for index in range(len(arrays))]
-    return _detect_arrays(arrays, where, model, score_threshold, device, int(batch_size))
+    return _detect_arrays(
+        arrays, depth_arrays, where, model, score_threshold, device, int(batch_size)
+    )
 
 
 def _detect_arrays(
     arrays: list[np.ndarray],
+    depths: list[np.ndarray | None],
     where: list[str],
     model: nn.Module | None,
     score_threshold: float,
@@ -329,34 +391,54 @@ def _detect_arrays(
             _check_resizable(array, model)
         except ValueError as err:
             raise ValueError(f"{prefix}{err}") from err
+    from relgraph_vision.io import uses_depth
+
+    if not _ignore_unused_depth(uses_depth(model), depths):
+        depths = [None] * len(arrays)
     target = _model_device(model)
     classes = list(model.config.classes)
     was_training = model.training
     model.eval()
-    scenes = []
     # A RelGraphNet spends no time on relations of detections the Scene will not hold.
     options = (
         {"relation_min_score": float(score_threshold)} if isinstance(model, RelGraphNet) else {}
     )
+    # Images with depth and without it run apart: each sensor has its own temperature.
+    out: dict[int, relgraph.Scene] = {}
     try:
         with torch.inference_mode():
-            for start in range(0, len(arrays), batch_size):
-                batch = [_to_tensor(a).to(target) for a in arrays[start : start + batch_size]]
-                for result in model(batch, **options):
-                    scenes.append(result_to_scene(result, classes, score_threshold))
+            for sensor in ("rgb", "rgbd"):
+                chosen = [k for k, d in enumerate(depths) if (d is not None) == (sensor == "rgbd")]
+                with _sensor_temperature(model, sensor):
+                    for start in range(0, len(chosen), batch_size):
+                        part = chosen[start : start + batch_size]
+                        batch = [_to_tensor(arrays[k]).to(target) for k in part]
+                        extra = {}
+                        if sensor == "rgbd":
+                            extra["depths"] = [_depth_tensor(depths[k]).to(target) for k in part]
+                        for k, result in zip(part, model(batch, **options, **extra), strict=True):
+                            out[k] = result_to_scene(result, classes, score_threshold)
     finally:
         model.train(was_training)
-    return scenes
+    return [out[k] for k in range(len(arrays))]
+
+
+def _depth_tensor(depth: np.ndarray) -> torch.Tensor:
+    """float32 [H, W] metres (NaN = no reading) -> [1, H, W] with 0 for no reading."""
+    import torch
+
+    return torch.from_numpy(np.nan_to_num(depth, nan=0.0).astype(np.float32))[None]
 
 
 def detect(
     image: ImageLike,
     model: nn.Module | None = None,
     *,
+    depth: Any = None,
     score_threshold: float = 0.5,
     device: str | torch.device | None = None,
 ) -> relgraph.Scene:
-    """Detect objects, their grasps and their pairwise relations in one RGB image.
+    """Detect objects, their grasps and their pairwise relations in one RGB (or RGB-D) image.
 
     Parameters
     ----------
@@ -368,6 +450,12 @@ def detect(
         model, loaded once and cached. A path ending in ``.onnx`` (``relgraph-vision
         export``) or an ``onnx_runtime.OnnxModel`` runs through onnxruntime on the CPU
         without importing torch; the image must then be of the export's size.
+    depth : numpy.ndarray, str or os.PathLike, optional
+        Depth aligned with the image, pixel for pixel: float [H, W] metres along the optical
+        axis, 0 or NaN where there is no reading; or the path of a 16-bit millimetre PNG
+        (:func:`load_depth`). A model whose relation head reads depth (``relation_input=
+        "masks+depth"``, default model v4) uses it and its ``rgbd`` temperature; any other
+        model checks it and ignores it with a ``UserWarning``.
     score_threshold : float, default 0.5
         Detections scoring below it are dropped.
     device : str or torch.device, optional
@@ -389,7 +477,10 @@ def detect(
         If the array is empty or wrongly shaped, too elongated for the model's resize (its
         short side would shrink below one pixel, e.g. 10000 x 10), ``score_threshold`` is
         outside [0, 1], or ``device`` is no device this machine has (``"bogus"``, ``"meta"``,
-        ``"cuda:7"`` on a machine without it); ``model`` is not moved then.
+        ``"cuda:7"`` on a machine without it); ``model`` is not moved then. Also if
+        ``depth`` is not [H, W] of the image, not float metres (integers, or values above
+        20 that look like millimetres) or holds a negative or infinite value
+        (``relgraph.guard.InputError``).
     OSError
         If the file is missing or unreadable (``FileNotFoundError`` when missing).
     relgraph_vision.ModelFileError
@@ -406,13 +497,15 @@ def detect(
     """
     image = load_image(image)
     _check_score_threshold(score_threshold)
+    depth = _check_depth(depth, image)
     from relgraph_vision.onnx_runtime import detect_onnx, is_onnx_model
 
     if is_onnx_model(model):  # an export: onnxruntime on the CPU, no torch
         if device is not None:
             raise ValueError(f"device={device!r}: an ONNX model runs on the CPU (onnxruntime)")
+        _ignore_unused_depth(False, [depth], stacklevel=3)  # the export reads no depth
         return detect_onnx(image, model, score_threshold=score_threshold)
-    return _detect_arrays([image], [""], model, score_threshold, device, 1)[0]
+    return _detect_arrays([image], [depth], [""], model, score_threshold, device, 1)[0]
 
 
 # ---------------------------------------------------------------------------------------------

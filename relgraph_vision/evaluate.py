@@ -15,7 +15,7 @@ from relgraph_vision.metrics import detection_map, grasp_metrics, relation_metri
 from relgraph_vision.protocol import resolve_protocol
 from relgraph_vision.reporting import markdown_table, percent
 
-__all__ = ["evaluate", "format_table"]
+__all__ = ["evaluate", "format_table", "resolve_sensor"]
 
 #: The object counts of the paper's Table III (VMRD test scenes hold 2 to 5 objects).
 TABLE_COUNTS = (2, 3, 4, 5)
@@ -33,10 +33,43 @@ def _image(dataset: Any, i: int) -> np.ndarray:
     return np.asarray(image)
 
 
+def resolve_sensor(model: Any, dataset: Any, sensor: str | None) -> str:
+    """The sensor to evaluate ``model`` with on ``dataset``: ``sensor``, or by default "rgbd"
+    when the model reads depth and the dataset has it (``load_depth(0)``), else "rgb".
+
+    Raises
+    ------
+    ValueError
+        If ``sensor`` is not "rgb", "rgbd" or None, or is "rgbd" for a dataset without depth.
+
+    Examples
+    --------
+    >>> class NoDepth:
+    ...     def load_depth(self, i): return None
+    >>> resolve_sensor(None, NoDepth(), None)
+    'rgb'
+    >>> resolve_sensor(None, NoDepth(), "rgbd")
+    Traceback (most recent call last):
+    ...
+    ValueError: sensor 'rgbd' needs depth, and this dataset has none (no depth/ folder)
+    """
+    from relgraph_vision.io import SENSORS, uses_depth
+
+    if sensor is not None and sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}; got {sensor!r}")
+    has_depth = hasattr(dataset, "load_depth") and dataset.load_depth(0) is not None
+    if sensor == "rgbd" and not has_depth:
+        raise ValueError("sensor 'rgbd' needs depth, and this dataset has none (no depth/ folder)")
+    if sensor is None:
+        return "rgbd" if has_depth and model is not None and uses_depth(model) else "rgb"
+    return sensor
+
+
 def evaluate(
     model: Any,
     dataset: Any,
     *,
+    sensor: str | None = None,
     score_threshold: float = 0.5,
     map_score_threshold: float = 0.05,
     device: Any = None,
@@ -62,7 +95,11 @@ def evaluate(
     dataset : VMRD or similar
         Has ``len()``, ``scene(i)`` (ground-truth ``relgraph.Scene`` with boxes and grasps)
         and either ``load_image(i)`` (uint8 RGB [H, W, 3]) or items whose first element is
-        the image (uint8 array or float tensor [3, H, W] in [0, 1]).
+        the image (uint8 array or float tensor [3, H, W] in [0, 1]); for ``rgbd`` also
+        ``load_depth(i)`` (float [H, W] metres, as :class:`~relgraph_vision.datasets.VMRD`).
+    sensor : {"rgb", "rgbd"}, optional
+        Run with the image alone or with the dataset's depth too (:func:`resolve_sensor`:
+        default "rgbd" for a model that reads depth on a dataset that has it, else "rgb").
     score_threshold : float, default 0.5
         Detections kept for the relation metrics (the protocol's 0.5).
     map_score_threshold : float, default 0.05
@@ -80,12 +117,13 @@ def evaluate(
         ``mAP``, ``OR``, ``OP``, ``IA``, ``mAP_G``, ``grasp_accuracy`` (fractions in [0, 1]),
         ``IA_by_count`` and ``images_by_count`` ({ground-truth objects: value}),
         ``ms_per_image``, the per-class ``AP`` and ``AP_G``, the counts ``tp``, ``fp``,
-        ``gt_pairs``, ``images``, ``score_threshold`` and ``protocol``.
+        ``gt_pairs``, ``images``, ``score_threshold``, ``protocol`` and ``sensor``.
 
     Raises
     ------
     ValueError
-        If the dataset is empty, a threshold is outside [0, 1] or the protocol is unknown.
+        If the dataset is empty, a threshold is outside [0, 1], the protocol is unknown, or
+        the sensor is unknown or "rgbd" for a dataset without depth.
 
     Examples
     --------
@@ -118,8 +156,14 @@ def evaluate(
         from relgraph_vision.io import load_model
 
         model = load_model(device=device if device is not None else "cpu")
+    sensor = resolve_sensor(model, dataset, sensor)
+
+    def depth(i: int) -> Any:
+        return dataset.load_depth(i) if sensor == "rgbd" else None
+
     floor = min(float(map_score_threshold), float(score_threshold))
-    detect(_image(dataset, 0), model, score_threshold=floor, device=device)  # warm-up, untimed
+    # warm-up, untimed
+    detect(_image(dataset, 0), model, depth=depth(0), score_threshold=floor, device=device)
     indices: Any = range(n)
     if progress:
         from tqdm.auto import tqdm
@@ -129,9 +173,11 @@ def evaluate(
     with_flags = proto.skip_difficult and hasattr(dataset, "record")
     difficult = [] if with_flags else None
     for i in indices:
-        image = _image(dataset, i)
+        image, image_depth = _image(dataset, i), depth(i)
         start = time.perf_counter()
-        predictions.append(detect(image, model, score_threshold=floor, device=device))
+        predictions.append(
+            detect(image, model, depth=image_depth, score_threshold=floor, device=device)
+        )
         seconds += time.perf_counter() - start
         truths.append(dataset.scene(i))
         if with_flags:
@@ -160,6 +206,7 @@ def evaluate(
         "images": rel["images"],
         "score_threshold": float(score_threshold),
         "protocol": proto.name,
+        "sensor": sensor,
     }
 
 

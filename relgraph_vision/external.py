@@ -160,10 +160,12 @@ def _strings(values: Any, n: int, name: str, default: str | None) -> list[str]:
 def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
     """Check a depth image aligned with the RGB image: float [H, W] metres, NaN or 0 = no reading.
 
+    :func:`relgraph_vision.images.check_depth`, raising ``BoxError``.
+
     Raises
     ------
     BoxError
-        If it is not [H, W] of the image, not numbers, or holds a negative or infinite value.
+        If it is not [H, W] of the image, not float metres, or holds a negative or infinite value.
 
     Examples
     --------
@@ -174,23 +176,12 @@ def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
     ...
     relgraph_vision.external.BoxError: depth must be [H, W] = [4, 6] metres aligned with the image; got (4, 5)
     """
-    if depth is None:
-        return None
+    from relgraph_vision.images import check_depth as check
+
     try:
-        array = np.asarray(depth, dtype=np.float32)
-    except (TypeError, ValueError) as err:
-        raise BoxError(f"depth must be a float array of metres: {err}") from err
-    if array.ndim == 3 and array.shape[2] == 1:
-        array = array[..., 0]
-    height, width = int(image_shape[0]), int(image_shape[1])
-    if array.shape != (height, width):
-        raise BoxError(
-            f"depth must be [H, W] = [{height}, {width}] metres aligned with the image; "
-            f"got {array.shape}"
-        )
-    if np.isinf(array).any() or (array < 0).any():
-        raise BoxError("depth holds a negative or infinite value; use NaN or 0 for no reading")
-    return array
+        return check(depth, image_shape)
+    except ValueError as err:
+        raise BoxError(str(err)) from err
 
 
 def _ignore_depth(depth: np.ndarray | None, uses_depth: bool) -> None:

@@ -1,19 +1,33 @@
 """Image input and output shared by the inference API, the pictures and the simulated worlds.
 
-``relgraph_vision.load_image`` (also ``relgraph_vision.api.load_image``) is the name most callers use.
+``relgraph_vision.load_image`` (also ``relgraph_vision.api.load_image``) is the name most callers use;
+``load_depth`` and ``check_depth`` are the depth image's (metres, aligned with the colour image).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from relgraph.guard import debug_enabled, quiet_stderr
+from relgraph.guard import InputError, debug_enabled, quiet_stderr
 
-__all__ = ["ImageLike", "describe", "load_image", "write_rgb"]
+__all__ = [
+    "MAX_DEPTH_METRES",
+    "ImageLike",
+    "check_depth",
+    "describe",
+    "load_depth",
+    "load_image",
+    "write_rgb",
+]
+
+#: The farthest depth reading taken for metres; more looks like millimetres (a tabletop scene
+#: is within 2 m of the camera).
+MAX_DEPTH_METRES = 20.0
 
 #: What ``detect`` accepts as one image.
 ImageLike = str | os.PathLike | np.ndarray
@@ -113,3 +127,113 @@ def write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
         written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     if not written:
         raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
+
+
+def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
+    """Check a depth image aligned with the RGB image: float [H, W] metres, NaN or 0 = no reading.
+
+    Parameters
+    ----------
+    depth : array-like or None
+        float [H, W] (or [H, W, 1]) metres along the optical axis; a numpy array or tensor.
+    image_shape : sequence of int
+        The image's shape, (H, W, ...).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        float32 [H, W]; None for None.
+
+    Raises
+    ------
+    relgraph.guard.InputError
+        A ``ValueError``: not [H, W] of the image, integers (millimetres?), values above
+        ``MAX_DEPTH_METRES`` (millimetres as floats?), or a negative or infinite value.
+
+    Examples
+    --------
+    >>> check_depth(np.full((4, 6), 0.5), (4, 6, 3)).shape
+    (4, 6)
+    >>> check_depth(np.ones((4, 5)), (4, 6, 3))
+    Traceback (most recent call last):
+    ...
+    relgraph.guard.InputError: depth must be [H, W] = [4, 6] metres aligned with the image; got (4, 5)
+    """
+    if depth is None:
+        return None
+    if hasattr(depth, "is_floating_point"):  # a torch tensor
+        floating = depth.is_floating_point()
+    else:
+        floating = not hasattr(depth, "dtype") or np.issubdtype(depth.dtype, np.floating)
+    if not floating:
+        raise InputError(
+            f"depth must be float metres; got {str(depth.dtype).removeprefix('torch.')} values "
+            "(a 16-bit PNG holds millimetres: read it with relgraph_vision.load_depth)"
+        )
+    try:
+        array = np.asarray(depth, dtype=np.float32)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"depth must be a float array of metres: {err}") from err
+    if array.ndim == 3 and array.shape[2] == 1:
+        array = array[..., 0]
+    height, width = int(image_shape[0]), int(image_shape[1])
+    if array.shape != (height, width):
+        raise InputError(
+            f"depth must be [H, W] = [{height}, {width}] metres aligned with the image; "
+            f"got {array.shape}"
+        )
+    if np.isinf(array).any() or (array < 0).any():
+        raise InputError("depth holds a negative or infinite value; use NaN or 0 for no reading")
+    top = float(np.nanmax(array, initial=0.0))
+    if top > MAX_DEPTH_METRES:
+        raise InputError(
+            f"depth holds {top:g}, more than {MAX_DEPTH_METRES:g} m: that looks like "
+            "millimetres; depth is in metres (divide by 1000)"
+        )
+    return array
+
+
+def load_depth(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read a depth image file: a one-channel 16-bit PNG of millimetres, 0 = no reading.
+
+    That is what ``relgraph-vision synth`` writes in ``depth/`` and what RGB-D cameras
+    (RealSense, Azure Kinect) save.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 [H, W] metres, 0 where there is no reading.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no such file.
+    relgraph.guard.InputError
+        A ``ValueError``, if the file is not a one-channel 16-bit image.
+
+    Examples
+    --------
+    >>> import tempfile, cv2
+    >>> path = os.path.join(tempfile.mkdtemp(), "depth.png")
+    >>> _ = cv2.imwrite(path, np.array([[500, 0], [1250, 65535]], np.uint16))
+    >>> load_depth(path).tolist()
+    [[0.5, 0.0], [1.25, 65.53500366210938]]
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"depth image '{path}' does not exist")
+    array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if array is None:
+        raise InputError(f"depth image '{path}': OpenCV cannot read it")
+    if array.ndim != 2 or array.dtype != np.uint16:
+        kind = f"{array.dtype} with {1 if array.ndim == 2 else array.shape[2]} channel(s)"
+        raise InputError(
+            f"depth image '{path}' is {kind}; expected a one-channel 16-bit PNG of millimetres"
+        )
+    return array.astype(np.float32) / np.float32(1000.0)

@@ -7,11 +7,14 @@ A model file is a ``torch.save``-d dict::
     {"format": "relgraph-vision-model", "format_version": 1,
      "config": "<ModelConfig as JSON>", "classes": ["box", ...],
      "half": False, "state_dict": {name: tensor, ...},
-     "relation_temperature": 1.0}
+     "relation_temperature": 1.0, "relation_temperature_rgbd": 1.0}
 
 ``relation_temperature`` (the relation head's softmax temperature, fitted by
 ``relgraph-vision calibrate``) was added within format version 1: a file without it loads with
-1.0, the raw softmax, exactly as before.
+1.0, the raw softmax, exactly as before. ``relation_temperature_rgbd`` (optional, added within
+version 1 too) is the temperature fitted with depth (``calibrate --sensor rgbd``) for a model
+that reads depth; without it ``relation_temperature`` serves both sensors
+(:func:`relation_temperature`).
 
 Only plain containers, strings, numbers and tensors are stored, so ``torch.load`` reads it with
 ``weights_only=True`` and loading a file never runs code from it.
@@ -38,12 +41,19 @@ __all__ = [
     "FORMAT_VERSION",
     "ModelFileError",
     "ModelNotFoundError",
+    "SENSORS",
     "check_crc",
     "check_state",
     "load_model",
     "load_weights",
+    "relation_temperature",
     "save_model",
+    "set_relation_temperature",
+    "uses_depth",
 ]
+
+#: The sensors a model runs with: a colour image alone, or with an aligned depth image.
+SENSORS = ("rgb", "rgbd")
 
 FORMAT = "relgraph-vision-model"
 FORMAT_VERSION = 1
@@ -142,6 +152,9 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
             getattr(getattr(model, "relation_head", None), "temperature", 1.0)
         ),
     }
+    rgbd = getattr(model, "relation_temperature_rgbd", None)
+    if rgbd is not None:
+        payload["relation_temperature_rgbd"] = float(rgbd)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # open() rather than mkstemp so the file gets the umask's permissions, not 0600
@@ -397,6 +410,10 @@ def load_model(
         model.relation_head.temperature = check_temperature(
             payload.get("relation_temperature", 1.0)
         )
+        if payload.get("relation_temperature_rgbd") is not None:
+            model.relation_temperature_rgbd = check_temperature(
+                payload["relation_temperature_rgbd"]
+            )
     except ValueError as err:
         raise ModelFileError(f"'{path}': {err}") from err
     return model.to(device).eval()
@@ -450,3 +467,63 @@ def load_weights(
         raise ModelFileError(f"'{path}': none of its weights fit this network (names or shapes)")
     model.load_state_dict(matching, strict=False)
     return [k for k in expected if k not in matching]
+
+
+def _check_sensor(sensor: str) -> str:
+    if sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}; got {sensor!r}")
+    return sensor
+
+
+def uses_depth(model: Any) -> bool:
+    """Whether ``model``'s relation head reads depth (``relation_input="masks+depth"``).
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> uses_depth(build_model(ModelConfig.preset("cpu", min_size=64, max_size=64)))
+    False
+    """
+    head = getattr(getattr(model, "relation_head", None), "pair_head", None)
+    return bool(getattr(head, "use_depth", False))
+
+
+def relation_temperature(model: Any, sensor: str = "rgb") -> float:
+    """The relation softmax temperature ``model`` uses with ``sensor`` ("rgb" or "rgbd").
+
+    "rgbd" is the temperature fitted with depth when the model has one, else the "rgb" one
+    (the head's ``temperature``, which every file before v4 holds alone).
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> net = build_model(ModelConfig.preset("cpu", min_size=64, max_size=64))
+    >>> set_relation_temperature(net, "rgb", 1.5)
+    >>> relation_temperature(net, "rgb"), relation_temperature(net, "rgbd")
+    (1.5, 1.5)
+    >>> set_relation_temperature(net, "rgbd", 0.9)
+    >>> relation_temperature(net, "rgb"), relation_temperature(net, "rgbd")
+    (1.5, 0.9)
+    """
+    rgb = float(model.relation_head.temperature)
+    if _check_sensor(sensor) == "rgbd":
+        rgbd = getattr(model, "relation_temperature_rgbd", None)
+        return rgb if rgbd is None else float(rgbd)
+    return rgb
+
+
+def set_relation_temperature(model: Any, sensor: str, value: float) -> None:
+    """Set the temperature ``model`` uses with ``sensor``, leaving the other sensor's as it is.
+
+    Raises
+    ------
+    ValueError
+        If ``sensor`` is not "rgb" or "rgbd", or ``value`` is not a finite number above 0.
+    """
+    from relgraph_vision.relation_head import check_temperature
+
+    value = check_temperature(value)
+    if _check_sensor(sensor) == "rgbd":
+        model.relation_temperature_rgbd = value
+    else:
+        model.relation_head.temperature = value

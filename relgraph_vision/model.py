@@ -342,6 +342,9 @@ class RelGraphNet(nn.Module):
         self.mask_train_proposals = mask_train_proposals
         self.relation_predicted_mask_prob = float(relation_predicted_mask_prob)
         self.depth_dropout = float(depth_dropout)
+        #: The relation softmax temperature fitted with depth (``calibrate --sensor rgbd``);
+        #: None: the head's ``temperature`` serves both sensors. A model file stores it.
+        self.relation_temperature_rgbd: float | None = None
 
     # -- helpers -------------------------------------------------------------------------------
 

@@ -349,8 +349,8 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> None:
 class FirstImages:
     """The first ``n`` images of an evaluation dataset, for a quick periodic evaluation.
 
-    Exposes what :func:`relgraph_vision.evaluate.evaluate` reads: ``len``, ``load_image``
-    and ``scene``.
+    Exposes what :func:`relgraph_vision.evaluate.evaluate` reads: ``len``, ``load_image``,
+    ``load_depth`` (None where the dataset has no depth) and ``scene``.
     """
 
     def __init__(self, dataset: Any, n: int | None) -> None:
@@ -368,6 +368,12 @@ class FirstImages:
     def load_image(self, i: int) -> Any:
         """Image ``i`` of the underlying dataset."""
         return self.dataset.load_image(self._check(i))
+
+    def load_depth(self, i: int) -> Any:
+        """Depth of image ``i`` of the underlying dataset (None without one)."""
+        self._check(i)
+        load = getattr(self.dataset, "load_depth", None)
+        return None if load is None else load(i)
 
     def scene(self, i: int) -> Any:
         """Ground truth of image ``i`` of the underlying dataset."""

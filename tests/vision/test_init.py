@@ -30,6 +30,7 @@ EXPECTED = {
     "detect_batch",
     "draw",
     "draw_tree",
+    "load_depth",
     "load_image",
     "load_model",
     "load_weights",
