@@ -169,12 +169,10 @@ def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
 
     Examples
     --------
-    >>> check_depth(np.full((4, 6), 0.5), (4, 6, 3)).shape
-    (4, 6)
-    >>> check_depth(np.ones((4, 5)), (4, 6, 3))
+    >>> check_depth(np.full((2, 3), 750.0), (2, 3))
     Traceback (most recent call last):
     ...
-    relgraph_vision.external.BoxError: depth must be [H, W] = [4, 6] metres aligned with the image; got (4, 5)
+    relgraph_vision.external.BoxError: depth holds 750, more than 20 m: that looks like millimetres; depth is in metres (divide by 1000)
     """
     from relgraph_vision.images import check_depth as check
 
