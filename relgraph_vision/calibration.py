@@ -80,24 +80,38 @@ class RelationSamples:
     images: int
 
 
-def _item(dataset: Any, i: int) -> tuple[Any, Any, Any]:
-    """Image ``i`` (float [3, H, W] in [0, 1]), its boxes [N, 4] and relations [N, N]."""
+def _item(dataset: Any, i: int, with_depth: bool) -> tuple[Any, Any, Any, Any]:
+    """Image ``i`` (float [3, H, W] in [0, 1]), its boxes [N, 4], relations [N, N] and, when
+    ``with_depth``, its depth (float [1, H, W] metres; an error if it has none)."""
     import torch
 
+    depth = None
     if hasattr(dataset, "load_image") and hasattr(dataset, "target"):
         image = torch.from_numpy(np.ascontiguousarray(dataset.load_image(i)))
         image = image.permute(2, 0, 1).float().div_(255.0)
         target = dataset.target(i)
+        if with_depth and hasattr(dataset, "load_depth"):
+            depth = dataset.load_depth(i)
     else:
         image, target = dataset[i]
+        depth = target.get("depth") if with_depth else None
     for key in ("boxes", "relations"):
         if key not in target:
             raise ValueError(f"image {i}: the target has no {key!r}; it has {sorted(target)}")
-    return image, target["boxes"], target["relations"]
+    if with_depth:
+        if depth is None:
+            raise ValueError(f"image {i} has no depth: sensor 'rgbd' needs depth for every image")
+        depth = torch.as_tensor(np.asarray(depth, np.float32)).reshape(1, *image.shape[-2:])
+    return image, target["boxes"], target["relations"], depth
 
 
 def collect_relations(
-    model: Any, dataset: Any, *, device: Any = None, progress: bool = False
+    model: Any,
+    dataset: Any,
+    *,
+    sensor: str = "rgb",
+    device: Any = None,
+    progress: bool = False,
 ) -> RelationSamples:
     """Run the relation head of ``model`` on the ground-truth boxes of every image of ``dataset``.
 
@@ -111,6 +125,9 @@ def collect_relations(
         Has ``len()`` and either ``load_image(i)`` (uint8 RGB [H, W, 3]) with ``target(i)``,
         or items ``(image, target)``; a target holds ``boxes`` float [N, 4] (x1, y1, x2, y2
         pixels) and ``relations`` int64 [N, N] (0 = i on j, 1 = i under j, 2 = none).
+    sensor : {"rgb", "rgbd"}, default "rgb"
+        "rgbd": the model also gets each image's depth (``load_depth(i)``, or the item
+        target's ``depth``), as ``detect(image, depth=...)`` gives it.
     device : str or torch.device, optional
         Where to run (default: where the model is).
     progress : bool, default False
@@ -123,7 +140,8 @@ def collect_relations(
     Raises
     ------
     ValueError
-        If the dataset is empty or a target lacks boxes or relations or has the wrong shape.
+        If the dataset is empty, a target lacks boxes or relations or has the wrong shape,
+        the sensor is unknown, or it is "rgbd" and an image has no depth.
 
     Examples
     --------
@@ -140,7 +158,10 @@ def collect_relations(
     import torch
 
     from relgraph_vision._boxes import intersection_boxes
+    from relgraph_vision.io import SENSORS
 
+    if sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}; got {sensor!r}")
     n = len(dataset)
     if n == 0:
         raise ValueError(f"cannot calibrate on an empty dataset ({dataset!r})")
@@ -160,7 +181,7 @@ def collect_relations(
     try:
         with torch.inference_mode():
             for i in indices:
-                image, boxes, relations = _item(dataset, i)
+                image, boxes, relations, depth = _item(dataset, i, sensor == "rgbd")
                 boxes = torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 4)
                 relations = torch.as_tensor(relations, dtype=torch.int64)
                 k = boxes.shape[0]
@@ -168,7 +189,10 @@ def collect_relations(
                     raise ValueError(
                         f"image {i}: relations has shape {tuple(relations.shape)} for {k} boxes"
                     )
-                out = model.box_relation_logits([image.to(target_device)], [boxes])[0]
+                depths = None if depth is None else [depth.to(target_device)]
+                out = model.box_relation_logits([image.to(target_device)], [boxes], depths=depths)[
+                    0
+                ]
                 pairs = out["pairs"].cpu()
                 a, b = pairs[:, 0], pairs[:, 1]
                 inter, _ = intersection_boxes(boxes[a], boxes[b])

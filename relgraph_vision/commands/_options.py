@@ -8,17 +8,21 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "UsageError",
     "add_min_success_option",
     "add_model_options",
     "add_policy_option",
+    "add_sensor_option",
     "add_world_option",
+    "check_data_sensor",
     "check_min_success",
     "check_model",
     "check_score_threshold",
     "check_seed",
+    "check_sensor",
     "check_target",
     "check_world",
 ]
@@ -55,6 +59,62 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         metavar="P",
         help="minimum detection score (default 0.5)",
     )
+
+
+def add_sensor_option(parser: argparse.ArgumentParser, *, default: str) -> None:
+    """``--sensor rgb|rgbd``: run with the colour image alone or with depth; ``default`` says
+    which when it is not given (checked by :func:`check_sensor`).
+
+    Examples
+    --------
+    >>> parser = argparse.ArgumentParser()
+    >>> add_sensor_option(parser, default="rgbd with --depth, else rgb")
+    >>> parser.parse_args([]).sensor, parser.parse_args(["--sensor", "rgb"]).sensor
+    (None, 'rgb')
+    """
+    parser.add_argument(
+        "--sensor",
+        choices=("rgb", "rgbd"),
+        help=f"colour image alone (rgb) or with depth (rgbd); default: {default}",
+    )
+
+
+def check_sensor(args: argparse.Namespace, *, has_depth: bool, needs: str) -> str:
+    """The sensor to run with: ``--sensor``, or by default rgbd when ``has_depth`` (the input
+    has depth a model can use), else rgb. ``--sensor rgbd`` without depth is refused with
+    ``needs`` saying what would give it.
+
+    Examples
+    --------
+    >>> check_sensor(argparse.Namespace(sensor=None), has_depth=True, needs="--depth")
+    'rgbd'
+    >>> check_sensor(argparse.Namespace(sensor="rgbd"), has_depth=False, needs="--depth PNG")
+    Traceback (most recent call last):
+    ...
+    relgraph_vision.commands._options.UsageError: --sensor rgbd needs depth: --depth PNG
+    """
+    if args.sensor is None:
+        return "rgbd" if has_depth else "rgb"
+    if args.sensor == "rgbd" and not has_depth:
+        raise UsageError(f"--sensor rgbd needs depth: {needs}")
+    return args.sensor
+
+
+def check_data_sensor(args: argparse.Namespace, dataset: Any) -> str:
+    """:func:`check_sensor` for a dataset (``--data``): it has depth when its first image has
+    (a dataset without ``load_depth`` has none).
+
+    Examples
+    --------
+    >>> class NoDepth:
+    ...     def __len__(self): return 1
+    ...     def load_depth(self, i): return None
+    >>> check_data_sensor(argparse.Namespace(sensor=None, data="d"), NoDepth())
+    'rgb'
+    """
+    load = getattr(dataset, "load_depth", None)
+    has = load is not None and len(dataset) > 0 and load(0) is not None
+    return check_sensor(args, has_depth=has, needs=f"--data {args.data} has no depth/ folder")
 
 
 def add_world_option(parser: argparse.ArgumentParser, *, default: str, help: str) -> None:

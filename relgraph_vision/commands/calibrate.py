@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from relgraph_vision.calibration import DEFAULT_BINS
-from relgraph_vision.commands._options import UsageError
+from relgraph_vision.commands._options import UsageError, add_sensor_option, check_data_sensor
 from relgraph_vision.reporting import jsonable
 
 __all__ = ["configure_calibrate", "run_calibrate"]
@@ -58,6 +58,11 @@ def configure_calibrate(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--diagram", metavar="PNG", help="write the reliability diagram here")
     parser.add_argument("--json", metavar="PATH", help="write the figures as JSON here")
+    add_sensor_option(
+        parser,
+        default="rgbd where the data has depth and the model reads it; each sensor's "
+        "temperature is fitted and stored apart",
+    )
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -93,9 +98,16 @@ def run_calibrate(args: argparse.Namespace) -> int:
     import torch
 
     from relgraph_vision.datasets import VMRD
-    from relgraph_vision.io import load_model, save_model
+    from relgraph_vision.io import (
+        load_model,
+        relation_temperature,
+        save_model,
+        set_relation_temperature,
+        uses_depth,
+    )
 
     fit_data = VMRD(args.data, split=args.split)
+    sensor = check_data_sensor(args, fit_data)
     eval_split = args.eval_split or args.split
     eval_data = fit_data if eval_split == args.split else VMRD(args.data, split=eval_split)
     try:
@@ -103,9 +115,16 @@ def run_calibrate(args: argparse.Namespace) -> int:
     except RuntimeError as err:
         raise UsageError(f"--device {args.device!r}: not a torch device ({err})") from err
     model = load_model(args.model, device=device)
-    start_t = model.relation_head.temperature
+    if args.sensor is None and not uses_depth(model):
+        sensor = "rgb"
+    if sensor == "rgbd" and not uses_depth(model):
+        raise UsageError(
+            f"--sensor rgbd: {args.model or 'the default model'} takes no depth input; "
+            "its one temperature is the rgb one (--sensor rgb)"
+        )
+    start_t = relation_temperature(model, sensor)
     progress = not args.no_progress
-    fit_samples = collect_relations(model, fit_data, progress=progress)
+    fit_samples = collect_relations(model, fit_data, sensor=sensor, progress=progress)
     if len(fit_samples.labels_ij) == 0:
         raise ValueError(
             f"{args.data} ({args.split}): no pair of ground-truth boxes overlaps; nothing to fit on"
@@ -116,7 +135,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     eval_samples = (
         fit_samples
         if eval_data is fit_data
-        else collect_relations(model, eval_data, progress=progress)
+        else collect_relations(model, eval_data, sensor=sensor, progress=progress)
     )
     reports = {
         f"before (T = {start_t:.2f})": relation_report(eval_samples, start_t, bins=args.bins),
@@ -124,7 +143,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             eval_samples, temperature, bins=args.bins
         ),
     }
-    model.relation_head.temperature = temperature
+    set_relation_temperature(model, sensor, temperature)  # the other sensor's stays
     # An fp16 file (the shipped model) loads as fp16-exact floats: keep it fp16, losing nothing.
     half = all(
         torch.equal(t, t.half().float())
@@ -135,21 +154,23 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     fit_pairs = 2 * len(fit_samples.labels_ij)
     print(
-        f"fitted T = {temperature:.3f} on {args.data} ({args.split}, {len(fit_data)} "
+        f"fitted T = {temperature:.3f} for {sensor} on {args.data} ({args.split}, {len(fit_data)} "
         f"images, {fit_pairs} scored ordered pairs; NLL of the relation softmax, L-BFGS on log T)"
     )
     print(f"evaluated on {args.data} ({eval_split}, {len(eval_data)} images, ground-truth boxes):")
     print(format_report(reports))
-    print(f"wrote {out} (relation_temperature {temperature:.4f})")
+    key = "relation_temperature" + ("_rgbd" if sensor == "rgbd" else "")
+    print(f"wrote {out} ({key} {temperature:.4f})")
     if args.diagram is not None:
         write_reliability_diagram(
             args.diagram,
             {name: r["reliability_scored"] for name, r in reports.items()},
-            title=f"relations on ground-truth boxes, {eval_split}: overlapping pairs",
+            title=f"relations on ground-truth boxes, {eval_split}, {sensor}: overlapping pairs",
         )
         print(f"wrote {args.diagram}")
     if args.json is not None:
         payload = {
+            "sensor": sensor,
             "fit_split": args.split,
             "eval_split": eval_split,
             "temperature": temperature,

@@ -11,7 +11,12 @@ import sys
 from typing import Any
 
 import relgraph
-from relgraph_vision.commands._options import UsageError, add_model_options
+from relgraph_vision.commands._options import (
+    UsageError,
+    add_model_options,
+    add_sensor_option,
+    check_sensor,
+)
 from relgraph_vision.images import write_rgb
 
 __all__ = ["configure_detect", "run_detect"]
@@ -34,6 +39,12 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="PNG", help="write the annotated image here")
     parser.add_argument("--tree", metavar="PNG", help="write the relationship tree image here")
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    parser.add_argument(
+        "--depth",
+        metavar="PNG",
+        help="depth aligned with IMAGE: a 16-bit PNG of millimetres, 0 = no reading",
+    )
+    add_sensor_option(parser, default="rgbd with --depth, else rgb")
     add_model_options(parser)
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
@@ -47,6 +58,17 @@ def run_detect(args: argparse.Namespace) -> int:
     from relgraph_vision.api import check_image_output, detect, load_image, plan_text, scene_text
 
     image = load_image(args.image)
+    sensor = check_sensor(args, has_depth=args.depth is not None, needs="give --depth PNG")
+    if sensor == "rgb" and args.depth is not None:
+        raise UsageError("--sensor rgb runs without depth: drop --depth or use --sensor rgbd")
+    depth = None
+    if sensor == "rgbd":
+        from relgraph_vision.images import check_depth, load_depth
+
+        try:
+            depth = check_depth(load_depth(args.depth), image.shape)
+        except (ValueError, OSError) as err:
+            raise UsageError(f"--depth {args.depth}: {err}") from err
     for option in ("out", "tree"):  # fail before the slow part, not after it
         if getattr(args, option) is not None:
             check_image_output(getattr(args, option), f"--{option}")
@@ -57,7 +79,7 @@ def run_detect(args: argparse.Namespace) -> int:
 
     device = check_device(args.device, what="--device")
     model = load_model(args.model, device=device)
-    scene = detect(image, model, score_threshold=args.score_threshold)
+    scene = detect(image, model, depth=depth, score_threshold=args.score_threshold)
     plan = relgraph.plan(scene, target=args.target) if args.target is not None else None
 
     if args.json:

@@ -10,7 +10,12 @@ import json
 from pathlib import Path
 
 from relgraph.guard import check_output_path
-from relgraph_vision.commands._options import add_model_options, check_score_threshold
+from relgraph_vision.commands._options import (
+    add_model_options,
+    add_sensor_option,
+    check_data_sensor,
+    check_score_threshold,
+)
 from relgraph_vision.protocol import PROTOCOLS
 from relgraph_vision.reporting import jsonable
 
@@ -37,6 +42,7 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON to OUT")
     add_model_options(parser)
+    add_sensor_option(parser, default="rgbd where the data has depth and the model reads it")
     parser.add_argument("--device", help="torch device, e.g. cuda (default: cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -58,17 +64,21 @@ def run_eval(args: argparse.Namespace) -> int:
     from relgraph_vision.datasets import VMRD
     from relgraph_vision.device import check_device
     from relgraph_vision.evaluate import evaluate, format_table
-    from relgraph_vision.io import load_model
+    from relgraph_vision.io import load_model, uses_depth
 
     if args.json:  # before the long evaluation, not after it
         check_output_path(args.json, "--json", create_parents=True)
     check_score_threshold(args)
     device = str(check_device(args.device or "cpu", what="--device"))
     dataset = VMRD(args.data, split=args.split)
+    sensor = check_data_sensor(args, dataset)
     model = load_model(args.model, device=device)
+    if args.sensor is None and not uses_depth(model):
+        sensor = "rgb"
     results = evaluate(
         model,
         dataset,
+        sensor=sensor,
         score_threshold=args.score_threshold,
         device=device,
         progress=not args.no_progress,
@@ -77,7 +87,8 @@ def run_eval(args: argparse.Namespace) -> int:
     model_name = args.model or "default model"
     print(
         format_table(
-            results, title=f"{args.data} ({args.split}, {len(dataset)} images), {model_name}"
+            results,
+            title=f"{args.data} ({args.split}, {len(dataset)} images), {model_name}, {sensor}",
         )
     )
     if args.json:

@@ -205,3 +205,111 @@ def test_evaluate_feeds_the_datasets_depth_by_sensor(rgbd_model, rgb_model, monk
         evaluate(rgbd_model, _Set(False), sensor="rgbd", progress=False)
     with pytest.raises(ValueError, match="sensor must be one of"):
         evaluate(rgbd_model, _Set(True), sensor="lidar", progress=False)
+
+
+@pytest.fixture(scope="module")
+def depth_data(tmp_path_factory):
+    """Six 96 px synthetic scenes, three of them test, each with a depth/ image; and a copy
+    without depth."""
+    from relgraph_vision.datasets import VMRD, generate_synthetic, records
+
+    root = generate_synthetic(
+        tmp_path_factory.mktemp("rgbd") / "synth",
+        6,
+        seed=5,
+        size=96,
+        test_fraction=0.5,
+        progress=False,
+    )
+    plain = tmp_path_factory.mktemp("rgb") / "synth"
+    import shutil
+
+    shutil.copytree(root, plain)
+    data = VMRD(root, split="all")
+    for i in range(len(data)):
+        rec = data.record(i)
+        depth = np.full((rec.height, rec.width), 0.8)
+        for box in rec.boxes.tolist():
+            x1, y1, x2, y2 = (int(round(v)) for v in box)
+            depth[y1:y2, x1:x2] -= 0.03
+        records.write_depth(root, rec.image_id, depth)
+    return root, plain
+
+
+@pytest.fixture(scope="module")
+def rgbd_file(tmp_path_factory):
+    """A tiny masks+depth model file (random weights, every detection kept)."""
+    torch.manual_seed(0)
+    config = RGBD.model_copy(
+        update={"max_size": 96, "box_score_thresh": 0.0, "box_detections_per_img": 6}
+    )
+    return io.save_model(build_model(config), tmp_path_factory.mktemp("m") / "rgbd.pt")
+
+
+def test_calibrate_fits_each_sensor_without_clobbering_the_other(depth_data, rgbd_file, tmp_path):
+    """calibrate --sensor rgbd stores relation_temperature_rgbd and keeps the rgb one; then
+    --sensor rgb changes the rgb one and keeps the rgbd one; the default on data with depth is
+    rgbd."""
+    from relgraph_vision.cli import main
+
+    root, _ = depth_data
+    base = ["calibrate", "--data", str(root), "--split", "all", "--no-progress"]
+    one, two = tmp_path / "one.pt", tmp_path / "two.pt"
+    assert main([*base, "--model", str(rgbd_file), "--out", str(one)]) == 0
+    first = io.load_model(one)
+    assert first.relation_temperature_rgbd is not None and first.relation_head.temperature == 1.0
+    assert main([*base, "--model", str(one), "--out", str(two), "--sensor", "rgb"]) == 0
+    second = io.load_model(two)
+    assert second.relation_temperature_rgbd == first.relation_temperature_rgbd
+    assert second.relation_head.temperature != 1.0
+
+
+def test_sensor_options_refuse_rgbd_without_depth(depth_data, rgbd_file, tmp_path, capsys):
+    """--sensor rgbd on data without depth (calibrate, eval) or without --depth (detect), and
+    --depth with --sensor rgb or a colour PNG, are one line on stderr and status 2."""
+    from relgraph_vision.cli import main
+
+    _, plain = depth_data
+    image = tmp_path / "image.png"
+    cv2.imwrite(str(image), IMAGE)
+    for argv, words in (
+        (
+            [
+                "calibrate",
+                "--data",
+                str(plain),
+                "--split",
+                "all",
+                "--out",
+                str(tmp_path / "o.pt"),
+                "--model",
+                str(rgbd_file),
+                "--sensor",
+                "rgbd",
+            ],
+            "has no depth/ folder",
+        ),
+        (
+            ["eval", "--data", str(plain), "--model", str(rgbd_file), "--sensor", "rgbd"],
+            "has no depth/ folder",
+        ),
+        (["detect", str(image), "--model", str(rgbd_file), "--sensor", "rgbd"], "--depth PNG"),
+        (["detect", str(image), "--depth", str(image), "--sensor", "rgb"], "drop --depth"),
+        (["detect", str(image), "--depth", str(image)], "16-bit PNG of millimetres"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err
+
+
+def test_detect_command_reads_the_depth_png(rgbd_file, tmp_path, monkeypatch, capsys):
+    """detect IMAGE --depth PNG gives the model the PNG's millimetres as metres."""
+    from relgraph_vision.cli import main
+
+    image, depth = tmp_path / "image.png", tmp_path / "depth.png"
+    cv2.imwrite(str(image), IMAGE)
+    cv2.imwrite(str(depth), np.full((48, 64), 900, np.uint16))
+    calls = _spy(monkeypatch)
+    assert main(["detect", str(image), "--depth", str(depth), "--model", str(rgbd_file)]) == 0
+    assert torch.allclose(calls[0]["depths"][0], torch.full((1, 48, 64), 0.9))
+    assert "object" in capsys.readouterr().out
