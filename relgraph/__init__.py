@@ -10,11 +10,12 @@ from relgraph._export import from_networkx, to_dot, to_networkx, to_pddl
 from relgraph._format import format_plan
 from relgraph._plan import layers, plan, resolve, validate_plan
 from relgraph._results import Plan, Repair, Resolution, Step, Violation
-from relgraph._scene import Grasp, Relation, RelationProbs, Scene, SceneObject
+from relgraph._scene import Grasp, Mask, Relation, RelationProbs, Scene, SceneObject
 from relgraph._value import UncertainPair, uncertain_pairs
 
 __all__ = [
     "Grasp",
+    "Mask",
     "Plan",
     "RelGraphError",
     "Relation",

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from relgraph._errors import SceneError, TargetNotFoundError
 from relgraph._probability import NONE, PairTable, build_table, kind_triple
@@ -25,7 +25,7 @@ from relgraph._types import (
     RelationKind,
 )
 
-__all__ = ["Grasp", "Relation", "RelationProbs", "Scene", "SceneObject", "as_scene"]
+__all__ = ["Grasp", "Mask", "Relation", "RelationProbs", "Scene", "SceneObject", "as_scene"]
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 #: A probs record may sum to 1 within this tolerance; it is then renormalised.
@@ -97,6 +97,80 @@ class Grasp(BaseModel):
     score: Probability = 1.0
 
 
+class Mask(BaseModel):
+    """A binary image mask as COCO's uncompressed run-length encoding (RLE).
+
+    ``counts`` are the lengths of alternating runs of 0 and 1 over the pixels in column-major
+    order (down the first column, then the next), starting with a run of 0 (possibly empty):
+    the layout of ``pycocotools.mask``, so ``pycocotools.mask.frPyObjects(m.model_dump(), h,
+    w)`` reads it too. :meth:`from_array` and :meth:`to_array` convert with numpy.
+
+    Parameters
+    ----------
+    size : (int, int)
+        (height, width) of the image.
+    counts : tuple of int
+        Run lengths, each >= 0, summing to height * width.
+
+    Examples
+    --------
+    >>> m = Mask.from_array(np.array([[0, 1, 1], [0, 1, 0]], bool))
+    >>> m.size, m.counts
+    ((2, 3), (2, 3, 1))
+    >>> m.to_array().astype(int).tolist()
+    [[0, 1, 1], [0, 1, 0]]
+    >>> m.area
+    3
+    """
+
+    model_config = _FROZEN
+
+    size: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
+    counts: tuple[Annotated[int, Field(ge=0)], ...]
+
+    @model_validator(mode="after")
+    def _check_counts(self) -> Mask:
+        h, w = self.size
+        if sum(self.counts) != h * w:
+            raise ValueError(f"mask counts sum to {sum(self.counts)}, not height * width = {h * w}")
+        return self
+
+    @classmethod
+    def from_array(cls, mask: Any) -> Mask:
+        """Encode a 2-D array (nonzero = in the mask) as run lengths.
+
+        Raises
+        ------
+        SceneError
+            If ``mask`` is not 2-D.
+        """
+        array = np.asarray(mask)
+        if array.ndim != 2:
+            raise SceneError(f"mask: expected a 2-D array, got shape {array.shape}")
+        flat = (array != 0).ravel(order="F").astype(np.int8)
+        # where the value changes, with a leading 0 so that the first run counts zeros
+        edges = np.flatnonzero(
+            np.diff(np.concatenate([[0], flat, [1 - flat[-1] if flat.size else 1]]))
+        )
+        counts = np.diff(np.concatenate([[0], edges]))
+        return _construct(
+            cls,
+            {"size": (int(array.shape[0]), int(array.shape[1])), "counts": tuple(counts.tolist())},
+        )
+
+    def to_array(self) -> np.ndarray:
+        """The mask as a bool array of shape ``size``."""
+        h, w = self.size
+        values = np.arange(len(self.counts)) % 2 == 1
+        flat = np.repeat(values, self.counts)
+        return flat.reshape((h, w), order="F")
+
+    @property
+    def area(self) -> int:
+        """Pixels in the mask."""
+        return int(sum(self.counts[1::2]))
+
+
 class SceneObject(BaseModel):
     """A perceived object.
 
@@ -112,6 +186,8 @@ class SceneObject(BaseModel):
         Pixel box with x1 < x2 and y1 < y2.
     grasps : tuple of Grasp
         Default empty.
+    mask : Mask or None
+        The object's visible pixels in the image (default None; left out of the JSON then).
 
     Examples
     --------
@@ -126,6 +202,11 @@ class SceneObject(BaseModel):
     score: Probability = 1.0
     bbox: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] | None = None
     grasps: tuple[Grasp, ...] = ()
+    mask: Mask | None = Field(default=None, exclude_if=lambda value: value is None)
+
+    def __repr_args__(self) -> Any:
+        # without a mask the repr stays as it was before masks existed
+        return [(k, v) for k, v in super().__repr_args__() if not (k == "mask" and v is None)]
 
     @model_validator(mode="after")
     def _check_bbox(self) -> SceneObject:
@@ -408,6 +489,7 @@ class Scene(BaseModel):
         scores: Any = None,
         boxes: Any = None,
         grasps: Sequence[Sequence[Grasp]] | None = None,
+        masks: Sequence[Mask | None] | None = None,
     ) -> Scene:
         """Build a Scene from a detector's pairwise output.
 
@@ -431,6 +513,8 @@ class Scene(BaseModel):
         boxes : array-like of float, shape [N, 4], optional
             (x1, y1, x2, y2) pixel boxes.
         grasps : sequence of N sequences of Grasp, optional
+        masks : sequence of N Mask or None, optional
+            Each object's visible mask.
 
         Returns
         -------
@@ -497,6 +581,10 @@ class Scene(BaseModel):
             if len(grasps) != n:
                 raise SceneError(f"grasps: {len(grasps)} entries, expected {n}")
             columns["grasps"] = [tuple(g) for g in grasps]
+        if masks is not None:
+            if len(masks) != n:
+                raise SceneError(f"masks: {len(masks)} entries, expected {n}")
+            columns["mask"] = list(masks)
         if len(ids) != n:
             raise SceneError(f"ids: {len(ids)} ids, expected {n}")
         rows = [

@@ -119,7 +119,9 @@ def result_to_scene(
         (x1, y1, x2, y2), ``labels`` int [K] (1-based into ``classes``), ``scores`` float [K],
         ``relations`` float [K, K, 3] ((on, under, no_rel) of "i ... j", mirrored), and
         optionally ``grasps`` float [G, 5] (x, y, w, h, theta degrees), ``grasp_scores``
-        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none).
+        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none),
+        ``masks`` float [K, 1, H, W] (a mask branch's visible-mask probabilities; each kept
+        object's ``mask`` is its pixels at >= 0.5, as a ``relgraph.Mask``).
     classes : sequence of str
         Class names; label ``l`` is ``classes[l - 1]``.
     score_threshold : float, default 0.5
@@ -192,6 +194,15 @@ def result_to_scene(
     diagonal = np.arange(len(keep))
     probs[diagonal, diagonal] = (0.0, 0.0, 1.0)
 
+    masks = None
+    if "masks" in result:  # a mask branch's [K, 1, H, W] probabilities: pixels at >= 0.5
+        probabilities = _numpy(result["masks"], float)
+        if probabilities.ndim != 4 or len(probabilities) != k:
+            raise ValueError(
+                f"result masks have shape {probabilities.shape}, expected [K, 1, H, W] for "
+                f"K = {k} detections"
+            )
+        masks = [relgraph.Mask.from_array(probabilities[i, 0] >= 0.5) for i in keep]
     return relgraph.Scene.from_matrix(
         names,
         probs,
@@ -199,6 +210,7 @@ def result_to_scene(
         scores=np.clip(scores[keep], 0.0, 1.0),
         boxes=boxes[keep],
         grasps=_grasps_per_object(result, keep),
+        masks=masks,
     )
 
 

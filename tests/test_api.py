@@ -10,6 +10,7 @@ import relgraph
 
 EXPECTED = [
     "Grasp",
+    "Mask",
     "Plan",
     "RelGraphError",
     "Relation",

@@ -313,3 +313,26 @@ def test_detect_command_reads_the_depth_png(rgbd_file, tmp_path, monkeypatch, ca
     assert main(["detect", str(image), "--depth", str(depth), "--model", str(rgbd_file)]) == 0
     assert torch.allclose(calls[0]["depths"][0], torch.full((1, 48, 64), 0.9))
     assert "object" in capsys.readouterr().out
+
+
+def test_scene_objects_carry_their_visible_masks(rgbd_file):
+    """A model with a mask branch gives each object of the Scene its mask (the image's size);
+    result_to_scene keeps the pixels at >= 0.5 and refuses masks that do not fit."""
+    rgbd_scene = detect(IMAGE, io.load_model(rgbd_file), score_threshold=0.0)
+    assert rgbd_scene.objects  # every detection kept
+    for obj in rgbd_scene.objects:
+        assert obj.mask is not None and obj.mask.size == (48, 64)
+    from relgraph_vision.api import result_to_scene
+
+    result = {
+        "boxes": torch.tensor([[0.0, 0, 4, 4]]),
+        "labels": torch.tensor([1]),
+        "scores": torch.tensor([0.9]),
+        "relations": torch.tensor([[[0.0, 0, 1]]]),
+        "masks": torch.zeros(1, 1, 6, 8),
+    }
+    result["masks"][0, 0, :2, :3] = 0.7
+    (obj,) = result_to_scene(result, ["box"]).objects
+    assert obj.mask.area == 6 and obj.mask.to_array()[:2, :3].all()
+    with pytest.raises(ValueError, match="expected \\[K, 1, H, W\\]"):
+        result_to_scene({**result, "masks": torch.zeros(2, 1, 6, 8)}, ["box"])
