@@ -1,7 +1,7 @@
 """Speed of the vision network: full RelGraphNet against a bare torchvision FasterRCNN, and the
 relation head's cost for 2 to 30 objects with and without skipping disjoint pairs.
 
-Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2]
+Run: ``python benchmarks/bench_vision.py [--preset cpu] [--repeats 10] [--threads 2] [--sensor both]
 [--model relgraph_vision/weights/default.pt]``.
 Times are the best of ``--repeats`` runs; the ratio is the median over
 consecutive (full, bare) pairs. Both detectors share backbone, RPN and box-head weights, so they return the same detections;
@@ -21,6 +21,7 @@ from torch import nn
 from torchvision.models.detection import FasterRCNN
 
 from relgraph_vision.config import ModelConfig, build_model
+from relgraph_vision.io import uses_depth
 
 
 class _DetectorMap(nn.Module):
@@ -89,11 +90,13 @@ def bench_detectors(
     image_size=(480, 640),
     image=None,
     relation_min_score: float = 0.0,
+    depth=None,
 ) -> dict:
     """Median ms per image of the full model and the bare FasterRCNN, interleaved.
 
     ``image``: a float [3, H, W] image to time on (default: uniform noise of ``image_size``).
     ``relation_min_score``: passed to the full model (``detect`` passes its score threshold).
+    ``depth``: a float [1, H, W] metres map the full model also gets (the rgbd sensor).
     """
     bare = bare_faster_rcnn(model).to(device)
     model = model.to(device).eval()
@@ -101,17 +104,18 @@ def bench_detectors(
     if image is None:
         image = torch.rand(3, *image_size)
     images = [image.to(device)]
+    extra = {} if depth is None else {"depths": [depth.to(device)]}
     full_ms, bare_ms = [], []
     with torch.inference_mode():
         for _ in range(2):  # warm-up
-            model(images)
+            model(images, **extra)
             bare(images)
         for _ in range(repeats):
             full_ms.append(
-                _time(lambda: model(images, relation_min_score=relation_min_score), device)
+                _time(lambda: model(images, relation_min_score=relation_min_score, **extra), device)
             )
             bare_ms.append(_time(lambda: bare(images), device))
-        out = model(images)[0]
+        out = model(images, **extra)[0]
         bare_out = bare(images)[0]
     return {
         "full": min(full_ms),
@@ -132,10 +136,29 @@ def _pile(k: int, width: int, height: int, generator: torch.Generator) -> torch.
     return torch.cat([top_left, top_left + size], dim=1)
 
 
+def _pair_inputs(model, features, batch, boxes, depth: bool):
+    """What a relation head that reads masks (and depth) needs besides the map; None if not."""
+    if model.relation_head.pair_head is None:
+        return None
+    from relgraph_vision.pair_head import PairInputs, depth_planes
+
+    sizes = [tuple(batch.shape[-2:])]
+    masks = model._predicted_box_masks({"0": features[model.detector_stage]}, boxes, sizes)
+    planes = None
+    if depth and model.relation_head.pair_head.use_depth:
+        flat = torch.full((1, *sizes[0]), 0.8, device=batch.device)
+        planes = depth_planes([flat], sizes, sizes[0])
+    return PairInputs(batch, masks, planes)
+
+
 def bench_relations(
-    model, device: torch.device, repeats: int, counts=(2, 5, 10, 20, 30)
+    model, device: torch.device, repeats: int, counts=(2, 5, 10, 20, 30), depth: bool = False
 ) -> list[dict]:
-    """Relation-head ms for k objects, skipping disjoint pairs and not."""
+    """Relation-head ms for k objects, skipping disjoint pairs and not.
+
+    A head that reads masks gets the mask branch's masks of the boxes (computed once per k,
+    not timed: the full model's row counts them) and, with ``depth``, a flat depth map.
+    """
     model = model.to(device).eval()
     cfg = model.config
     batch = torch.rand(1, 3, cfg.min_size, round(cfg.min_size * 4 / 3 / 32) * 32, device=device)
@@ -148,10 +171,11 @@ def bench_relations(
         generator = torch.Generator().manual_seed(0)
         for k in counts:
             boxes = [_pile(k, batch.shape[-1], batch.shape[-2], generator).to(device)]
+            inputs = _pair_inputs(model, features, batch, boxes, depth)
             row = {"objects": k, "pairs": k * (k - 1) // 2}
             for skip in (True, False):
                 head.skip_disjoint = skip
-                run = lambda boxes=boxes: head(relation_map, boxes, scale)  # noqa: E731
+                run = lambda boxes=boxes, inputs=inputs: head(relation_map, boxes, scale, inputs)  # noqa: E731
                 run()
                 row["skip" if skip else "all"] = min(_time(run, device) for _ in range(repeats))
                 if skip:
@@ -176,6 +200,13 @@ def main(argv=None) -> int:
         metavar="PATH",
         help="time this trained model file (e.g. the shipped relgraph_vision/weights/default.pt) "
         "on a rendered 640x480 synthetic pile instead of the preset's random weights on noise",
+    )
+    parser.add_argument(
+        "--sensor",
+        choices=("rgb", "rgbd", "both"),
+        default=None,
+        help="time the full model without depth, with a depth map, or both "
+        "(default: both for a model that reads depth, else rgb)",
     )
     args = parser.parse_args(argv)
     if args.threads:
@@ -212,25 +243,44 @@ def main(argv=None) -> int:
         label = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
         torch.manual_seed(0)
         model = build_model(cfg) if trained is None else trained
-        d = bench_detectors(model, device, args.repeats, image=image)
+        reads_depth = uses_depth(model)
+        sensors = {"rgb": ["rgb"], "rgbd": ["rgbd"], "both": ["rgb", "rgbd"]}[
+            args.sensor or ("both" if reads_depth else "rgb")
+        ]
+        h, w = (480, 640) if image is None else tuple(image.shape[-2:])
+        # a table plane 0.8 m away with centimetre noise: what the rgbd path reads
+        depth = 0.8 + 0.01 * torch.rand(1, h, w, generator=torch.Generator().manual_seed(1))
         print(f"\n### {label}: full model vs bare FasterRCNN, one 640x480 image\n")
-        print("| model | ms / image (best) | ratio (median of paired runs) |")
-        print("| --- | --- | --- |")
-        print(f"| torchvision FasterRCNN (same backbone, RPN, box head) | {d['bare']:.1f} | 1.00 |")
-        print(f"| RelGraphNet (+ grasps, MSFA, relations) | {d['full']:.1f} | {d['ratio']:.2f} |")
-        if args.model is not None:
-            # what detect(image) runs: relations only among detections scoring >= 0.5
-            dd = bench_detectors(model, device, args.repeats, image=image, relation_min_score=0.5)
-            print(
-                f"| RelGraphNet as detect() runs it (relations among detections scoring ≥ 0.5) "
-                f"| {dd['full']:.1f} | {dd['ratio']:.2f} |"
-            )
+        print("| model | sensor | ms / image (best) | ratio (median of paired runs) |")
+        print("| --- | --- | --- | --- |")
+        for sensor in sensors:
+            given = depth if sensor == "rgbd" else None
+            d = bench_detectors(model, device, args.repeats, image=image, depth=given)
+            if sensor == sensors[0]:
+                print(
+                    "| torchvision FasterRCNN (same backbone, RPN, box head) | rgb "
+                    f"| {d['bare']:.1f} | 1.00 |"
+                )
+            parts = "grasps, MSFA, relations" + (", masks" if model.mask_head is not None else "")
+            print(f"| RelGraphNet (+ {parts}) | {sensor} | {d['full']:.1f} | {d['ratio']:.2f} |")
+            if args.model is not None:
+                # what detect(image) runs: relations only among detections scoring >= 0.5
+                dd = bench_detectors(
+                    model, device, args.repeats, image=image, relation_min_score=0.5, depth=given
+                )
+                print(
+                    "| RelGraphNet as detect() runs it (relations among detections scoring "
+                    f"≥ 0.5) | {sensor} | {dd['full']:.1f} | {dd['ratio']:.2f} |"
+                )
         print(
             f"\n{d['objects']} detections and {d['grasps']} grasps per image; "
             f"identical boxes in both: {d['same_boxes']}"
         )
-        rows, msfa_ms = bench_relations(model, device, args.repeats)
-        print(f"\n### {label}: relation head (MSFA map computed once: {msfa_ms:.1f} ms)\n")
+        rows, msfa_ms = bench_relations(model, device, args.repeats, depth="rgbd" in sensors)
+        print(
+            f"\n### {label}: relation head, {sensors[-1]} (MSFA map computed once: "
+            f"{msfa_ms:.1f} ms)\n"
+        )
         print("| objects | pairs | touching pairs | ms, skip disjoint | ms, all pairs |")
         print("| --- | --- | --- | --- | --- |")
         for r in rows:
