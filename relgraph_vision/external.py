@@ -316,15 +316,20 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
 
     from relgraph_vision.api import _check_resizable, _model_device, _resolve_model, _to_tensor
     from relgraph_vision.grasp_head import attach_grasps
+    from relgraph_vision.io import relation_temperature, uses_depth
 
     net = _resolve_model(model, device)
     _check_resizable(image, net)
-    _ignore_depth(depth, uses_depth=False)
+    reads_depth = uses_depth(net)
+    _ignore_depth(depth, uses_depth=reads_depth)
+    depth = depth if reads_depth else None
     target = _model_device(net)
     classes = list(net.config.classes)
     known = all(label in classes for label in checked.labels)
     was_training = net.training
     net.eval()
+    temperature = net.relation_head.temperature
+    net.relation_head.temperature = relation_temperature(net, "rgb" if depth is None else "rgbd")
     try:
         with torch.inference_mode():
             tensor = _to_tensor(image).to(target)
@@ -336,9 +341,22 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
             relation_map = net._relation_map(features)
             spatial_scale = relation_map.shape[-1] / batch.shape[-1]
             boxes = torch.as_tensor(checked.boxes, dtype=torch.float32, device=target)
-            relations = net.relation_head(
-                relation_map, [resize_boxes(boxes, original, resized)], spatial_scale
-            )[0]
+            given = [resize_boxes(boxes, original, resized)]
+            pair_inputs = None
+            if net.relation_head.pair_head is not None:  # it reads the boxes' masks (v4)
+                from relgraph_vision.pair_head import PairInputs
+
+                head_input = {"0": features[net.detector_stage]}
+                depths = None
+                if depth is not None:
+                    metres = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+                    depths = [torch.from_numpy(metres)[None].to(target)]
+                pair_inputs = PairInputs(
+                    batch,
+                    net._predicted_box_masks(head_input, given, image_list.image_sizes),
+                    net._depth_planes(depths, image_list),
+                )
+            relations = net.relation_head(relation_map, given, spatial_scale, pair_inputs)[0]
 
             detector_map = features[net.detector_stage]
             head = net.grasp_head
@@ -362,6 +380,7 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
                 torch.as_tensor(checked.scores, dtype=torch.float32, device=target),
             )
     finally:
+        net.relation_head.temperature = temperature
         net.train(was_training)
     return relation_scene(
         checked,

@@ -336,3 +336,23 @@ def test_scene_objects_carry_their_visible_masks(rgbd_file):
     assert obj.mask.area == 6 and obj.mask.to_array()[:2, :3].all()
     with pytest.raises(ValueError, match="expected \\[K, 1, H, W\\]"):
         result_to_scene({**result, "masks": torch.zeros(2, 1, 6, 8)}, ["box"])
+
+
+def test_relate_passes_depth_to_a_model_that_reads_it(rgbd_model, monkeypatch):
+    """relate with a masks+depth model runs its pair network on the given boxes with the depth
+    planes; without depth it runs on RGB and masks alone."""
+    seen: list = []
+    planes = RelGraphNet._depth_planes
+
+    def spy(self, depths, image_list):
+        out = planes(self, depths, image_list)
+        seen.append(None if out is None else float(out[0, 0].max()))
+        return out
+
+    monkeypatch.setattr(RelGraphNet, "_depth_planes", spy)
+    boxes, labels = [[0, 0, 30, 30], [20, 20, 60, 45]], ["box", "tape"]
+    with_depth = relate(IMAGE, boxes, labels, model=rgbd_model, depth=np.full((48, 64), 0.7))
+    without = relate(IMAGE, boxes, labels, model=rgbd_model)
+    assert seen == [pytest.approx(0.7), None]
+    assert len(with_depth.objects) == len(without.objects) == 2
+    assert rgbd_model.relation_head.temperature == 1.0  # restored
