@@ -75,7 +75,9 @@ def result_to_scene(
         (x1, y1, x2, y2), ``labels`` int [K] (1-based into ``classes``), ``scores`` float [K],
         ``relations`` float [K, K, 3] ((on, under, no_rel) of "i ... j", mirrored), and
         optionally ``grasps`` float [G, 5] (x, y, w, h, theta degrees), ``grasp_scores``
-        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none).
+        float [G], ``grasp_object`` int [G] (index into the K detections, -1 for none),
+        ``masks`` float [K, 1, H, W] (a mask branch's visible-mask probabilities; each kept
+        object's ``mask`` is its pixels at >= 0.5, as a ``relgraph.Mask``).
     classes : sequence of str
         Class names; label ``l`` is ``classes[l - 1]``.
     score_threshold : float, default 0.5
@@ -141,6 +143,15 @@ def result_to_scene(
         ids.append(f"{name}-{counts.get(name, 0)}")
         counts[name] = counts.get(name, 0) + 1
 
+    masks = None
+    if "masks" in result:  # a mask branch's [K, 1, H, W] probabilities: pixels at >= 0.5
+        probabilities = _numpy(result["masks"], float)
+        if probabilities.ndim != 4 or len(probabilities) != k:
+            raise ValueError(
+                f"result masks have shape {probabilities.shape}, expected [K, 1, H, W] for "
+                f"K = {k} detections"
+            )
+        masks = [relgraph.Mask.from_array(probabilities[i, 0] >= 0.5) for i in keep]
     return relgraph.Scene.from_matrix(
         names,
         _probabilities(relations[np.ix_(keep, keep)]),
@@ -148,6 +159,7 @@ def result_to_scene(
         scores=np.clip(scores[keep], 0.0, 1.0),
         boxes=boxes[keep],
         grasps=grasps_per_object(result, keep),
+        masks=masks,
     )
 
 
@@ -367,7 +379,8 @@ def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
     Raises
     ------
     BoxError
-        If it is not [H, W] of the image, not numbers, or holds a negative or infinite value.
+        If it is not [H, W] of the image, not float metres, or holds a negative or infinite
+        value (:func:`relgraph_vision.images.check_depth`, raising ``BoxError``).
 
     Examples
     --------
@@ -378,23 +391,12 @@ def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
     ...
     relgraph_vision.scenes.BoxError: depth must be [H, W] = [4, 6] metres aligned with the image; got (4, 5)
     """
-    if depth is None:
-        return None
+    from relgraph_vision.images import check_depth as check
+
     try:
-        array = np.asarray(depth, dtype=np.float32)
-    except (TypeError, ValueError) as err:
-        raise BoxError(f"depth must be a float array of metres: {err}") from err
-    if array.ndim == 3 and array.shape[2] == 1:
-        array = array[..., 0]
-    height, width = int(image_shape[0]), int(image_shape[1])
-    if array.shape != (height, width):
-        raise BoxError(
-            f"depth must be [H, W] = [{height}, {width}] metres aligned with the image; "
-            f"got {array.shape}"
-        )
-    if np.isinf(array).any() or (array < 0).any():
-        raise BoxError("depth holds a negative or infinite value; use NaN or 0 for no reading")
-    return array
+        return check(depth, image_shape)
+    except ValueError as err:
+        raise BoxError(str(err)) from err
 
 
 def warn_ignored_depth(depth: np.ndarray | None, uses_depth: bool) -> None:
