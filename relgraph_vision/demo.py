@@ -128,6 +128,7 @@ def demo(
     score_threshold: float = 0.5,
     size: int = 320,
     gif: bool = True,
+    sensor: str | None = None,
 ) -> DemoResult:
     """Build a pile with ``target`` under other objects and run one episode of ``policy`` on it.
 
@@ -162,6 +163,9 @@ def demo(
         Camera image side in pixels (320, as the measured episodes of ``docs/sim.md``).
     gif : bool
         Also write the animated GIF (needs Pillow; skipped without it).
+    sensor : {"rgb", "rgbd"}, optional
+        What the policy looks with; default ``rgbd`` in the physics world, ``rgb`` in the flat
+        one (no depth camera). The depth reaches ``detect`` only for a model that reads it.
 
     Returns
     -------
@@ -188,6 +192,8 @@ def demo(
     from relgraph_vision.sim.episodes import (
         POLICIES,
         check_min_success,
+        check_sensor,
+        default_sensor,
         make_policy,
         run_episode,
         world_factory,
@@ -200,14 +206,21 @@ def demo(
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
     check_min_success(min_success)
+    check_sensor(sensor)
     out = check_output_folder(out)
     world_name, make_world = world_factory(world)
+    if sensor == "rgbd" and default_sensor(make_world) == "rgb":
+        raise ValueError(f"sensor='rgbd': the {world_name} world has no depth camera; use 'rgb'")
     if policy != "oracle" and model is None:
         from relgraph_vision.io import load_model
 
         model = load_model()
     chosen = make_policy(
-        policy, model=model, min_success=min_success, score_threshold=score_threshold
+        policy,
+        model=model,
+        min_success=min_success,
+        score_threshold=score_threshold,
+        sensor=sensor,
     )
 
     pile = make_world(int(seed), 0, mode="stack", under=target, size=size)

@@ -19,6 +19,7 @@ from relgraph_vision.commands._options import (
     check_target,
     check_world,
 )
+from relgraph_vision.commands.task import add_sensor_option, check_sensor_option
 from relgraph_vision.demo import check_output_folder, demo, demo_report
 
 __all__ = ["configure_demo", "run_demo"]
@@ -53,6 +54,7 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     add_policy_option(parser)
     add_min_success_option(parser, help="success floor for the plans, in [0, 1] (default none)")
     add_model_options(parser)
+    add_sensor_option(parser)
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -64,6 +66,7 @@ def _check_args(args: argparse.Namespace) -> None:
     check_target(args)
     check_output_folder(args.out, "--out")
     check_world(args, "; or run with --world flat")
+    check_sensor_option(args)
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -83,6 +86,7 @@ def run_demo(args: argparse.Namespace) -> int:
         policy=args.policy,
         min_success=args.min_success,
         score_threshold=args.score_threshold,
+        sensor=args.sensor,
     )
     for line in demo_report(result):
         print(line)

@@ -23,7 +23,30 @@ from relgraph_vision.commands._options import (
     check_world,
 )
 
-__all__ = ["configure_task", "run_task"]
+__all__ = ["add_sensor_option", "check_sensor_option", "configure_task", "run_task"]
+
+
+def add_sensor_option(parser: argparse.ArgumentParser) -> None:
+    """``--sensor rgb|rgbd``: what the detecting policies look with (default: the world's)."""
+    from relgraph_vision.sim import SENSORS
+
+    parser.add_argument(
+        "--sensor",
+        choices=SENSORS,
+        help="what the detecting policies look with: rgb, or rgbd (colour and depth; the "
+        "depth reaches a model that reads it) (default rgbd in the physics world, rgb in "
+        "the flat world, which has no depth camera)",
+    )
+
+
+def check_sensor_option(args: argparse.Namespace) -> None:
+    """``--sensor rgbd`` needs a world with a depth camera."""
+    from relgraph_vision.sim.episodes import default_sensor, world_factory
+
+    if args.sensor == "rgbd" and default_sensor(world_factory(args.world)[1]) == "rgb":
+        raise UsageError(
+            f"--sensor rgbd: the {args.world} world has no depth camera; use --sensor rgb"
+        )
 
 
 def configure_task(parser: argparse.ArgumentParser) -> None:
@@ -59,6 +82,7 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
         "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
     )
     add_model_options(parser)
+    add_sensor_option(parser)
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -92,6 +116,7 @@ def run_task(args: argparse.Namespace) -> int:
 
     _check_args(args)
     check_world(args)
+    check_sensor_option(args)
     summary = run_episodes(
         args.world,
         args.policy,
@@ -104,11 +129,15 @@ def run_task(args: argparse.Namespace) -> int:
         n_objects=args.objects,
         score_threshold=args.score_threshold,
         progress=not args.no_progress,
+        sensor=args.sensor,
     )
     summary["model"] = args.model if args.policy != "oracle" else None
     print(summary_table([summary]))
     outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items())
     print(f"outcomes: {outcomes}")
+    if summary["no_pile"]:
+        skipped = ", ".join(map(str, summary["no_pile"]))
+        print(f"no pile could be built for episodes {skipped} (not run)")
     if args.json is not None:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
         print(f"wrote {args.json}")

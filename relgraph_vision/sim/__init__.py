@@ -14,6 +14,7 @@ from relgraph_vision.sim.dataset import generate_physics
 from relgraph_vision.sim.depth import D435, DepthNoise, Observation
 from relgraph_vision.sim.episodes import (
     POLICIES,
+    SENSORS,
     ClosedLoopPolicy,
     Decision,
     Episode,
@@ -46,6 +47,7 @@ __all__ = [
     "OraclePolicy",
     "POLICIES",
     "PhysicsWorld",
+    "SENSORS",
     "PickResult",
     "PileError",
     "Placement",

@@ -17,11 +17,13 @@ import numpy as np
 import relgraph
 from relgraph_vision.datasets.tabletop import SYNTHETIC_CLASSES, check_class
 from relgraph_vision.sim._world import PickResult, World
+from relgraph_vision.sim.physics import PileError
 from relgraph_vision.sim.worlds import world_class
 
 __all__ = [
     "OUTCOMES",
     "POLICIES",
+    "SENSORS",
     "ClosedLoopPolicy",
     "Decision",
     "Episode",
@@ -30,11 +32,14 @@ __all__ = [
     "OraclePolicy",
     "Policy",
     "check_min_success",
+    "check_sensor",
+    "default_sensor",
     "episode_target",
     "make_policy",
     "run_episode",
     "run_episodes",
     "summary_table",
+    "uses_depth",
     "world_factory",
 ]
 
@@ -44,6 +49,8 @@ POLICIES = ("oracle", "open", "closed", "naive")
 #: collapse, two failed grasps in a row, the pick limit (2 x objects), or the policy has
 #: nothing left to pick (nothing detected, or an open-loop plan used up).
 OUTCOMES = ("target", "collapse", "failed_grasps", "pick_limit", "gave_up")
+#: What the detecting policies look with: the colour image alone, or colour and depth.
+SENSORS = ("rgb", "rgbd")
 #: Consecutive failed grasps that end an episode (VGN's clutter-removal rule).
 MAX_CONSECUTIVE_FAILURES = 2
 
@@ -66,6 +73,9 @@ class Decision:
         Why this object (or why nothing), for records and pictures.
     image : numpy.ndarray or None
         The picture it looked at (None for the oracle).
+    looks : int
+        Images the policy took for this decision (0 for the oracle and for an open-loop
+        plan's later steps).
     """
 
     obj: relgraph.SceneObject | None
@@ -73,6 +83,7 @@ class Decision:
     plan: relgraph.Plan | None = None
     note: str = ""
     image: np.ndarray | None = field(default=None, repr=False)
+    looks: int = 0
 
 
 class Policy(Protocol):
@@ -109,6 +120,41 @@ def check_min_success(min_success: float | None) -> None:
         or not 0.0 <= float(min_success) <= 1.0
     ):
         raise ValueError(f"min_success must be None or a number in [0, 1]; got {min_success!r}")
+
+
+def check_sensor(sensor: str | None) -> None:
+    """Refuse a sensor that is not None or one of :data:`SENSORS`.
+
+    Examples
+    --------
+    >>> check_sensor("rgbd")
+    >>> check_sensor("lidar")
+    Traceback (most recent call last):
+    ...
+    ValueError: sensor must be None or one of rgb, rgbd; got 'lidar'
+    """
+    if sensor is not None and sensor not in SENSORS:
+        raise ValueError(f"sensor must be None or one of {', '.join(SENSORS)}; got {sensor!r}")
+
+
+def default_sensor(world: object) -> str:
+    """``"rgbd"`` for a world with a depth camera (``observe_rgbd``, the physics world), else
+    ``"rgb"`` (the flat world).
+
+    Examples
+    --------
+    >>> from relgraph_vision.sim import FlatWorld
+    >>> default_sensor(FlatWorld)
+    'rgb'
+    """
+    return "rgbd" if callable(getattr(world, "observe_rgbd", None)) else "rgb"
+
+
+def uses_depth(model: Any) -> bool:
+    """Whether ``model`` reads depth (its config's ``relation_input`` is ``"masks+depth"``);
+    False for the shipped v3, an ONNX model or None."""
+    config = getattr(model, "config", None)
+    return getattr(config, "relation_input", "paper") == "masks+depth"
 
 
 def _plan(scene: relgraph.Scene, target: str, min_success: float | None) -> relgraph.Plan:
@@ -166,7 +212,12 @@ class OraclePolicy:
 
 
 class _Detecting:
-    """A policy that looks with the network: observe, then ``relgraph_vision.detect``."""
+    """A policy that looks with the network: observe, then ``relgraph_vision.detect``.
+
+    With ``sensor="rgbd"`` it observes through the world's depth camera
+    (``observe_rgbd()``) and hands the depth to ``detect(image, depth=...)`` when the model
+    reads depth; ``None`` picks the world's default (:func:`default_sensor`) at each reset.
+    """
 
     needs_model = True
 
@@ -176,23 +227,40 @@ class _Detecting:
         model: Any = None,
         min_success: float | None = None,
         score_threshold: float = 0.5,
+        sensor: str | None = None,
     ) -> None:
         check_min_success(min_success)
+        check_sensor(sensor)
         if not 0.0 <= float(score_threshold) <= 1.0:
             raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
         self.model = model
         self.min_success = min_success
         self.score_threshold = float(score_threshold)
+        self.sensor = sensor
         self.target = ""
+        self._sensor = "rgb"
 
     def reset(self, world: World, target: str) -> None:
         self.target = target
+        self._sensor = self.sensor if self.sensor is not None else default_sensor(world)
+        if self._sensor == "rgbd" and not callable(getattr(world, "observe_rgbd", None)):
+            raise ValueError(
+                f"sensor='rgbd' needs a world with a depth camera (observe_rgbd); "
+                f"{type(world).__name__} has none: use sensor='rgb'"
+            )
 
     def _look(self, world: World) -> tuple[np.ndarray, relgraph.Scene]:
         from relgraph_vision.api import detect
 
-        image = world.observe()
-        return image, detect(image, self.model, score_threshold=self.score_threshold)
+        options: dict[str, Any] = {"model": self.model, "score_threshold": self.score_threshold}
+        if self._sensor == "rgbd":
+            seen = world.observe_rgbd()  # type: ignore[attr-defined]
+            image = seen.rgb
+            if uses_depth(self.model):
+                options["depth"] = seen.depth
+        else:
+            image = world.observe()
+        return image, detect(image, **options)
 
 
 class OpenLoopPolicy(_Detecting):
@@ -219,13 +287,18 @@ class OpenLoopPolicy(_Detecting):
             self._seen = (image, scene, plan)
             self._total = len(self._steps)
             if plan is None:
-                return Decision(None, scene, None, f"no {self.target} seen", image)
+                return Decision(None, scene, None, f"no {self.target} seen", image, looks=1)
         image, scene, plan = self._seen  # type: ignore[misc]
         if not self._steps:
-            return Decision(None, scene, plan, "plan used up", image)
+            return Decision(None, scene, plan, "plan used up", image, looks=int(self._total == 0))
         number = self._total - len(self._steps) + 1
         return Decision(
-            self._steps.pop(0), scene, plan, f"plan step {number} of {self._total}", image
+            self._steps.pop(0),
+            scene,
+            plan,
+            f"plan step {number} of {self._total}",
+            image,
+            looks=int(number == 1),
         )
 
 
@@ -253,11 +326,11 @@ class ClosedLoopPolicy(_Detecting):
         if goal is not None:
             plan = _plan(scene, goal.id, self.min_success)
             obj = scene.get(plan.steps[0].object_id)
-            return Decision(obj, scene, plan, f"plan step 1 of {len(plan.steps)}", image)
+            return Decision(obj, scene, plan, f"plan step 1 of {len(plan.steps)}", image, looks=1)
         obj = _safest(scene)
         if obj is None:
-            return Decision(None, scene, None, "nothing detected", image)
-        return Decision(obj, scene, None, f"no {self.target} seen: safest", image)
+            return Decision(None, scene, None, "nothing detected", image, looks=1)
+        return Decision(obj, scene, None, f"no {self.target} seen: safest", image, looks=1)
 
 
 class NaivePolicy(_Detecting):
@@ -273,11 +346,11 @@ class NaivePolicy(_Detecting):
         image, scene = self._look(world)
         goal = _first_with_label(scene, self.target)
         if goal is not None:
-            return Decision(goal, scene, None, f"{self.target} seen: pick it", image)
+            return Decision(goal, scene, None, f"{self.target} seen: pick it", image, looks=1)
         if not scene.objects:
-            return Decision(None, scene, None, "nothing detected", image)
+            return Decision(None, scene, None, "nothing detected", image, looks=1)
         obj = max(scene.objects, key=lambda o: o.score)
-        return Decision(obj, scene, None, f"no {self.target} seen: most confident", image)
+        return Decision(obj, scene, None, f"no {self.target} seen: most confident", image, looks=1)
 
 
 _POLICY_CLASSES: dict[str, type] = {
@@ -294,8 +367,10 @@ def make_policy(
     model: Any = None,
     min_success: float | None = None,
     score_threshold: float = 0.5,
+    sensor: str | None = None,
 ) -> Policy:
-    """The policy called ``name`` (one of :data:`POLICIES`).
+    """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
+    :data:`SENSORS`, None = the world's default) is for the detecting policies.
 
     Examples
     --------
@@ -308,10 +383,11 @@ def make_policy(
     """
     if name not in _POLICY_CLASSES:
         raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
+    check_sensor(sensor)
     if name == "oracle":
         return OraclePolicy(min_success=min_success)
     return _POLICY_CLASSES[name](
-        model=model, min_success=min_success, score_threshold=score_threshold
+        model=model, min_success=min_success, score_threshold=score_threshold, sensor=sensor
     )
 
 
@@ -338,6 +414,12 @@ class Episode:
         A pick disturbed another object.
     picks, failed_grasps : int
         Pick attempts, and those that grasped nothing.
+    looks : int
+        Images the policy took (:attr:`Decision.looks` summed; 0 for the oracle).
+    displacement_cm : float
+        The other objects' displacement summed over the objects and the picks, in cm (each
+        object's largest displacement during a pick, as ``PickResult.moved``; SafePicking's
+        figure). 0 in the flat world, which has no motion.
     steps : list of dict
         Per pick: ``chosen`` (id in the policy's scene), ``label``, ``picked`` (truth id or
         None), ``picked_label``, ``disturbed``, ``note``, ``ms`` (decision time) and, after a
@@ -359,6 +441,8 @@ class Episode:
     collapse: bool = False
     picks: int = 0
     failed_grasps: int = 0
+    looks: int = 0
+    displacement_cm: float = 0.0
     steps: list[dict[str, Any]] = field(default_factory=list)
     decision_ms: list[float] = field(default_factory=list)
     frames: list[tuple[Any, ...]] = field(default_factory=list, repr=False)
@@ -391,6 +475,7 @@ def run_episode(
     model: Any = None,
     min_success: float | None = None,
     score_threshold: float = 0.5,
+    sensor: str | None = None,
     frames: bool = False,
 ) -> Episode:
     """Run one episode: the policy picks until the target is out or the episode must stop.
@@ -407,8 +492,8 @@ def run_episode(
         One of :data:`POLICIES`, or a policy object.
     target : str, optional
         The label to retrieve; default the world's ``under``. It must be unique in the pile.
-    model, min_success, score_threshold
-        For a policy given by name: see :class:`ClosedLoopPolicy`.
+    model, min_success, score_threshold, sensor
+        For a policy given by name: see :class:`ClosedLoopPolicy` and :func:`make_policy`.
     frames : bool
         Keep the pictures and decisions (for :func:`episode_strip`).
 
@@ -430,7 +515,11 @@ def run_episode(
     """
     if isinstance(policy, str):
         policy = make_policy(
-            policy, model=model, min_success=min_success, score_threshold=score_threshold
+            policy,
+            model=model,
+            min_success=min_success,
+            score_threshold=score_threshold,
+            sensor=sensor,
         )
     label, goal, truth = _start(world, target)
     labels = {o.id: o.label for o in truth.objects}  # truth ids are stable: label them once
@@ -449,6 +538,7 @@ def run_episode(
         decision = policy.decide(world)
         ms = (time.perf_counter() - start) * 1000.0
         episode.decision_ms.append(ms)
+        episode.looks += decision.looks
         if frames:
             image = decision.image if decision.image is not None else world.observe()
         if decision.obj is None:
@@ -460,6 +550,7 @@ def run_episode(
         if frames:
             episode.frames.append((image, decision, result))
         episode.picks += 1
+        episode.displacement_cm += 100.0 * sum(d for d, _ in result.moved.values())
         step: dict[str, Any] = {
             "chosen": decision.obj.id,
             "label": decision.obj.label,
@@ -558,12 +649,15 @@ def run_episodes(
     score_threshold: float = 0.5,
     progress: bool = True,
     on_episode: Callable[[int, Episode], None] | None = None,
+    sensor: str | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` task episodes of ``policy`` and summarise them.
 
     Episode ``i`` is a fresh pile ``world(seed, index=i, mode="stack", under=label, ...)``,
     where the label is ``target`` or, when None, :func:`episode_target` ``(seed, i)``; the
-    oracle also runs on the same pile (a fresh copy) for ``mean_picks_oracle``.
+    oracle also runs on the same pile (a fresh copy) for ``mean_picks_oracle``. A pile the
+    world cannot build (:class:`~relgraph_vision.sim.physics.PileError`: no pile with the
+    label under another in its tries) is no episode: its index is listed in ``no_pile``.
 
     Parameters
     ----------
@@ -592,14 +686,20 @@ def run_episodes(
         Show a tqdm progress bar on stderr.
     on_episode : callable, optional
         Called with (index, Episode) after each episode (e.g. to keep pictures).
+    sensor : {"rgb", "rgbd"}, optional
+        What the detecting policies look with; default :func:`default_sensor` of the world
+        (``rgbd`` for physics, ``rgb`` for flat, which has no depth camera).
 
     Returns
     -------
     dict
-        ``world``, ``policy``, ``episodes``, ``seed``, ``target``, ``size``, ``min_success``,
+        ``world``, ``policy``, ``sensor``, ``episodes`` (episodes run), ``no_pile`` (indices
+        of the piles that could not be built), ``seed``, ``target``, ``size``,
+        ``min_success``,
         ``success_rate`` (target picked, no collapse), ``collapse_rate``, ``failed_grasp_rate``
         (failed grasps / attempted picks), ``mean_picks``, ``mean_picks_oracle`` (the oracle on
-        the same piles), ``ms_per_decision`` (mean wall time of a decision: observe, detect,
+        the same piles), ``mean_looks`` (images a policy took per episode),
+        ``mean_displacement_cm`` (:attr:`Episode.displacement_cm` averaged), ``ms_per_decision`` (mean wall time of a decision: observe, detect,
         plan; an open-loop plan decides once, its later picks cost nothing), ``outcomes``
         (episodes per outcome) and ``records`` (one :meth:`Episode.to_dict` per episode, with
         ``index`` and ``oracle_picks``).
@@ -626,15 +726,21 @@ def run_episodes(
             raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
     check_class(target)
     check_min_success(min_success)
+    check_sensor(sensor)
     world_name, make_world = world_factory(world)
+    if sensor is None:
+        sensor = default_sensor(make_world)
+    elif sensor == "rgbd" and default_sensor(make_world) == "rgb":
+        raise ValueError(f"sensor='rgbd': the {world_name} world has no depth camera; use 'rgb'")
     net = _load(model) if policy != "oracle" else None
     chosen = make_policy(
-        policy, model=net, min_success=min_success, score_threshold=score_threshold
+        policy, model=net, min_success=min_success, score_threshold=score_threshold, sensor=sensor
     )
     oracle = OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"mode": "stack", "size": size, "n_objects": n_objects}
 
     records: list[dict[str, Any]] = []
+    no_pile: list[int] = []
     decision_ms: list[float] = []
     bar = tqdm(
         total=int(episodes), desc=f"{world_name} {policy}", unit="episode", disable=not progress
@@ -642,7 +748,13 @@ def run_episodes(
     try:
         for i in range(int(episodes)):
             label = target if target is not None else episode_target(seed, i)
-            episode = _run_closing(make_world(int(seed), i, under=label, **options), chosen, label)
+            try:
+                first = make_world(int(seed), i, under=label, **options)
+            except PileError:
+                no_pile.append(i)
+                bar.update()
+                continue
+            episode = _run_closing(first, chosen, label)
             if policy == "oracle":
                 oracle_picks = episode.picks
             else:
@@ -661,7 +773,9 @@ def run_episodes(
     return {
         "world": world_name,
         "policy": policy,
+        "sensor": sensor if policy != "oracle" else None,
         "episodes": len(records),
+        "no_pile": no_pile,
         "seed": int(seed),
         "target": target,
         "size": size if isinstance(size, int) else list(size),
@@ -671,6 +785,8 @@ def run_episodes(
         "failed_grasp_rate": sum(r["failed_grasps"] for r in records) / picks if picks else 0.0,
         "mean_picks": _mean([r["picks"] for r in records]),
         "mean_picks_oracle": _mean([r["oracle_picks"] for r in records]),
+        "mean_looks": _mean([r["looks"] for r in records]),
+        "mean_displacement_cm": _mean([r["displacement_cm"] for r in records]),
         "ms_per_decision": _mean(decision_ms),
         "outcomes": {o: sum(r["outcome"] == o for r in records) for o in OUTCOMES},
         "records": records,
@@ -686,6 +802,8 @@ _COLUMNS = (
     ("failed grasps", "failed_grasp_rate", "{:.1%}"),
     ("picks", "mean_picks", "{:.2f}"),
     ("oracle picks", "mean_picks_oracle", "{:.2f}"),
+    ("looks", "mean_looks", "{:.2f}"),
+    ("moved cm", "mean_displacement_cm", "{:.1f}"),
     ("ms/decision", "ms_per_decision", "{:.1f}"),
 )
 
@@ -697,10 +815,11 @@ def summary_table(summaries: Sequence[dict[str, Any]]) -> str:
     --------
     >>> row = {"world": "flat", "policy": "oracle", "episodes": 2, "success_rate": 1.0,
     ...        "collapse_rate": 0.0, "failed_grasp_rate": 0.0, "mean_picks": 2.5,
-    ...        "mean_picks_oracle": 2.5, "ms_per_decision": 3.25}
+    ...        "mean_picks_oracle": 2.5, "mean_looks": 0.0, "mean_displacement_cm": 0.0,
+    ...        "ms_per_decision": 3.25}
     >>> print(summary_table([row]))
-    world  policy  episodes  success  collapse  failed grasps  picks  oracle picks  ms/decision
-    flat   oracle         2   100.0%      0.0%           0.0%   2.50          2.50          3.2
+    world  policy  episodes  success  collapse  failed grasps  picks  oracle picks  looks  moved cm  ms/decision
+    flat   oracle         2   100.0%      0.0%           0.0%   2.50          2.50   0.00       0.0          3.2
     """
     cells = [[fmt.format(s[key]) for _, key, fmt in _COLUMNS] for s in summaries]
     widths = [

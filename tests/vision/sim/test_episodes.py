@@ -32,6 +32,9 @@ SUMMARY_KEYS = {
     "failed_grasp_rate",
     "mean_picks",
     "mean_picks_oracle",
+    "mean_looks",
+    "mean_displacement_cm",
+    "sensor",
     "ms_per_decision",
     "outcomes",
     "records",
@@ -278,6 +281,122 @@ def test_other_policies_are_compared_with_the_oracle_on_a_fresh_copy(fake_detect
     assert summary["failed_grasp_rate"] == 1.0 and summary["outcomes"]["failed_grasps"] == 2
 
 
+def test_looks_are_counted_per_episode(fake_detect):
+    """closed and naive look once per decision, open once per episode, the oracle never."""
+    world = ScriptedWorld([PickResult("3"), PickResult("2"), PickResult("1")])
+    assert run_episode(world, "closed", target="tape", model=object()).looks == 3
+    world = ScriptedWorld([PickResult("2"), PickResult("1")])
+    assert run_episode(world, "open", target="cup", model=object()).looks == 1
+    oracle = run_episode(ScriptedWorld([PickResult("2"), PickResult("1")]), "oracle", target="tape")
+    assert oracle.looks == 0
+
+
+def test_displacement_is_summed_over_objects_and_picks():
+    """displacement_cm adds every other object's largest displacement of every pick, in cm."""
+    first = PickResult("2", moved={"1": (0.004, 3.0), "3": (0.002, 0.0)})
+    second = PickResult("1", moved={"3": (0.001, 1.0)})
+    episode = run_episode(ScriptedWorld([first, second]), Always("2"), target="tape")
+    assert episode.picks == 2 and episode.displacement_cm == pytest.approx(0.7)
+
+
+def test_summary_means_of_looks_and_displacement(fake_detect):
+    """mean_looks and mean_displacement_cm average the episodes' figures; the table shows them."""
+
+    def world(seed, index=0, **kwargs):
+        moved = {"3": (0.01 * (index + 1), 0.0)}
+        return ScriptedWorld([PickResult("2", moved=moved), PickResult("1", moved=moved)])
+
+    summary = run_episodes(world, "closed", 2, target="tape", model=object(), progress=False)
+    assert summary["mean_looks"] == 2.0 and summary["sensor"] == "rgb"
+    assert summary["mean_displacement_cm"] == pytest.approx((2 + 4) / 2)
+    header = episodes_module.summary_table([summary]).splitlines()[0]
+    assert "looks" in header and "moved cm" in header
+
+
+class DepthWorld(ScriptedWorld):
+    """A scripted world with a depth camera."""
+
+    def __init__(self, results):
+        super().__init__(results)
+        self.rgbd = 0
+
+    def observe_rgbd(self):
+        from relgraph_vision.sim import Observation
+
+        self.rgbd += 1
+        return Observation(
+            rgb=np.zeros((32, 32, 3), np.uint8),
+            depth=np.full((32, 32), 0.5, np.float32),
+            segmentation=np.zeros((32, 32), np.int32),
+            intrinsics=(40.0, 40.0, 16.0, 15.0),
+            table_plane=(0.0, 0.0, -1.0, 0.5),
+        )
+
+
+class _Config:
+    def __init__(self, relation_input):
+        self.relation_input = relation_input
+
+
+class _Model:
+    def __init__(self, relation_input):
+        self.config = _Config(relation_input)
+
+
+@pytest.mark.parametrize(
+    ("sensor", "relation_input", "rgbd_looks", "gets_depth"),
+    [
+        (None, "masks+depth", 1, True),  # the world's default: rgbd where there is depth
+        ("rgbd", "paper", 1, False),  # a model that reads no depth is not given any
+        ("rgb", "masks+depth", 0, False),
+    ],
+)
+def test_the_sensor_decides_whether_detect_gets_depth(
+    monkeypatch, sensor, relation_input, rgbd_looks, gets_depth
+):
+    """rgbd observes through the depth camera and passes depth= to detect only for a depth model."""
+    seen = []
+
+    def detect(image, model=None, **kwargs):
+        seen.append(kwargs.get("depth"))
+        return _detected()
+
+    monkeypatch.setattr(relgraph_vision.api, "detect", detect)
+    world = DepthWorld([MISS])
+    policy = make_policy("naive", model=_Model(relation_input), sensor=sensor)
+    policy.reset(world, "cup")
+    policy.decide(world)
+    assert world.rgbd == rgbd_looks
+    assert (seen[0] is not None) == gets_depth
+    if gets_depth:
+        assert seen[0].shape == (32, 32) and float(seen[0][0, 0]) == 0.5
+
+
+def test_rgbd_in_a_world_without_depth_is_refused():
+    """sensor='rgbd' with the flat world (no depth camera) is a ValueError naming the world."""
+    with pytest.raises(ValueError, match="no depth camera"):
+        run_episodes("flat", "closed", 1, sensor="rgbd", model=object(), progress=False)
+    with pytest.raises(ValueError, match="sensor must be"):
+        make_policy("closed", sensor="lidar")
+    policy = make_policy("closed", sensor="rgbd")
+    with pytest.raises(ValueError, match="depth camera"):
+        policy.reset(ScriptedWorld([MISS]), "tape")
+
+
+def test_a_pile_that_cannot_be_built_is_listed_not_run():
+    """A PileError while building episode i's pile skips it: listed in no_pile, not in the rates."""
+    from relgraph_vision.sim import PileError
+
+    def world(seed, index=0, **kwargs):
+        if index == 1:
+            raise PileError("no pile")
+        return ScriptedWorld([PickResult("2"), PickResult("1")])
+
+    summary = run_episodes(world, "oracle", 3, target="tape", progress=False)
+    assert summary["no_pile"] == [1] and summary["episodes"] == 2
+    assert [r["index"] for r in summary["records"]] == [0, 2] and summary["success_rate"] == 1.0
+
+
 def test_naive_picks_a_detected_target_first(fake_detect):
     """naive grabs the target whenever it sees it, whatever rests on it."""
     assert _decide("naive", "cup").obj.id == "cup-0"
@@ -345,6 +464,8 @@ def _one_line(capsys, *words):
         (["--score-threshold", "2"], ["--score-threshold"]),
         (["--model", "/no/such/model.pt"], ["--model"]),
         (["--bogus"], ["--bogus"]),
+        (["--sensor", "lidar"], ["--sensor", "lidar"]),
+        (["--world", "flat", "--sensor", "rgbd"], ["--sensor rgbd", "no depth camera"]),
     ],
 )
 def test_task_bad_arguments_exit_2_with_one_line(argv, words, capsys):
