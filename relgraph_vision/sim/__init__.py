@@ -9,7 +9,16 @@ the task episodes (``relgraph-vision task``) in any of them.
 
 from __future__ import annotations
 
-from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES, PickResult, World
+from relgraph_vision.sim._world import (
+    DISTURB_DEGREES,
+    DISTURB_METRES,
+    LookNotSupportedError,
+    PickResult,
+    World,
+    WorldClosedError,
+    WorldTypeError,
+    WorldValueError,
+)
 from relgraph_vision.sim.dataset import generate_physics
 from relgraph_vision.sim.depth import D435, DepthNoise, Observation
 from relgraph_vision.sim.episodes import (
@@ -41,6 +50,7 @@ __all__ = [
     "DepthNoise",
     "Episode",
     "FlatWorld",
+    "LookNotSupportedError",
     "NaivePolicy",
     "Observation",
     "OpenLoopPolicy",
@@ -54,6 +64,9 @@ __all__ = [
     "Policy",
     "WORLDS",
     "World",
+    "WorldClosedError",
+    "WorldTypeError",
+    "WorldValueError",
     "episode_strip",
     "generate_dataset",
     "generate_physics",

@@ -199,6 +199,23 @@ def acyclic(found: dict[tuple[int, int], float]) -> list[tuple[int, int]]:
         graph.remove_edge(weakest[0], weakest[1])
 
 
+def _steps_in_image(x, y, dx, dy, w, h) -> tuple[int, int]:
+    """Integer steps ``s`` (first, last) for which ``(x + s dx, y + s dy)`` may round into the
+    ``w`` x ``h`` image (a pixel's margin kept); ``last < first`` when none can."""
+    lo, hi = -math.inf, math.inf
+    for p, d, size in ((x, dx, w), (y, dy, h)):
+        a, b = -1.0, size  # a margin of half a pixel beyond the rounding bounds
+        if abs(d) < 1e-12:
+            if not a <= p <= b:
+                return 1, 0
+            continue
+        s0, s1 = sorted(((a - p) / d, (b - p) / d))
+        lo, hi = max(lo, s0), min(hi, s1)
+    if lo > hi:
+        return 1, 0
+    return max(-(2**62), math.floor(lo)), min(2**62, math.ceil(hi))
+
+
 def grasp_target(seg: np.ndarray, grasp, uids: frozenset[int]) -> int | None:
     """The body a parallel gripper closing at ``grasp`` (x, y, w, h, theta) takes, or None.
 
@@ -212,10 +229,14 @@ def grasp_target(seg: np.ndarray, grasp, uids: frozenset[int]) -> int | None:
         return int(seg[cy, cx])
     t = math.radians(theta)
     ux, uy = math.cos(t), math.sin(t)
+    last = math.ceil(width / 2 + 1.0) - 1  # the steps 1, 2, ... below width / 2 + 1
     met = []
     for sign in (-1.0, 1.0):
         hit = None
-        for s in np.arange(1.0, width / 2 + 1.0):
+        # Only the steps whose point can fall in the image: a grasp far wider than the image,
+        # or centred far off it, costs no more than one crossing of the image.
+        first, stop = _steps_in_image(x, y, sign * ux, sign * uy, w, h)
+        for s in range(max(1, first), min(last, stop) + 1):
             px, py = int(round(x + sign * s * ux)), int(round(y + sign * s * uy))
             if 0 <= px < w and 0 <= py < h and int(seg[py, px]) in uids:
                 hit = int(seg[py, px])

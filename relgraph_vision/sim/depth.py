@@ -34,6 +34,10 @@ class Observation:
     table_plane : (float, float, float, float)
         ``(a, b, c, d)``: the table top is ``a X + b Y + c Z + d = 0`` in the camera frame,
         ``(a, b, c)`` its unit normal pointing up.
+    view : int
+        Which camera pose: 0 is the world's own camera (``observe()``), 1, 2, ... the closer
+        looks in the order they were taken (``PhysicsWorld.look``). Give it to ``pick`` with a
+        detection made in this image.
     """
 
     rgb: np.ndarray
@@ -41,6 +45,7 @@ class Observation:
     segmentation: np.ndarray
     intrinsics: Intrinsics
     table_plane: tuple[float, float, float, float]
+    view: int = 0
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,16 @@ import numpy as np
 
 import relgraph
 from relgraph_vision.geometry import grasps_to_corners
-from relgraph_vision.sim._world import MODES, PickResult, check_pile_arguments
+from relgraph_vision.sim._world import (
+    MODES,
+    LookNotSupportedError,
+    PickResult,
+    WorldValueError,
+    check_pick_object,
+    check_pile_arguments,
+    check_world_size,
+    view_number,
+)
 
 __all__ = ["BOX_COVER", "GRASP_COVER", "MODES", "FlatWorld"]
 
@@ -32,6 +41,41 @@ def _visible_masks(full: Sequence[np.ndarray]) -> list[np.ndarray]:
         visible[k] = full[k] & ~covered
         covered |= full[k]
     return visible
+
+
+def _clip_polygon(points: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A convex polygon float [N, 2], itself when it lies within twice the image's larger
+    side of the image, else cut to that box (Sutherland-Hodgman): its pixels in the image are
+    the polygon's, up to the rounding of the new corners far outside it.
+
+    Examples
+    --------
+    >>> big = 1e12 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+    >>> np.round(_clip_polygon(big, 4, 4), 2).tolist()
+    [[-8.0, 12.0], [-8.0, -8.0], [12.0, -8.0], [12.0, 12.0]]
+    """
+    pts = np.asarray(points)
+    margin = 2.0 * max(width, height)
+    lo, hi = -margin, (width + margin, height + margin)
+    if pts.size and pts.min() >= lo and pts[:, 0].max() <= hi[0] and pts[:, 1].max() <= hi[1]:
+        return pts
+    poly = [tuple(p) for p in pts.astype(np.float64)]
+    edges = ((0, lo, False), (0, hi[0], True), (1, lo, False), (1, hi[1], True))
+    for axis, bound, below in edges:
+        out = []
+        for k, cur in enumerate(poly):
+            prev = poly[k - 1]
+            cur_in = cur[axis] <= bound if below else cur[axis] >= bound
+            prev_in = prev[axis] <= bound if below else prev[axis] >= bound
+            if cur_in != prev_in:
+                t = (bound - prev[axis]) / (cur[axis] - prev[axis])
+                out.append(tuple(prev[i] + t * (cur[i] - prev[i]) for i in (0, 1)))
+            if cur_in:
+                out.append(cur)
+        poly = out
+        if not poly:
+            break
+    return np.asarray(poly, np.float64).reshape(-1, 2)
 
 
 class FlatWorld:
@@ -95,7 +139,7 @@ class FlatWorld:
 
         check_pile_arguments(seed, index, n_objects, mode, under, synthetic.SYNTHETIC_CLASSES)
         self.seed, self.index, self.mode, self.under = int(seed), int(index), mode, under
-        self.size = synthetic.check_size(size)
+        self.size = check_world_size(size)
 
         rng = synthetic.scene_rng(seed, index)
         for _ in range(_PILE_TRIES):
@@ -193,11 +237,20 @@ class FlatWorld:
         if obj.grasps:
             g = obj.grasps[0]
             corners = grasps_to_corners(np.array([[g.x, g.y, g.w, g.h, g.theta]], float))
-            cv2.fillPoly(region, [np.round(corners.reshape(4, 2)).astype(np.int32)], 1)
+            # A rectangle reaching far beyond the image (10^12 px overflows OpenCV's int32
+            # points) is cut to a box around it first and filled as the convex polygon it is
+            # (fillPoly smears such cut polygons along the image border); one nearer is filled
+            # as it always was.
+            corners = corners.reshape(4, 2)
+            inside = _clip_polygon(corners, width, height)
+            if inside is corners:
+                cv2.fillPoly(region, [np.round(corners).astype(np.int32)], 1)
+            elif len(inside) >= 3:
+                cv2.fillConvexPoly(region, np.round(inside).astype(np.int32), 1)
             return region.astype(bool), GRASP_COVER
         if obj.bbox is None:
-            raise ValueError(f"cannot pick {obj.id!r}: it has neither a grasp nor a box")
-        x1, y1, x2, y2 = obj.bbox
+            raise WorldValueError(f"cannot pick {obj.id!r}: it has neither a grasp nor a box")
+        x1, y1, x2, y2 = (min(max(float(v), -1.0), 1e6) for v in obj.bbox)
         c0, r0 = max(0, int(np.floor(x1))), max(0, int(np.floor(y1)))
         c1, r1 = min(width, int(np.ceil(x2)) + 1), min(height, int(np.ceil(y2)) + 1)
         region[r0:r1, c0:c1] = 1
@@ -221,8 +274,23 @@ class FlatWorld:
         ]
         return str(max(held)[1]) if held else None
 
-    def pick(self, obj: relgraph.SceneObject) -> PickResult:
+    def look(self, u: float, v: float, *, view: object = None, distance: float | None = None):
+        """Not in the flat world: its one picture is drawn, not seen by a camera that can move.
+
+        Raises
+        ------
+        LookNotSupportedError
+            Always (a ``NotImplementedError``); closer looks need ``PhysicsWorld``.
+        """
+        raise LookNotSupportedError(
+            "the flat world has one fixed, drawn picture and no camera to move: closer looks "
+            "need the physics world (PhysicsWorld.look)"
+        )
+
+    def pick(self, obj: relgraph.SceneObject, view: object = None) -> PickResult:
         """Grasp the object under ``obj`` (a detection or a truth object) and remove it.
+
+        ``view`` is for the World protocol: the flat world has one view, 0 (or None).
 
         Returns
         -------
@@ -233,13 +301,15 @@ class FlatWorld:
 
         Raises
         ------
-        TypeError
-            If ``obj`` is not a ``relgraph.SceneObject``.
-        ValueError
-            If it has neither a grasp nor a box.
+        WorldTypeError
+            If ``obj`` is not a ``relgraph.SceneObject`` (a ``TypeError``), or ``view`` is
+            not a view.
+        WorldValueError
+            If it has neither a grasp nor a box, or ``view`` is not 0 (a ``ValueError``).
         """
-        if not isinstance(obj, relgraph.SceneObject):
-            raise TypeError(f"pick takes a relgraph.SceneObject; got {type(obj).__name__}")
+        check_pick_object(obj)
+        if view_number(view) != 0:
+            raise WorldValueError(f"the flat world has one view, 0; got view {view!r}"[:200])
         best = self._grasped(obj)
         if best is None:
             return PickResult(picked=None)

@@ -20,7 +20,6 @@ from relgraph import RelGraphError
 from relgraph_vision.datasets.records import ImageRecord
 from relgraph_vision.datasets.tabletop import (
     SYNTHETIC_CLASSES,
-    check_size,
     exact_grasps,
     grasps_from_mask,
     scene_rng,
@@ -35,7 +34,7 @@ from relgraph_vision.sim._bodies import (
     paint_texture,
     quat_matrix,
 )
-from relgraph_vision.sim._camera import Camera, draw_camera
+from relgraph_vision.sim._camera import CLIP, Camera, draw_camera
 from relgraph_vision.sim._pile import TRIES, yaw_quat
 from relgraph_vision.sim._pybullet import load_pybullet
 from relgraph_vision.sim._truth import (
@@ -54,7 +53,13 @@ from relgraph_vision.sim._world import (
     DISTURB_METRES,
     MODES,
     PickResult,
+    WorldClosedError,
+    WorldTypeError,
+    WorldValueError,
+    check_pick_object,
     check_pile_arguments,
+    check_world_size,
+    view_number,
 )
 from relgraph_vision.sim.depth import D435, DepthNoise, Observation
 
@@ -64,6 +69,7 @@ __all__ = [
     "GRIPPER_SPEED",
     "HOLD_NEWTONS",
     "LIFT_METRES",
+    "LOOK_SCALE",
     "MODES",
     "PHYSICS_VERSION",
     "REMOVAL_METRES",
@@ -94,6 +100,8 @@ GRIPPER_SPEED = 0.15
 HOLD_NEWTONS = 200.0
 _TRACK_STEPS = 4  # physics steps between checks of what moved during a lift
 _CLEARANCE = 0.02  # metres between a carried body's bounding sphere and the pile's top
+#: A closer look comes this share of the world camera's distance to the point it looks at.
+LOOK_SCALE = 0.5
 #: The settled pile spans this share of the image (its widest side), drawn per pile.
 FILL = (0.6, 0.85)
 
@@ -278,6 +286,7 @@ class PhysicsWorld:
     def observe(self) -> np.ndarray:
         """An RGB image of the pile as it is now: uint8, shape (H, W, 3)."""
         self._ensure_truth()
+        self._looks += 1
         return self._rgb.copy()
 
     def truth(self) -> relgraph.Scene:
@@ -324,19 +333,128 @@ class PhysicsWorld:
         True
         """
         self._ensure_truth()
-        depth = self._depth.copy()
+        self._looks += 1
+        return self._observation(0, noise)
+
+    @property
+    def looks(self) -> int:
+        """Images taken so far: calls of ``observe``, ``observe_rgbd`` and ``look``."""
+        return self._looks
+
+    def look(
+        self,
+        u: float,
+        v: float,
+        *,
+        view: int | Observation | None = None,
+        distance: float | None = None,
+        noise: DepthNoise | None = D435,
+    ) -> Observation:
+        """A closer look, as a wrist camera gives: the camera comes towards the point seen at
+        pixel ``(u, v)`` of ``view`` and looks at it from ``distance``.
+
+        The point is the pixel's exact depth back-projected (where nothing is seen, the pixel's
+        ray meets the table plane). The camera keeps the world camera's direction, light, image
+        size and intrinsics; only its target and distance change. The view lasts until the next
+        pick: ``pick(detection, view=observation)`` takes a detection made in it.
+
+        Parameters
+        ----------
+        u, v : float
+            Pixel (x right, y down) of the image of ``view``; inside it.
+        view : int or Observation, optional
+            The view the pixel is in: default 0, ``observe()``'s image.
+        distance : float, optional
+            Metres from the point, in ``(CLIP[0], camera.distance]``; default ``LOOK_SCALE``
+            times the world camera's distance (twice as close, twice as large).
+        noise : DepthNoise or None
+            The depth noise, as :meth:`observe_rgbd`.
+
+        Returns
+        -------
+        Observation
+            Its ``view`` is the look's number (1, 2, ... in the world's life).
+
+        Raises
+        ------
+        WorldTypeError, WorldValueError
+            A pixel or distance of the wrong type or out of range; a view that does not exist
+            or was taken before the last pick.
+        WorldClosedError
+            After :meth:`close`.
+
+        Examples
+        --------
+        >>> with PhysicsWorld(0, n_objects=2, size=64) as world:
+        ...     near = world.look(32, 32)
+        ...     far = world.observe_rgbd(None)
+        >>> near.view, near.rgb.shape
+        (1, (64, 64, 3))
+        >>> bool(np.median(near.depth[near.depth > 0]) < np.median(far.depth[far.depth > 0]))
+        True
+        """
+        self._ensure_truth()
+        number = view_number(view)
+        camera, depth = self._view(number)[:2]
+        for name, value in (("u", u), ("v", v)):
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.integer, np.floating)
+            ):
+                raise WorldTypeError(f"{name} must be a number; got {value!r}"[:200])
+        if not (-0.5 <= u <= camera.width - 0.5 and -0.5 <= v <= camera.height - 0.5):
+            raise WorldValueError(
+                f"pixel ({u!r}, {v!r}) is outside view {number}'s "
+                f"{camera.width} x {camera.height} image"
+            )
+        if distance is None:
+            distance = LOOK_SCALE * self._camera.distance
+        if isinstance(distance, bool) or not isinstance(distance, (int, float, np.floating)):
+            raise WorldTypeError(f"distance must be a number of metres; got {distance!r}"[:200])
+        if not CLIP[0] < distance <= self._camera.distance:
+            raise WorldValueError(
+                f"distance must be in ({CLIP[0]}, {self._camera.distance:.3f}] metres (no "
+                f"farther than the world camera); got {distance!r}"
+            )
+        point = _seen_point(camera, depth, float(u), float(v))
+        close = replace(camera, target=tuple(float(c) for c in point), distance=float(distance))
+        rgb, exact, seg = self._render(close)
+        self._views.append((close, exact, seg, rgb, self._picks))
+        self._looks += 1
+        return self._observation(len(self._views) - 1, noise)
+
+    def _view(self, number: int):
+        """(camera, exact depth, PyBullet segmentation, rgb) of view ``number``, refused when
+        it does not exist or the pile has changed since (a pick)."""
+        if number == 0:
+            return self._camera, self._depth, self._seg, self._rgb
+        if number >= len(self._views):
+            raise WorldValueError(
+                f"view {number} does not exist: {len(self._views) - 1} closer looks were taken"
+            )
+        camera, depth, seg, rgb, picks = self._views[number]
+        if picks != self._picks:
+            raise WorldValueError(
+                f"view {number} was taken before the last pick and shows the pile as it was; "
+                "look again"
+            )
+        return camera, depth, seg, rgb
+
+    def _observation(self, number: int, noise: DepthNoise | None) -> Observation:
+        camera, depth, seg, rgb = self._view(number)
+        depth = depth.copy()
         if noise is not None:
-            rng = np.random.default_rng([*self._seed, self._picks, 11])
-            depth = noise.apply(depth, self._rgb, rng, self._camera.intrinsics)
+            stream = [*self._seed, self._picks, 11] + ([number] if number else [])
+            depth = noise.apply(depth, rgb, np.random.default_rng(stream), camera.intrinsics)
         ids = np.zeros(max(self._uids | {self._table}) + 2, np.int32)
         for b in self._bodies:
             ids[b.uid] = int(b.id)
         return Observation(
-            rgb=self._rgb.copy(),
+            rgb=rgb.copy(),
             depth=depth,
-            segmentation=ids[self._seg],  # -1 (nothing) reads the last entry, 0
-            intrinsics=self._camera.intrinsics,
-            table_plane=self._camera.table_plane,
+            segmentation=ids[seg],  # -1 (nothing) reads the last entry, 0
+            intrinsics=camera.intrinsics,
+            table_plane=camera.table_plane,
+            view=number,
         )
 
     def instance_masks(self) -> np.ndarray:
@@ -345,12 +463,14 @@ class PhysicsWorld:
         self._ensure_truth()
         return self._masks.copy()
 
-    def pick(self, obj: relgraph.SceneObject) -> PickResult:
+    def pick(self, obj: relgraph.SceneObject, view: int | Observation | None = None) -> PickResult:
         """Grasp the body under ``obj``, lift it and carry it away, let the rest settle and
         report what moved.
 
         The grasped body is the one at the centre of ``obj``'s top grasp (highest score) in the
-        segmentation of ``observe()``'s image; when the centre is on the table (a tape's hole),
+        segmentation of the image ``obj`` was detected in (``view``: default ``observe()``'s;
+        a closer look's observation or its number for a detection made in that look: the
+        world finds the body through that view's camera); when the centre is on the table (a tape's hole),
         the body both fingers meet along the closing line. An object without grasps is taken by
         the body whose visible mask covers most of its box. A detection over nothing (table,
         background, two different bodies) is a failed grasp: nothing is removed or moves.
@@ -371,17 +491,33 @@ class PhysicsWorld:
         Parameters
         ----------
         obj : relgraph.SceneObject
-            A detection in ``observe()``'s image, or an object of ``truth()``.
+            A detection in the image of ``view``, or an object of ``truth()``.
+        view : int or Observation, optional
+            The view ``obj`` was detected in (0, the default, is ``observe()``'s image).
 
         Returns
         -------
         PickResult
             ``moved`` holds each other object's largest displacement (m) and rotation
             (degrees) during the pick.
+
+        Raises
+        ------
+        WorldTypeError
+            ``obj`` is not a ``relgraph.SceneObject``, or ``view`` not a view.
+        WorldValueError
+            ``obj`` has neither grasp nor box, or ``view`` does not exist or is older than
+            the last pick.
+        WorldClosedError
+            After :meth:`close`.
+
+        Grasps far wider than the image or centred off it cost no more than one crossing of
+        the image (a grasp centred off the image and reaching no body fails).
         """
+        check_pick_object(obj)
         pb, c = self._pb, self._client
         self._ensure_truth()
-        uid = self._grasped(obj)
+        uid = self._grasped(obj, self._view(view_number(view))[2])
         if uid is None:
             return PickResult(
                 picked=None, disturbed=(), moved={b.id: (0.0, 0.0) for b in self._bodies}
@@ -413,6 +549,7 @@ class PhysicsWorld:
         self._remove_lost()
         self._picks += 1
         self._scene = None
+        self._views = self._views[:1] + [(None, None, None, None, -1)] * (len(self._views) - 1)
         return PickResult(picked=body.id, disturbed=disturbed, moved=moved)
 
     def _lift(self, body: Body, track) -> None:
@@ -479,13 +616,15 @@ class PhysicsWorld:
         self._client = None
         self._tmp = None
         self._pb = load_pybullet()
-        self._hw = check_size(size)
+        self._hw = check_world_size(size)
         self._client = self._pb.connect(self._pb.DIRECT)
         self._tmp = Path(tempfile.mkdtemp(prefix="relgraph-sim-"))
         self._textures = 0
         self._bodies: list[Body] = []
         self._scene = None
         self._picks = 0
+        self._looks = 0
+        self._views: list[tuple] = [(None, None, None, None, 0)]  # 0: the world camera's
 
     def _reset(self, rng: np.random.Generator) -> None:
         """Empty the world and build the table with a fresh texture."""
@@ -665,6 +804,8 @@ class PhysicsWorld:
         return np.ascontiguousarray(rgb), depth, np.asarray(seg, np.int64).reshape(hw)
 
     def _ensure_truth(self) -> None:
+        if getattr(self, "_client", None) is None:
+            raise WorldClosedError("this PhysicsWorld is closed; build a new one")
         if self._scene is not None:
             return
         rgb, depth, seg = self._render(self._camera)
@@ -766,17 +907,18 @@ class PhysicsWorld:
     def _uids(self) -> frozenset[int]:
         return frozenset(b.uid for b in self._bodies)
 
-    def _grasped(self, obj: relgraph.SceneObject) -> int | None:
+    def _grasped(self, obj: relgraph.SceneObject, seg: np.ndarray) -> int | None:
+        """The body a pick of ``obj`` takes, seen through the segmentation ``seg`` of its view."""
         if obj.grasps:
             top = max(obj.grasps, key=lambda g: g.score)
-            return grasp_target(self._seg, [top.x, top.y, top.w, top.h, top.theta], self._uids)
+            return grasp_target(seg, [top.x, top.y, top.w, top.h, top.theta], self._uids)
         if obj.bbox is None:
             return None
-        x1, y1, x2, y2 = obj.bbox
-        h, w = self._seg.shape
+        x1, y1, x2, y2 = (min(max(float(v), -1.0), 1e6) for v in obj.bbox)
+        h, w = seg.shape
         c0, c1 = max(0, int(math.floor(x1))), min(w, int(math.ceil(x2)) + 1)
         r0, r1 = max(0, int(math.floor(y1))), min(h, int(math.ceil(y2)) + 1)
-        crop = self._seg[r0:r1, c0:c1]
+        crop = seg[r0:r1, c0:c1]
         best, count = None, 0
         for uid in self._uids:
             n = int(np.count_nonzero(crop == uid))
@@ -785,6 +927,20 @@ class PhysicsWorld:
         return best
 
     # --- truth from physics -------------------------------------------------------------------
+
+
+def _seen_point(camera: Camera, depth: np.ndarray, u: float, v: float) -> np.ndarray:
+    """The world point seen at pixel ``(u, v)``: its exact ``depth`` back-projected, or where
+    nothing is seen, where the pixel's ray meets the table top (else the camera's target)."""
+    fx, fy, cx, cy = camera.intrinsics
+    h, w = depth.shape
+    z = float(depth[min(h - 1, max(0, round(v))), min(w - 1, max(0, round(u)))])
+    ray = camera.rotation.T @ np.array([(u - cx) / fx, (v - cy) / fy, 1.0])  # world, per metre z
+    if z > 0:
+        return camera.eye + z * ray
+    if ray[2] < -1e-9:
+        return camera.eye + (-camera.eye[2] / ray[2]) * ray
+    return np.asarray(camera.target, np.float64)
 
 
 def physics_scene(

@@ -168,3 +168,72 @@ def test_pick_refuses_what_is_not_an_object():
         world.pick("1")
     with pytest.raises(ValueError, match="neither a grasp nor a box"):
         world.pick(relgraph.SceneObject(id="x", label="cup"))
+
+
+def test_the_flat_world_has_no_closer_look():
+    """FlatWorld.look raises LookNotSupportedError (a NotImplementedError) naming the physics world."""
+    from relgraph_vision.sim import LookNotSupportedError
+
+    with pytest.raises(LookNotSupportedError, match="physics world") as err:
+        FlatWorld(3, under="tape", size=96).look(10, 10)
+    assert isinstance(err.value, NotImplementedError)
+
+
+@pytest.mark.parametrize("obj", [None, "1", {"id": "1"}])
+def test_flat_pick_of_a_non_object_is_a_type_error(obj):
+    """FlatWorld.pick(None | "1" | dict) raises the project's TypeError, as the physics world."""
+    from relgraph_vision.sim import WorldTypeError
+
+    with pytest.raises(WorldTypeError, match="relgraph.SceneObject"):
+        FlatWorld(3, under="tape", size=96).pick(obj)
+
+
+def test_flat_pick_has_one_view_and_bounds_huge_grasps():
+    """Only view 0 exists; a grasp 10^12 px wide is clipped to the image, not drawn whole."""
+    from relgraph_vision.sim import WorldValueError
+
+    world = FlatWorld(3, under="tape", size=96)
+    tape = world.truth().get(world.target)
+    with pytest.raises(WorldValueError, match="one view"):
+        world.pick(tape, view=1)
+    huge = relgraph.Grasp(x=48.0, y=48.0, w=1e12, h=1e12, theta=30.0)
+    assert isinstance(
+        world.pick(relgraph.SceneObject(id="d", label="box", grasps=(huge,))), PickResult
+    )
+    far = relgraph.Grasp(x=1e12, y=-1e12, w=10.0, h=10.0, theta=0.0)
+    assert world.pick(relgraph.SceneObject(id="d", label="box", grasps=(far,))).failed
+
+
+def test_clipping_keeps_the_pixels_of_a_grasp_inside_the_image():
+    """A rectangle near the image is filled as it is; one reaching 10^6-10^12 px beyond it is
+    cut first and fills the pixels whose centres it covers (off only within 1.5 px of an edge)."""
+    from relgraph_vision.geometry import grasps_to_corners
+    from relgraph_vision.sim.flat import _clip_polygon
+
+    rng = np.random.default_rng(2)
+    near = grasps_to_corners(np.array([[20.0, 30.0, 50.0, 10.0, 30.0]])).reshape(4, 2)
+    assert _clip_polygon(near, 40, 40) is near
+    v, u = np.mgrid[0:40, 0:40].astype(np.float64)
+    for _ in range(200):
+        x, y, theta = rng.uniform(-20, 60), rng.uniform(-20, 60), rng.uniform(-90, 90)
+        w, h = 10.0 ** rng.uniform(6, 12), rng.uniform(4, 30)
+        corners = grasps_to_corners(np.array([[x, y, w, h, theta]])).reshape(4, 2)
+        cut = np.zeros((40, 40), np.uint8)
+        inside = _clip_polygon(corners, 40, 40)
+        if len(inside) >= 3:
+            cv2.fillConvexPoly(cut, np.round(inside).astype(np.int32), 1)
+        t = np.radians(theta)
+        along = (u - x) * np.cos(t) + (v - y) * np.sin(t)
+        across = -(u - x) * np.sin(t) + (v - y) * np.cos(t)
+        exact = (np.abs(along) <= w / 2) & (np.abs(across) <= h / 2)
+        edge = np.abs(np.abs(across) - h / 2) < 1.5
+        assert not ((cut.astype(bool) != exact) & ~edge).any()
+
+
+@pytest.mark.parametrize("size", ["64", 64.9, True])
+def test_flat_sizes_that_are_not_ints_are_refused(size):
+    """FlatWorld(size="64" | 64.9 | True) is refused, not converted."""
+    from relgraph_vision.sim import WorldTypeError
+
+    with pytest.raises(WorldTypeError, match="size"):
+        FlatWorld(0, size=size)

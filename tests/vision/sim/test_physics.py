@@ -314,3 +314,163 @@ def test_a_lifted_card_takes_the_pen_on_it_along():
         result = world.pick(_by_id(world.truth(), ids["pen"]))
         assert result.picked == ids["pen"] and not result.collapse
         assert result.moved[ids["card"]][0] < 0.002
+
+
+# --- closer looks -----------------------------------------------------------------------------
+def _apart() -> PhysicsWorld:
+    """Two boxes apart on the table."""
+    return PhysicsWorld.from_placements(
+        [Placement("box", x=-0.08), Placement("box", x=0.08)], size=SIZE
+    )
+
+
+def _centre(mask: np.ndarray) -> tuple[float, float]:
+    rows, cols = np.nonzero(mask)
+    return float(cols.mean()), float(rows.mean())
+
+
+def test_a_closer_look_sees_the_point_nearer_and_larger():
+    """look(u, v) centres a second camera on the point seen at (u, v), from half the distance:
+    that object fills more of the image, nearer, and the view is numbered 1, 2, ..."""
+    with _apart() as world:
+        far = world.observe_rgbd(None)
+        u, v = _centre(far.segmentation == 2)
+        near = world.look(u, v, noise=None)
+        assert near.view == 1 and near.rgb.shape == far.rgb.shape
+        assert near.intrinsics == far.intrinsics
+        mine_far, mine_near = far.segmentation == 2, near.segmentation == 2
+        assert mine_near.sum() > 2.5 * mine_far.sum()
+        assert np.median(near.depth[mine_near]) < 0.7 * np.median(far.depth[mine_far])
+        cu, cv = _centre(mine_near)  # the looked-at object is in the middle of the new image
+        assert abs(cu - SIZE / 2) < SIZE / 4 and abs(cv - SIZE / 2) < SIZE / 4
+        assert world.look(u, v, distance=0.2).view == 2 and world.looks == 3
+
+
+def test_pick_takes_a_detection_from_the_view_it_was_made_in():
+    """A grasp in a closer look's pixels picks the body seen there in that look, though the
+    same pixel of the world camera's image shows something else."""
+    with _apart() as world:
+        far = world.observe_rgbd(None)
+        near = world.look(*_centre(far.segmentation == 1), noise=None)
+        here = (near.segmentation == 1) & (far.segmentation != 1)
+        assert here.any()
+        rows, cols = np.nonzero(here)
+        k = len(rows) // 2
+        grasp = relgraph.Grasp(x=float(cols[k]), y=float(rows[k]), w=4, h=2, theta=0)
+        obj = relgraph.SceneObject(id="d", label="box", grasps=(grasp,))
+        assert world.pick(obj, view=near).picked == "1"
+
+
+def test_views_are_checked_and_expire_with_a_pick():
+    """A view that does not exist, is not a view, or was taken before the last pick is refused;
+    so are pixels off the image and distances beyond the world camera's."""
+    from relgraph_vision.sim import WorldTypeError, WorldValueError
+
+    with _apart() as world:
+        near = world.look(SIZE / 2, SIZE / 2)
+        with pytest.raises(WorldValueError, match="outside"):
+            world.look(SIZE + 3, 0)
+        with pytest.raises(WorldValueError, match="distance"):
+            world.look(1, 1, distance=world.camera.distance * 2)
+        with pytest.raises(WorldTypeError, match="u must be a number"):
+            world.look("1", 1)
+        with pytest.raises(WorldValueError, match="does not exist"):
+            world.look(1, 1, view=7)
+        with pytest.raises(WorldTypeError, match="view"):
+            world.pick(_by_id(world.truth(), "1"), view="1")
+        world.pick(_by_id(world.truth(), "2"))
+        with pytest.raises(WorldValueError, match="before the last pick"):
+            world.pick(_by_id(world.truth(), "1"), view=near)
+        with pytest.raises(WorldValueError, match="before the last pick"):
+            world.look(1, 1, view=near.view)
+        assert world.look(SIZE / 2, SIZE / 2).view == 2  # numbers are never reused
+
+
+# --- bad calls --------------------------------------------------------------------------------
+@pytest.mark.parametrize("obj", [None, "1", {"id": "1"}, 3])
+def test_pick_of_a_non_object_is_a_type_error(obj):
+    """pick(None | "1" | dict | int) raises the project's TypeError naming what it got."""
+    from relgraph_vision.sim import WorldTypeError
+
+    with _stack() as world:
+        with pytest.raises(WorldTypeError, match="relgraph.SceneObject") as err:
+            world.pick(obj)
+        assert isinstance(err.value, TypeError) and isinstance(err.value, relgraph.RelGraphError)
+
+
+def test_huge_grasps_are_bounded_by_the_image():
+    """A grasp 10^12 px wide, or centred 10^12 px off the image, walks the image at most once:
+    it returns instead of allocating terabytes (or running for minutes at 4e7 px)."""
+
+    def grasping(x, y, w, theta=0.0):
+        grasp = relgraph.Grasp(x=x, y=y, w=w, h=2, theta=theta)
+        return relgraph.SceneObject(id="d", label="box", grasps=(grasp,))
+
+    with _stack() as world:
+        assert world.pick(grasping(1e12, 5.0, 1e12)).failed  # one finger never meets a body
+        assert world.pick(grasping(-1e12, 5.0, 10.0)).failed  # nowhere near the image
+        assert world.pick(grasping(1e12, 1e12, 1e12, 45.0)).failed
+        assert isinstance(world.pick(grasping(SIZE / 2, 2.0, 4e7)), PickResult)
+    with _stack() as world:
+        huge_box = relgraph.SceneObject(id="d", label="box", bbox=(-1e12, -1e12, 1e12, 1e12))
+        assert world.pick(huge_box).picked in {"1", "2"}
+
+
+def test_grasp_target_bounded_walk_matches_the_full_walk():
+    """Walking only the steps that can fall in the image gives the full walk's answer."""
+    rng = np.random.default_rng(5)
+    seg = rng.choice([-1, 0, 3, 4], size=(20, 30), p=[0.4, 0.3, 0.2, 0.1])
+    uids = frozenset({3, 4})
+
+    def full(grasp):
+        import math
+
+        h, w = seg.shape
+        x, y, width, _, theta = grasp
+        cx, cy = int(round(x)), int(round(y))
+        if 0 <= cx < w and 0 <= cy < h and int(seg[cy, cx]) in uids:
+            return int(seg[cy, cx])
+        ux, uy = math.cos(math.radians(theta)), math.sin(math.radians(theta))
+        met = []
+        for sign in (-1.0, 1.0):
+            hit = None
+            for s in np.arange(1.0, width / 2 + 1.0):
+                px, py = int(round(x + sign * s * ux)), int(round(y + sign * s * uy))
+                if 0 <= px < w and 0 <= py < h and int(seg[py, px]) in uids:
+                    hit = int(seg[py, px])
+                    break
+            met.append(hit)
+        return met[0] if met[0] is not None and met[0] == met[1] else None
+
+    for _ in range(3000):
+        grasp = [
+            rng.uniform(-40, 70),
+            rng.uniform(-40, 60),
+            rng.uniform(0, 150),
+            2.0,
+            rng.choice([0.0, 90.0, 180.0, rng.uniform(-180, 180)]),
+        ]
+        assert grasp_target(seg, grasp, uids) == full(grasp), grasp
+
+
+@pytest.mark.parametrize("size", ["64", 64.9, True, (64, "64"), (64.0, 64)])
+def test_sizes_that_are_not_ints_are_refused(size):
+    """PhysicsWorld(size="64" | 64.9 | True) is refused, not converted."""
+    from relgraph_vision.sim import WorldTypeError
+
+    with pytest.raises(WorldTypeError, match="size"):
+        PhysicsWorld(0, size=size)
+
+
+def test_a_closed_world_says_so():
+    """observe, truth, look and pick after close() raise WorldClosedError."""
+    from relgraph_vision.sim import WorldClosedError
+
+    world = _stack()
+    box = _by_id(world.truth(), "1")
+    world.close()
+    for call in (world.observe, world.truth, world.observe_rgbd, lambda: world.look(1, 1)):
+        with pytest.raises(WorldClosedError, match="closed"):
+            call()
+    with pytest.raises(WorldClosedError, match="closed"):
+        world.pick(box)
