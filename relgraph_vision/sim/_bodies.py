@@ -72,6 +72,7 @@ class BodySpec:
     decals: list[tuple] = field(default_factory=list)  # (kind, xy points (m), colour, thickness)
     # Built once per spec (a placement tried again reuses them).
     mesh: tuple | None = field(default=None, repr=False, compare=False)
+    lists: dict | None = field(default=None, repr=False, compare=False)  # for PyBullet's calls
     texture: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 

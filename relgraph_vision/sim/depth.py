@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from relgraph_vision.sim._camera import Intrinsics
@@ -103,9 +104,11 @@ class DepthNoise:
         u_dark = rng.random((h, w))
         out = z + self.sigma * z**2 * normal
         valid = (z >= self.range[0]) & (z <= self.range[1])
-        padded = np.pad(z, 1, mode="edge")
-        windows = np.lib.stride_tricks.sliding_window_view(padded, (3, 3))
-        jump = windows.max(axis=(-1, -2)) - windows.min(axis=(-1, -2))
+        # The 3 x 3 max and min (edge pixels repeated): OpenCV's morphology, exact for floats.
+        square = np.ones((3, 3), np.uint8)
+        jump = cv2.dilate(z, square, borderType=cv2.BORDER_REPLICATE) - cv2.erode(
+            z, square, borderType=cv2.BORDER_REPLICATE
+        )
         valid &= ~((jump > self.edge_metres) & (u_edge < self.edge_drop))
         brightness = np.asarray(rgb, np.float64).mean(axis=-1)
         valid &= ~((brightness < self.dark) & (u_dark < self.dark_drop))
@@ -127,14 +130,20 @@ class DepthNoise:
         fx, fy, cx, cy = (float(v) for v in intrinsics)
         z = np.asarray(depth, np.float64)
         h, w = z.shape
-        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-        pts = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=-1)
-        du = np.gradient(pts, axis=1)
-        dv = np.gradient(pts, axis=0)
-        n = np.cross(du, dv)
-        norm = np.linalg.norm(n, axis=-1)
-        ray = pts / np.maximum(np.linalg.norm(pts, axis=-1, keepdims=True), 1e-12)
-        cos = np.abs((n * ray).sum(axis=-1)) / np.maximum(norm, 1e-12)
+        u = np.arange(w, dtype=np.float64)[None, :]
+        v = np.arange(h, dtype=np.float64)[:, None]
+        pts = ((u - cx) * z / fx, (v - cy) * z / fy, z)
+        du = [np.gradient(p, axis=1) for p in pts]
+        dv = [np.gradient(p, axis=0) for p in pts]
+        n = (  # du x dv, component by component
+            du[1] * dv[2] - du[2] * dv[1],
+            du[2] * dv[0] - du[0] * dv[2],
+            du[0] * dv[1] - du[1] * dv[0],
+        )
+        norm = np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+        length = np.sqrt(pts[0] ** 2 + pts[1] ** 2 + pts[2] ** 2)
+        dot = n[0] * pts[0] + n[1] * pts[1] + n[2] * pts[2]
+        cos = np.abs(dot / np.maximum(length, 1e-12)) / np.maximum(norm, 1e-12)
         angle = np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
         return np.where((norm > 0) & (z > 0), angle, 90.0)
 

@@ -700,14 +700,14 @@ class PhysicsWorld:
                 collisionFrameOrientations=[list(p.quat) for p in colliding],
                 physicsClientId=c,
             )
-        vis = pb.createVisualShape(
-            pb.GEOM_MESH,
-            vertices=verts.tolist(),
-            indices=tris.reshape(-1).tolist(),
-            uvs=uvs.tolist(),
-            normals=norms.tolist(),
-            physicsClientId=c,
-        )
+        if spec.lists is None:  # a placement tried again reuses them
+            spec.lists = {
+                "vertices": verts.tolist(),
+                "indices": tris.reshape(-1).tolist(),
+                "uvs": uvs.tolist(),
+                "normals": norms.tolist(),
+            }
+        vis = pb.createVisualShape(pb.GEOM_MESH, **spec.lists, physicsClientId=c)
         uid = pb.createMultiBody(
             spec.mass, col, vis, basePosition=pos, baseOrientation=quat, physicsClientId=c
         )
