@@ -20,7 +20,7 @@ import torch
 
 from relgraph_vision.images import write_rgb
 from relgraph_vision.io import load_model
-from relgraph_vision.sim import POLICIES, episode_strip, run_episode, run_episodes
+from relgraph_vision.sim import POLICIES, SENSORS, episode_strip, run_episode, run_episodes
 from relgraph_vision.sim.episodes import episode_target, world_factory
 
 
@@ -32,6 +32,7 @@ def main() -> int:
     parser.add_argument("--size", type=int, default=320)
     parser.add_argument("--model", default=None, help="model file (default: the shipped one)")
     parser.add_argument("--policies", nargs="+", choices=POLICIES, default=list(POLICIES))
+    parser.add_argument("--sensor", choices=SENSORS, help="rgb or rgbd (default: the world's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--json", type=Path, help="write every summary here (a list)")
     parser.add_argument("--strip", type=Path, help="write one episode's picture strip here")
@@ -52,6 +53,7 @@ def main() -> int:
             model=model,
             size=args.size,
             progress=sys.stderr.isatty(),
+            sensor=args.sensor,
         )
         summaries.append(summary)
         print(f"{policy}: done", file=sys.stderr)
@@ -62,15 +64,17 @@ def main() -> int:
         f"{os.cpu_count()} CPUs, torch {torch.__version__}, {args.threads} thread(s)\n"
     )
     print(
-        "| policy | success | collapse | failed grasps | picks | oracle picks | ms / decision "
+        "| policy | success | collapse | failed grasps | picks | oracle picks | looks "
+        "| moved (cm) | ms / decision "
         "| outcomes (target / collapse / 2 failed grasps / pick limit / gave up) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for s in summaries:
         outcomes = " / ".join(str(v) for v in s["outcomes"].values())
         print(
             f"| {s['policy']} | {s['success_rate']:.0%} | {s['collapse_rate']:.0%} "
             f"| {s['failed_grasp_rate']:.1%} | {s['mean_picks']:.2f} | {s['mean_picks_oracle']:.2f} "
+            f"| {s['mean_looks']:.2f} | {s['mean_displacement_cm']:.1f} "
             f"| {s['ms_per_decision']:.1f} | {outcomes} |"
         )
     if args.json is not None:
