@@ -11,6 +11,7 @@ from relgraph_vision.commands._options import (
     add_min_success_option,
     add_model_options,
     add_policy_option,
+    add_sensor_option,
     add_world_option,
     check_min_success,
     check_model,
@@ -19,7 +20,7 @@ from relgraph_vision.commands._options import (
     check_target,
     check_world,
 )
-from relgraph_vision.commands.task import add_sensor_option, check_sensor_option
+from relgraph_vision.commands.task import world_sensor
 from relgraph_vision.demo import check_output_folder, demo, demo_report
 
 __all__ = ["configure_demo", "run_demo"]
@@ -54,7 +55,9 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     add_policy_option(parser)
     add_min_success_option(parser, help="success floor for the plans, in [0, 1] (default none)")
     add_model_options(parser)
-    add_sensor_option(parser)
+    add_sensor_option(
+        parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
+    )
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -66,7 +69,7 @@ def _check_args(args: argparse.Namespace) -> None:
     check_target(args)
     check_output_folder(args.out, "--out")
     check_world(args, "; or run with --world flat")
-    check_sensor_option(args)
+    args.sensor = world_sensor(args)
 
 
 def run_demo(args: argparse.Namespace) -> int:

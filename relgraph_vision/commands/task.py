@@ -14,39 +14,31 @@ from relgraph_vision.commands._options import (
     add_min_success_option,
     add_model_options,
     add_policy_option,
+    add_sensor_option,
     add_world_option,
     check_min_success,
     check_model,
     check_score_threshold,
     check_seed,
+    check_sensor,
     check_target,
     check_world,
 )
 
-__all__ = ["add_sensor_option", "check_sensor_option", "configure_task", "run_task"]
+__all__ = ["configure_task", "run_task", "world_sensor"]
 
 
-def add_sensor_option(parser: argparse.ArgumentParser) -> None:
-    """``--sensor rgb|rgbd``: what the detecting policies look with (default: the world's)."""
-    from relgraph_vision.sim import SENSORS
-
-    parser.add_argument(
-        "--sensor",
-        choices=SENSORS,
-        help="what the detecting policies look with: rgb, or rgbd (colour and depth; the "
-        "depth reaches a model that reads it) (default rgbd in the physics world, rgb in "
-        "the flat world, which has no depth camera)",
-    )
-
-
-def check_sensor_option(args: argparse.Namespace) -> None:
-    """``--sensor rgbd`` needs a world with a depth camera."""
+def world_sensor(args: argparse.Namespace) -> str:
+    """The sensor the detecting policies look with: ``--sensor``, by default the world's
+    (rgbd where it has a depth camera); ``--sensor rgbd`` in a world without one is refused."""
     from relgraph_vision.sim.episodes import default_sensor, world_factory
 
-    if args.sensor == "rgbd" and default_sensor(world_factory(args.world)[1]) == "rgb":
-        raise UsageError(
-            f"--sensor rgbd: the {args.world} world has no depth camera; use --sensor rgb"
-        )
+    has_depth = default_sensor(world_factory(args.world)[1]) == "rgbd"
+    return check_sensor(
+        args,
+        has_depth=has_depth,
+        needs=f"the {args.world} world has no depth camera (use --sensor rgb)",
+    )
 
 
 def configure_task(parser: argparse.ArgumentParser) -> None:
@@ -82,7 +74,9 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
         "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
     )
     add_model_options(parser)
-    add_sensor_option(parser)
+    add_sensor_option(
+        parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -116,7 +110,7 @@ def run_task(args: argparse.Namespace) -> int:
 
     _check_args(args)
     check_world(args)
-    check_sensor_option(args)
+    args.sensor = world_sensor(args)
     summary = run_episodes(
         args.world,
         args.policy,
