@@ -22,7 +22,9 @@ def format_plan(
 
     A step is named by its label, followed by ``[id]`` when the id differs. Every step shows its
     risk; a step with objects resting on it says ``after`` them; a step a success floor added
-    says how much risk it takes off the later steps (:attr:`Step.risk_removed`). The header
+    says how much risk it takes off the later steps (:attr:`Step.risk_removed`); a step whose
+    object may not exist (a plan with ``existence="score"``, :attr:`Step.exists` below 1) shows
+    ``exists p = …``, with the same digits as a risk. The header
     gives the goal, the number of steps, the success probability, whether it is exact and,
     with a floor, whether it is met.
 
@@ -84,6 +86,16 @@ def format_plan(
     'cup (risk 0.00, added: removes risk 0.30) -> tape (risk 0.00); success probability 1.00 (exact), floor 0.90 met'
     >>> format_plan(plan(unsure, "tape"), digits=2, oneline=True, summary=False)
     'tape (risk 0.30)'
+
+    With ``existence="score"`` an object the detector is unsure of says so:
+
+    >>> pile = {"objects": [{"id": "card", "label": "card", "score": 0.4},
+    ...                     {"id": "tape", "label": "tape"}],
+    ...         "relations": [{"subject": "card", "object": "tape", "kind": "on"}]}
+    >>> print(format_plan(plan(pile, "tape", existence="score"), repairs=False), end="")
+    plan for 'tape': 2 steps, success probability 1.000 (exact)
+      1. card  risk 0.000  exists p = 0.400
+      2. tape  risk 0.000  after card
     """
     if not isinstance(plan, Plan):
         raise TypeError(f"format_plan takes a relgraph.Plan, got {type(plan).__name__}")
@@ -94,7 +106,8 @@ def format_plan(
         parts = [
             " -> ".join(
                 f"{name} (risk {step.risk:.{digits}f}"
-                + (f", {_removes(step, digits)})" if step.added else ")")
+                + "".join(f", {note}" for note in _notes(step, digits))
+                + ")"
                 for step, name in zip(plan.steps, names, strict=True)
             )
             or "no steps"
@@ -116,8 +129,7 @@ def format_plan(
         line = f"  {number:>{number_width}}. {name:<{width}}  risk {step.risk:.{digits}f}"
         if step.blocked_by:
             line += "  after " + ", ".join(step.blocked_by)
-        if step.added:
-            line += f"  {_removes(step, digits)}"
+        line += "".join(f"  {note}" for note in _notes(step, digits))
         lines.append(line)
     if repairs:
         if plan.repairs:
@@ -133,9 +145,14 @@ def _name(step: Step) -> str:
     return step.label if step.label == step.object_id else f"{step.label} [{step.object_id}]"
 
 
-def _removes(step: Step, digits: int) -> str:
-    """What a step a success floor added takes off the later steps."""
-    return f"added: removes risk {step.risk_removed:.{digits}f}"
+def _notes(step: Step, digits: int) -> list[str]:
+    """What a step says besides its risk: what a floor's addition removes, an unsure existence."""
+    notes = []
+    if step.added:
+        notes.append(f"added: removes risk {step.risk_removed:.{digits}f}")
+    if step.exists is not None and step.exists < 1.0:
+        notes.append(f"exists p = {step.exists:.{digits}f}")
+    return notes
 
 
 def _summary(plan: Plan, digits: int) -> str:

@@ -14,7 +14,7 @@ import numpy as np
 from relgraph._errors import SceneError
 from relgraph._floor import FLOOR_EXACT_LIMIT, check_floor, floor_choice
 from relgraph._order import ORDER_EXACT_LIMIT, Choice, plain_choice
-from relgraph._resolved import Resolved, resolved
+from relgraph._resolved import Resolved, check_existence, resolved, resolved_for
 from relgraph._results import Plan, Resolution, Step, Violation
 from relgraph._scene import Scene, _construct, _id_list, as_scene
 
@@ -98,6 +98,7 @@ def plan(
     target: str | None = None,
     *,
     min_success: float | None = None,
+    existence: str | None = None,
 ) -> Plan:
     """Return the safest leaf-first pick order for the scene or for one target.
 
@@ -124,6 +125,17 @@ def plan(
         default) and 0 give the plain plan. Without a target the floor changes nothing: the
         plan must pick every object, and its order already has the highest success
         probability; ``min_success_met`` still says whether it reaches the floor.
+    existence : {None, "score"}, optional
+        None (the default): every object exists. ``"score"``: each object's ``score`` is the
+        probability that it exists, independent of the others and of the relations, so an
+        object k that may rest on x makes x's pick unsafe with probability
+        score_k · P(k on x): risk = 1 − Π (1 − score_k · P(k on x)) over the objects k not yet
+        picked, and the success probability (which ``min_success`` reads) is the product of
+        1 − risk over the steps. The resolved scene does not change, so the steps a target
+        needs do not either: an unsure object resting on a step is still picked before it
+        (a grasp at an absent object fails, it does not collapse the pile), marked by its
+        :attr:`Step.exists`. What changes is the risks, the order among leaf-first orders and
+        the objects a floor adds. Scores of 1 give today's plan exactly.
 
     Returns
     -------
@@ -135,7 +147,8 @@ def plan(
     Raises
     ------
     SceneError
-        If a mapping is not a valid scene, or ``min_success`` is not a probability.
+        If a mapping is not a valid scene, ``min_success`` is not a probability or
+        ``existence`` is neither None nor ``"score"``.
     TargetNotFoundError
         If the target is neither an id nor a label of the scene (the message lists the labels).
 
@@ -161,11 +174,19 @@ def plan(
     (('cup', 'tape'), ('cup',), 1.0, True)
     >>> round(safe.steps[0].risk_removed, 2)
     0.3
+
+    If the detector is only 40 % sure that the cup is there, its risk is 0.4 × 0.3:
+
+    >>> unsure["objects"][0]["score"] = 0.4
+    >>> seen = plan(unsure, target="tape", existence="score")
+    >>> seen.order, round(seen.success_probability, 2)
+    (('tape',), 0.88)
     """
     scene = as_scene(scene)
     floor = check_floor(min_success)
-    res = resolved(scene)
-    return _build_plan(scene, res, select(scene, res, target, floor), floor)
+    mode = check_existence(existence)
+    res = resolved_for(scene, mode)
+    return _build_plan(scene, res, select(scene, res, target, floor), floor, mode)
 
 
 def layers(scene: Scene | Mapping[str, Any]) -> list[list[str]]:
@@ -274,7 +295,13 @@ def validate_plan(scene: Scene | Mapping[str, Any], order: Sequence[str]) -> lis
     return out
 
 
-def _build_plan(scene: Scene, res: Resolved, choice: Choice, floor: float | None = None) -> Plan:
+def _build_plan(
+    scene: Scene,
+    res: Resolved,
+    choice: Choice,
+    floor: float | None = None,
+    existence: str | None = None,
+) -> Plan:
     order, risks, target = choice.order, choice.risks, choice.target
     ids = res.table.ids
     objects = scene.objects
@@ -285,6 +312,7 @@ def _build_plan(scene: Scene, res: Resolved, choice: Choice, floor: float | None
     above = res.above
     added = choice.added
     removed = _risk_removed(res, order, added) if added else {}
+    exists = res.exists
     steps = tuple(
         _construct(
             Step,
@@ -295,6 +323,7 @@ def _build_plan(scene: Scene, res: Resolved, choice: Choice, floor: float | None
                 "blocked_by": tuple([ids[u] for u in above[x]]) if above[x] else (),
                 "added": x in added,
                 "risk_removed": removed.get(x, 0.0),
+                "exists": None if exists is None else float(exists[x]),
             },
         )
         for x, r in zip(order, risks.tolist(), strict=True)
@@ -313,6 +342,7 @@ def _build_plan(scene: Scene, res: Resolved, choice: Choice, floor: float | None
             "on_edges": resolution.on_edges,
             "min_success": floor,
             "min_success_met": None if floor is None else success >= floor,
+            "existence": existence,
         },
     )
 

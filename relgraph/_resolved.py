@@ -7,20 +7,42 @@ from __future__ import annotations
 
 import numpy as np
 
+from relgraph._errors import SceneError
 from relgraph._probability import A_ON_B, NONE, PairTable
 from relgraph._resolve import ResolvedPairs, resolve_table
 from relgraph._results import Repair, Resolution
 from relgraph._scene import Scene, _construct
 
-__all__ = ["Resolved", "log_survival", "resolved"]
+__all__ = [
+    "EXISTENCE_MODES",
+    "Resolved",
+    "check_existence",
+    "log_survival",
+    "resolved",
+    "resolved_for",
+]
+
+#: The values of ``existence`` that :func:`relgraph.plan` and :func:`relgraph.uncertain_pairs` accept.
+EXISTENCE_MODES = (None, "score")
 
 
 class Resolved:
     """Resolved arrays of a pair table: the chosen states, adjacency lists and ``on`` marginals."""
 
-    __slots__ = ("table", "pairs", "above", "below", "marg_k", "marg_x", "marg_q", "_res", "_w")
+    __slots__ = (
+        "table",
+        "pairs",
+        "above",
+        "below",
+        "marg_k",
+        "marg_x",
+        "marg_q",
+        "exists",
+        "_res",
+        "_w",
+    )
 
-    def __init__(self, table: PairTable) -> None:
+    def __init__(self, table: PairTable, exists: np.ndarray | None = None) -> None:
         self.table: PairTable = table
         self.pairs: ResolvedPairs = resolve_table(self.table)
         n = self.table.n
@@ -32,8 +54,37 @@ class Resolved:
         for lst in self.above:
             lst.sort()
         self.marg_k, self.marg_x, self.marg_q = self.table.on_marginals()
+        #: P(object exists) by index under ``existence="score"``, None without existence.
+        self.exists: np.ndarray | None = None
         self._res: Resolution | None = None
         self._w: tuple[np.ndarray, np.ndarray] | None = None
+        if exists is not None:
+            self._weigh(exists)
+
+    def _weigh(self, exists: np.ndarray) -> None:
+        """Read each ``on`` marginal as P(k exists) · P(k on x), dropping those that become 0.
+
+        With every score 1 the product is exact, so the arrays (and plans) are today's.
+        """
+        self.exists = exists
+        q = self.marg_q * exists[self.marg_k]
+        keep = q > 0.0
+        if not keep.all():
+            self.marg_k, self.marg_x, q = self.marg_k[keep], self.marg_x[keep], q[keep]
+        self.marg_q = q
+
+    def with_existence(self, exists: np.ndarray) -> Resolved:
+        """A copy sharing the resolved scene, with the marginals weighted by ``exists``.
+
+        The resolution (chosen states, adjacency, repairs) does not read existence: which
+        objects rest on which, if they exist, is the relations' business.
+        """
+        out = Resolved.__new__(Resolved)
+        out.table, out.pairs, out.above, out.below = self.table, self.pairs, self.above, self.below
+        out.marg_k, out.marg_x, out.marg_q = self.marg_k, self.marg_x, self.marg_q
+        out._res, out._w = self._res, None
+        out._weigh(exists)
+        return out
 
     def weights(self) -> tuple[np.ndarray, np.ndarray]:
         """Return (w, w_in): w = −log(1 − P(k on x)) per marginal, w_in[x] = Σ_k w over k.
@@ -107,6 +158,27 @@ def resolved(scene: Scene) -> Resolved:
         # Frozen scene: the resolution is a pure function of it, computed once.
         scene.__dict__["_resolved"] = cached
     return cached
+
+
+def resolved_for(scene: Scene, existence: str | None) -> Resolved:
+    """The scene's resolved arrays, weighted by each object's score under ``"score"`` (cached)."""
+    base = resolved(scene)
+    if existence is None:
+        return base
+    cached = scene.__dict__.get("_resolved_score")
+    if cached is None:
+        exists = np.empty(base.table.n)
+        exists[base.table.rank] = [o.score for o in scene.objects]
+        cached = base.with_existence(exists)
+        scene.__dict__["_resolved_score"] = cached
+    return cached
+
+
+def check_existence(existence: object) -> str | None:
+    """Return ``existence`` if it is one of :data:`EXISTENCE_MODES`, else raise SceneError."""
+    if existence is None or (isinstance(existence, str) and existence == "score"):
+        return existence
+    raise SceneError(f"existence must be None or 'score', got {existence!r}")
 
 
 def log_survival(q: np.ndarray) -> np.ndarray:

@@ -29,6 +29,12 @@ class Step(BaseModel):
     a target plan although the target does not need it in the resolved scene; its
     ``risk_removed`` = 1 − Π (1 − P(x on y)) over the steps y after it is the risk that it
     rests on one of them, which the plan no longer runs (0 for every other step).
+
+    ``exists`` is the probability that the object exists (its score) in a plan made with
+    ``existence="score"``, None otherwise. Such a plan's risks weigh each object k that may
+    rest on x by it: ``risk`` = 1 − Π (1 − exists_k · P(k on x)). The step's own ``exists``
+    does not discount its risk: if x is absent its pick is a failed grasp, but the risk is
+    the one of picking x if it is there.
     """
 
     model_config = _FROZEN
@@ -39,6 +45,7 @@ class Step(BaseModel):
     blocked_by: tuple[str, ...] = ()
     added: bool = False
     risk_removed: Probability = 0.0
+    exists: Probability | None = None
 
 
 class Repair(BaseModel):
@@ -136,6 +143,9 @@ class Plan(BaseModel):
     min_success_met : bool or None
         Whether ``success_probability >= min_success``; None without a floor. False means no
         plan the search found reaches the floor, and this one is the safest it found.
+    existence : {None, "score"}
+        How the plan read the objects' existence: None, every object exists; ``"score"``, each
+        object's score is the probability that it exists (see :attr:`Step.exists`).
     """
 
     model_config = _FROZEN
@@ -149,6 +159,7 @@ class Plan(BaseModel):
     on_edges: tuple[tuple[str, str], ...]
     min_success: Probability | None = None
     min_success_met: bool | None = None
+    existence: Literal["score"] | None = None
 
     @property
     def order(self) -> tuple[str, ...]:

@@ -17,7 +17,7 @@ from relgraph._floor import check_floor
 from relgraph._order import step_risks
 from relgraph._plan import select
 from relgraph._probability import PairTable
-from relgraph._resolved import Resolved, resolved
+from relgraph._resolved import Resolved, check_existence, resolved_for
 from relgraph._scene import RelationProbs, Scene, _construct, as_scene
 from relgraph._types import ObjectId, Probability
 
@@ -60,10 +60,11 @@ def uncertain_pairs(
     *,
     min_success: float | None = None,
     top: int | None = None,
+    existence: str | None = None,
 ) -> list[UncertainPair]:
     """Return the pairs whose true state matters most to the plan, largest value first.
 
-    The plan is ``plan(scene, target, min_success=min_success)``. For a pair with states s
+    The plan is ``plan(scene, target, min_success=min_success, existence=existence)``. For a pair with states s
     (i on j, j on i, none) of probabilities P(s), let the scene with the pair fixed to s be the
     scene whose averaged probabilities give s probability 1. Then
 
@@ -88,6 +89,10 @@ def uncertain_pairs(
         As for :func:`plan`; the same floor is used with and without the knowledge.
     top : int, optional
         Return only the first ``top`` pairs.
+    existence : {None, "score"}, optional
+        As for :func:`plan`: with ``"score"`` every success probability (with the pair fixed
+        or not) weighs each object by its score, the probability that it exists. Fixing a
+        pair fixes its relation, not the existence of its objects.
 
     Returns
     -------
@@ -99,8 +104,8 @@ def uncertain_pairs(
     Raises
     ------
     SceneError
-        If a mapping is not a valid scene, ``min_success`` is not a probability or ``top`` is
-        not a non-negative int.
+        If a mapping is not a valid scene, ``min_success`` is not a probability, ``top`` is
+        not a non-negative int or ``existence`` is neither None nor ``"score"``.
     TargetNotFoundError
         If the target is neither an id nor a label of the scene.
 
@@ -126,7 +131,7 @@ def uncertain_pairs(
         raise SceneError(f"top must be a non-negative int, got {top!r}")
     if top is not None and top < 0:
         raise SceneError(f"top must be a non-negative int, got {top!r}")
-    res = resolved(scene)
+    res = resolved_for(scene, check_existence(existence))
     base = select(scene, res, target, floor)
     table = res.table
     ids = table.ids
@@ -173,4 +178,4 @@ def _fixed(res: Resolved, row: int, state: int) -> Resolved:
     p = table.p.copy()
     p[row] = 0.0
     p[row, state] = 1.0
-    return Resolved(PairTable(table.ids, table.rank, table.a, table.b, p))
+    return Resolved(PairTable(table.ids, table.rank, table.a, table.b, p), res.exists)

@@ -332,13 +332,18 @@ def _load_scene(source: str) -> Scene:
         raise InputError(f"{name}: {one_line(err)}") from err
 
 
-def _plan_for(source: str, target: str | None, min_success: float | None = None) -> Plan:
+def _plan_for(
+    source: str,
+    target: str | None,
+    min_success: float | None = None,
+    existence: str | None = None,
+) -> Plan:
     """Load ``source`` and plan it: bad input is an InputError, an unknown target a
     TargetNotFoundError, and both messages start with the file name."""
     scene = _load_scene(source)
     name = "<stdin>" if source == "-" else source
     try:
-        return plan(scene, target, min_success=min_success)
+        return plan(scene, target, min_success=min_success, existence=existence)
     except TargetNotFoundError as err:
         raise TargetNotFoundError(f"{name}: {err}") from err
     except (RelGraphError, ValueError) as err:
@@ -347,7 +352,7 @@ def _plan_for(source: str, target: str | None, min_success: float | None = None)
 
 def _run_plan(args: argparse.Namespace) -> int:
     """``relgraph plan``."""
-    the_plan = _plan_for(args.file, args.target, args.min_success)
+    the_plan = _plan_for(args.file, args.target, args.min_success, args.existence)
     if args.format == "json":
         sys.stdout.write(the_plan.model_dump_json(indent=2) + "\n")
     else:
@@ -433,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="P",
         help="with --target: the fewest steps whose success probability is at least P, "
         "picking objects that may rest on the way first (default: no floor)",
+    )
+    p_plan.add_argument(
+        "--existence",
+        choices=("score",),
+        help="score: read each object's score as the probability that it exists; the text "
+        "marks unsure objects with 'exists p = ...' (default: every object exists)",
     )
     add_debug_option(p_plan, top=False)
     p_plan.set_defaults(run=_run_plan)
