@@ -62,16 +62,14 @@ class Resolved:
             self._weigh(exists)
 
     def _weigh(self, exists: np.ndarray) -> None:
-        """Read each ``on`` marginal as P(k exists) · P(k on x), dropping those that become 0.
+        """Read each ``on`` marginal as P(k exists) · P(k on x).
 
-        With every score 1 the product is exact, so the arrays (and plans) are today's.
+        A marginal that becomes 0 (an absent k) is kept: the floor search reaches the objects
+        resting on the plan in the resolved scene through the marginals. With every score 1
+        the product is exact, so the arrays (and plans) are today's.
         """
         self.exists = exists
-        q = self.marg_q * exists[self.marg_k]
-        keep = q > 0.0
-        if not keep.all():
-            self.marg_k, self.marg_x, q = self.marg_k[keep], self.marg_x[keep], q[keep]
-        self.marg_q = q
+        self.marg_q = self.marg_q * exists[self.marg_k]
 
     def with_existence(self, exists: np.ndarray) -> Resolved:
         """A copy sharing the resolved scene, with the marginals weighted by ``exists``.

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from relgraph._scene import Scene
 
-__all__ = ["consistent_scenes", "large_scenes", "noisy_scenes", "unsure_scenes"]
+__all__ = ["consistent_scenes", "large_scenes", "noisy_scenes", "scored_scenes", "unsure_scenes"]
 
 _LABELS = ("box", "tape", "toothpaste", "cup", "can")
 
@@ -356,3 +356,37 @@ def large_scenes(
         return Scene.from_matrix(names, m, ids=[f"o{k:02d}" for k in range(n)])
 
     return build()
+
+
+#: Existence scores worth drawing often: absent, barely there, unsure, certain.
+_SCORES = st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.0, 0.05, 0.4, 1.0]))
+
+
+@st.composite
+def scored_scenes(
+    draw: st.DrawFn, *, scenes: st.SearchStrategy[Scene], certain: bool = False
+) -> Scene:
+    """Draw a scene of ``scenes`` and give each object a new score, for ``existence="score"``.
+
+    Parameters
+    ----------
+    scenes : strategy of Scene
+        The scenes to rescore (their relations are kept).
+    certain : bool, default False
+        Give every object score 1 (a plan with ``existence="score"`` is then today's plan).
+
+    Examples
+    --------
+    >>> from hypothesis import given
+    >>> from relgraph import plan
+    >>> @given(scored_scenes(scenes=unsure_scenes(max_objects=5)))
+    ... def test_existence_never_lowers_success(scene):
+    ...     seen = plan(scene, existence="score")
+    ...     assert seen.success_probability >= plan(scene).success_probability - 1e-12
+    >>> test_existence_never_lowers_success()
+    """
+    scene = draw(scenes)
+    data = scene.model_dump()
+    for obj in data["objects"]:
+        obj["score"] = 1.0 if certain else draw(_SCORES)
+    return Scene.model_validate(data)

@@ -467,6 +467,28 @@ def test_plan_min_success_json_matches_plan(
     )
 
 
+def test_plan_existence_score_marks_unsure_objects(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--existence score` weighs the cup by its score (risk 0.4 x 0.3) and marks it unsure;
+    the JSON is plan(..., existence="score"); a bad value exits 2 naming the choice."""
+    data = json.loads(json.dumps(UNSURE))
+    data["objects"][0]["score"] = 0.4
+    path = _write(tmp_path, "unsure.json", json.dumps(data))
+    assert main(["plan", path, "-t", "tape", "--existence", "score"]) == 0
+    text = capsys.readouterr().out
+    assert "success probability 0.880" in text and "exists p" not in text  # the cup is no step
+    assert main(["plan", path, "--existence", "score"]) == 0
+    assert "1. cup   risk 0.000  exists p = 0.400" in capsys.readouterr().out
+    assert main(["plan", path, "-t", "tape", "--existence", "score", "-f", "json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out == json.loads(plan(data, "tape", existence="score").model_dump_json())
+    assert out["existence"] == "score"
+    assert main(["plan", path, "--existence", "scores"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'score'" in err
+
+
 @pytest.mark.parametrize("bad", ["1.5", "-0.1", "nan", "high"])
 def test_plan_bad_min_success_exits_2(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
     """A --min-success outside [0, 1] or not a number is a usage error."""

@@ -88,6 +88,32 @@ def test_floor_not_met_is_said() -> None:
     assert "floor 0.99 not met" in format_plan(p, digits=2, oneline=True)
 
 
+def test_unsure_objects_are_marked_with_their_existence() -> None:
+    """With existence="score" a step of score below 1 shows "exists p = ..." (both layouts, with
+    the floor's note first); a score of 1, or a plan without existence, shows nothing."""
+    scene = {
+        "objects": [
+            {"id": "card", "label": "card", "score": 0.4},
+            {"id": "cup", "label": "cup", "score": 0.5},
+            {"id": "tape", "label": "tape"},
+        ],
+        "relations": [
+            {"subject": "card", "object": "tape", "kind": "on"},
+            {"subject": "cup", "object": "tape", "probs": {"on": 0.4, "under": 0.0, "no_rel": 0.6}},
+        ],
+    }
+    seen = plan(scene, "tape", min_success=0.95, existence="score")
+    assert format_plan(seen, digits=2, oneline=True, summary=False) == (
+        "card (risk 0.00, exists p = 0.40) -> cup (risk 0.00, added: removes risk 0.20,"
+        " exists p = 0.50) -> tape (risk 0.00)"
+    )
+    lines = format_plan(seen).splitlines()
+    assert lines[1].endswith("risk 0.000  exists p = 0.400")
+    assert lines[2].endswith("added: removes risk 0.200  exists p = 0.500")
+    assert "exists" not in lines[3]
+    assert "exists" not in format_plan(plan(scene, "tape", min_success=0.95))
+
+
 @pytest.mark.parametrize("digits", [-1, 1.5, True, "2"])
 def test_bad_arguments_are_refused(digits: object) -> None:
     """digits must be a non-negative int; the plan must be a Plan."""

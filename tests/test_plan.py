@@ -24,7 +24,13 @@ from relgraph import (
     resolve,
     validate_plan,
 )
-from relgraph.testing import consistent_scenes, large_scenes, noisy_scenes, unsure_scenes
+from relgraph.testing import (
+    consistent_scenes,
+    large_scenes,
+    noisy_scenes,
+    scored_scenes,
+    unsure_scenes,
+)
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tape.json"
 any_scene = st.one_of(consistent_scenes(max_objects=9), noisy_scenes(max_objects=9))
@@ -38,17 +44,19 @@ large_scene = st.one_of(
 )
 
 
-def _risks(scene: Scene, order: list[str]) -> list[float]:
-    """Risk of each step from the issue's formula, on to_matrix (independent of the planner)."""
+def _risks(scene: Scene, order: list[str], exists: bool = False) -> list[float]:
+    """Risk of each step from the issue's formula, on to_matrix (independent of the planner);
+    with ``exists``, each object k weighted by its score: 1 − Π (1 − score_k · P(k on x))."""
     m = scene.to_matrix()
     index = {i: k for k, i in enumerate(scene.ids)}
+    score = {o.id: o.score if exists else 1.0 for o in scene.objects}
     left = set(scene.ids)
     out = []
     for x in order:
         left.discard(x)
         survive = 1.0
         for k in left:
-            survive *= 1.0 - m[index[k], index[x], 0]
+            survive *= 1.0 - score[k] * m[index[k], index[x], 0]
         out.append(1.0 - survive)
     return out
 
@@ -304,11 +312,13 @@ def test_exact_order_matches_brute_force_on_a_dense_scene():
 
 
 # -- success floors -------------------------------------------------------------------------
-def _success(scene: Scene, order) -> float:
-    return float(np.prod([1 - r for r in _risks(scene, list(order))]))
+def _success(scene: Scene, order, exists: bool = False) -> float:
+    return float(np.prod([1 - r for r in _risks(scene, list(order), exists)]))
 
 
-def _floor_candidates(scene: Scene, target: str) -> dict[frozenset[str], float]:
+def _floor_candidates(
+    scene: Scene, target: str, exists: bool = False
+) -> dict[frozenset[str], float]:
     """Brute force: every set the issue allows (the target plus a set of other objects holding
     everything resting on its members, the target last) with its best success probability."""
     graph = plan(scene).to_networkx()
@@ -324,7 +334,7 @@ def _floor_candidates(scene: Scene, target: str) -> dict[frozenset[str], float]:
             if not nx.is_directed_acyclic_graph(sub):
                 continue
             best[frozenset(members)] = max(
-                _success(scene, order) for order in nx.all_topological_sorts(sub)
+                _success(scene, order, exists) for order in nx.all_topological_sorts(sub)
             )
     return best
 
@@ -348,16 +358,23 @@ def test_floor_plans_are_leaf_first_and_end_with_the_target(scene, data, floor):
 def test_floor_plan_matches_brute_force_on_small_scenes(scene, data):
     """Up to 6 objects: the floor is met whenever some plan meets it, with no more steps than the
     fewest that brute force needs (then its best success); else the best success of them all."""
+    _check_floor_against_brute_force(scene, data, None)
+
+
+def _check_floor_against_brute_force(scene: Scene, data: st.DataObject, existence) -> None:
     target = data.draw(st.sampled_from(scene.ids))
-    candidates = _floor_candidates(scene, target)
-    plain, top = plan(scene, target).success_probability, max(candidates.values())
+    exists = existence is not None
+    candidates = _floor_candidates(scene, target, exists)
+    plain = plan(scene, target, existence=existence).success_probability
+    top = max(candidates.values())
     # Floors between the plain plan and the best plan are where the search has work to do.
     # (just below the best, since the two compute its success in a different order)
     reach = top * (1 - 1e-9)
     between = st.floats(plain, reach) if reach > plain else st.just(reach)
     floor = data.draw(st.one_of(floors, between, between))
-    p = plan(scene, target, min_success=floor)
+    p = plan(scene, target, min_success=floor, existence=existence)
     assert p.exact
+    assert p.success_probability == pytest.approx(_success(scene, p.order, exists), rel=1e-9)
     meeting = {s: v for s, v in candidates.items() if v >= floor}
     if meeting:
         fewest = min(len(s) for s in meeting)
@@ -617,3 +634,129 @@ def test_floor_rank_prefers_fewest_steps_reaching_the_floor_then_the_safest():
     )
     assert ranked == [short, long_safe, unsafe_safer, unsafe_short]
     assert floor_rank(choice(2, 0.95), 0.9) < floor_rank(short, 0.9)
+
+
+# -- object existence -------------------------------------------------------------------------
+scored_small = scored_scenes(scenes=small_scene)
+
+
+def _same_plan(a: Plan, b: Plan) -> None:
+    """Two plans with the same objects, order and floats (bit for bit)."""
+    assert a.order == b.order and a.added == b.added and a.on_edges == b.on_edges
+    assert [s.risk for s in a.steps] == [s.risk for s in b.steps]
+    assert [s.risk_removed for s in a.steps] == [s.risk_removed for s in b.steps]
+    assert a.success_probability == b.success_probability
+    assert (a.exact, a.min_success_met, a.repairs) == (b.exact, b.min_success_met, b.repairs)
+
+
+@settings(max_examples=150)
+@given(scored_small, st.data())
+def test_existence_plan_is_the_best_order_by_brute_force(scene, data):
+    """Up to 6 objects, existence="score": the plain plan's objects, risks from the weighted
+    formula, and the highest weighted success over every leaf-first order of them."""
+    target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
+    p = plan(scene, target, existence="score")
+    assert set(p.order) == set(plan(scene, target).order)
+    assert validate_plan(scene, p.order) == []
+    expected = _risks(scene, list(p.order), exists=True)
+    assert [s.risk for s in p.steps] == pytest.approx(expected, abs=1e-12)
+    assert p.success_probability == pytest.approx(float(np.prod([1 - r for r in expected])))
+    best = max(
+        _success(scene, order, exists=True)
+        for order in _leaf_first_orders(p.to_networkx(), list(p.order))
+    )
+    assert p.success_probability == pytest.approx(best, rel=1e-9)
+
+
+@settings(max_examples=150)
+@given(
+    scored_scenes(scenes=st.one_of(unsure_scenes(min_objects=3, max_objects=6), small_scene)),
+    st.data(),
+)
+def test_existence_floor_plan_matches_brute_force_on_small_scenes(scene, data):
+    """Up to 6 objects, existence="score": the floor search against brute force over every
+    allowed set, success from the weighted formula."""
+    _check_floor_against_brute_force(scene, data, "score")
+
+
+@given(
+    scored_scenes(scenes=st.one_of(any_scene, unsure_scenes(max_objects=9)), certain=True),
+    st.data(),
+)
+def test_existence_with_scores_of_one_is_todays_plan(scene, data):
+    """Every score 1: existence="score" gives today's plan bit for bit, floor or not."""
+    target = data.draw(
+        st.one_of(st.none(), st.sampled_from([*scene.ids, *(o.label for o in scene.objects)]))
+    )
+    floor = data.draw(st.one_of(st.none(), floors))
+    today = plan(scene, target, min_success=floor)
+    seen = plan(scene, target, min_success=floor, existence="score")
+    _same_plan(seen, today)
+    assert seen.existence == "score" and today.existence is None
+    assert [s.exists for s in seen.steps] == [1.0] * len(seen.steps)
+    assert [s.exists for s in today.steps] == [None] * len(today.steps)
+
+
+@settings(max_examples=20)
+@given(scored_scenes(scenes=large_scene, certain=True), st.data())
+def test_existence_with_scores_of_one_is_todays_plan_above_the_exact_limits(scene, data):
+    """The greedy order and the greedy floor search also give today's plan with scores of 1."""
+    target = data.draw(st.sampled_from(scene.ids))
+    for floor in (None, 0.95):
+        today = plan(scene, target, min_success=floor)
+        _same_plan(plan(scene, target, min_success=floor, existence="score"), today)
+    _same_plan(plan(scene, existence="score"), plan(scene))
+
+
+@given(scored_scenes(scenes=st.one_of(any_scene, unsure_scenes(max_objects=9))), st.data())
+def test_existence_none_ignores_the_scores(scene, data):
+    """existence=None plans as if every object existed, whatever the scores say."""
+    target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
+    floor = data.draw(st.one_of(st.none(), floors))
+    ones = Scene.model_validate(
+        {**scene.model_dump(), "objects": [{**o.model_dump(), "score": 1.0} for o in scene.objects]}
+    )
+    _same_plan(plan(scene, target, min_success=floor), plan(ones, target, min_success=floor))
+
+
+@given(scored_scenes(scenes=st.one_of(any_scene, unsure_scenes(max_objects=9))), st.data())
+def test_existence_marks_steps_and_never_lowers_success(scene, data):
+    """Each step carries its object's score; the plain plan's objects stay, and its success
+    (exact order, at most 12 objects) is at least today's."""
+    target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
+    seen = plan(scene, target, existence="score")
+    score = {o.id: o.score for o in scene.objects}
+    assert [s.exists for s in seen.steps] == [score[i] for i in seen.order]
+    assert set(seen.order) == set(plan(scene, target).order)
+    assert seen.success_probability >= plan(scene, target).success_probability - 1e-12
+
+
+def test_an_absent_blocker_is_still_picked_but_adds_no_risk():
+    """A blocker of score 0 stays a step (its grasp may fail, nothing collapses); a maybe-on
+    object of score 0 adds no risk, so a floor no longer needs to add it."""
+    scene = {
+        "objects": [
+            {"id": "card", "label": "card", "score": 0.0},
+            {"id": "cup", "label": "cup", "score": 0.0},
+            {"id": "tape", "label": "tape"},
+        ],
+        "relations": [
+            {"subject": "card", "object": "tape", "kind": "on"},
+            {"subject": "cup", "object": "tape", "probs": {"on": 0.3, "under": 0.0, "no_rel": 0.7}},
+        ],
+    }
+    today = plan(scene, "tape", min_success=0.9)
+    assert today.order == ("card", "cup", "tape") and today.added == ("cup",)
+    seen = plan(scene, "tape", min_success=0.9, existence="score")
+    assert seen.order == ("card", "tape") and seen.success_probability == 1.0
+    assert [s.exists for s in seen.steps] == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("bad", ["scores", "Score", "", 1, True, ["score"]])
+def test_bad_existence_raises_scene_error_naming_the_choices(bad):
+    """existence other than None or "score" is refused, naming what is allowed."""
+    scene = {"objects": [{"id": "a", "label": "x"}]}
+    with pytest.raises(SceneError, match=r"existence must be None or 'score'"):
+        plan(scene, existence=bad)
+    with pytest.raises(ValueError, match="existence"):
+        plan(scene, "a", min_success=0.5, existence=bad)

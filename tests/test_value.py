@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from relgraph import Scene, SceneError, TargetNotFoundError, plan, uncertain_pairs
-from relgraph.testing import consistent_scenes, noisy_scenes, unsure_scenes
+from relgraph.testing import consistent_scenes, noisy_scenes, scored_scenes, unsure_scenes
 
 small_scene = st.one_of(
     unsure_scenes(max_objects=5), consistent_scenes(max_objects=5), noisy_scenes(max_objects=5)
@@ -17,16 +17,18 @@ floors = st.one_of(st.none(), st.sampled_from([0.0, 0.5, 0.9, 0.95]))
 KINDS = ("on", "under", "no_rel")
 
 
-def _success(scene: Scene, order) -> float:
-    """Success probability of ``order`` from the risk formula on to_matrix (planner-free)."""
+def _success(scene: Scene, order, existence=None) -> float:
+    """Success probability of ``order`` from the risk formula on to_matrix (planner-free); with
+    ``existence="score"`` each object k weighted by its score."""
     m = scene.to_matrix()
     index = {i: k for k, i in enumerate(scene.ids)}
+    score = {o.id: 1.0 if existence is None else o.score for o in scene.objects}
     left = set(scene.ids)
     out = 1.0
     for x in order:
         left.discard(x)
         for k in left:
-            out *= 1.0 - m[index[k], index[x], 0]
+            out *= 1.0 - score[k] * m[index[k], index[x], 0]
     return out
 
 
@@ -39,13 +41,15 @@ def _fix(scene: Scene, a: str, b: str, kind: str) -> Scene:
     )
 
 
-@given(small_scene, st.data(), floors)
+@given(st.one_of(small_scene, scored_scenes(scenes=small_scene)), st.data(), floors)
 def test_value_follows_its_definition(scene, data, floor):
     """value = sum over states s of P(s) (S_s(plan knowing s) - S_s(plan not knowing)), with S_s
-    the success on the scene whose records of the pair say s for certain."""
+    the success on the scene whose records of the pair say s for certain (with existence="score"
+    the success weighs each object by its score)."""
     target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
-    pairs = uncertain_pairs(scene, target, min_success=floor)
-    base = plan(scene, target, min_success=floor)
+    existence = data.draw(st.sampled_from([None, "score"]))
+    pairs = uncertain_pairs(scene, target, min_success=floor, existence=existence)
+    base = plan(scene, target, min_success=floor, existence=existence)
     m = scene.to_matrix()
     index = {i: k for k, i in enumerate(scene.ids)}
     assert len(pairs) == len({frozenset((r.subject, r.object)) for r in scene.relations})
@@ -58,9 +62,10 @@ def test_value_follows_its_definition(scene, data, floor):
             if weight == 0.0:
                 continue
             fixed = _fix(scene, pair.subject, pair.object, kind)
-            knowing = plan(fixed, target, min_success=floor)
-            expected += weight * (_success(fixed, knowing.order) - _success(fixed, base.order))
-            known += weight * _success(fixed, knowing.order)
+            knowing = plan(fixed, target, min_success=floor, existence=existence)
+            after = _success(fixed, knowing.order, existence)
+            expected += weight * (after - _success(fixed, base.order, existence))
+            known += weight * after
         assert pair.value == pytest.approx(expected, abs=1e-9)
         assert pair.success_if_known == pytest.approx(known, abs=1e-9)
         assert pair.success == pytest.approx(base.success_probability)
@@ -152,3 +157,17 @@ def test_label_target_and_numpy_top():
     )
     (pair,) = uncertain_pairs(scene, "tape", top=np.int64(5))
     assert pair.value > 0
+
+
+@given(scored_scenes(scenes=small_scene, certain=True), st.data(), floors)
+def test_existence_with_scores_of_one_gives_todays_values(scene, data, floor):
+    """Every score 1: existence="score" gives today's pairs and values bit for bit."""
+    target = data.draw(st.one_of(st.none(), st.sampled_from(scene.ids)))
+    today = uncertain_pairs(scene, target, min_success=floor)
+    assert uncertain_pairs(scene, target, min_success=floor, existence="score") == today
+
+
+def test_bad_existence_raises_scene_error():
+    """existence other than None or "score" is refused, naming what is allowed."""
+    with pytest.raises(SceneError, match=r"existence must be None or 'score', got 'yes'"):
+        uncertain_pairs({"objects": [{"id": "a", "label": "x"}]}, existence="yes")
