@@ -266,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     floor_rows = _floor_rows(scene5, labels30, probs30, sparse_piles(1000, contradictions=5), r)
+    existence_rows = _existence_rows(labels30, probs30, r)
 
     print(
         f"{time.strftime('%Y-%m-%d')}: Python {platform.python_version()}, {_cpu_name()}, "
@@ -286,7 +287,58 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|")
     for row in floor_rows:
         print("| " + " | ".join(row) + " |")
+    print()
+    print(
+        'Existence: `plan(...)` (existence=None) and `plan(..., existence="score")` timed '
+        "alternately on the 30-object dense scene, scores drawn in [0.05, 1] (seed 0)."
+    )
+    print()
+    print('| 30 objects dense: `from_matrix` + | None | "score" | ratio | goal |')
+    print("|---|---|---|---|---|")
+    for row in existence_rows:
+        print("| " + " | ".join(row) + " |")
     return 0
+
+
+def existence_scores(n: int, seed: int = 0) -> np.ndarray:
+    """Detector-like scores in [0.05, 1] for ``existence="score"``."""
+    return np.random.default_rng(seed).uniform(0.05, 1.0, size=n)
+
+
+def _existence_rows(labels30: list[str], probs30: np.ndarray, r: int) -> list[tuple[str, ...]]:
+    """Rows of the existence table: the same call with existence None and "score", same run."""
+    scores = existence_scores(len(labels30))
+
+    def make() -> Scene:
+        return Scene.from_matrix(labels30, probs30, scores=scores)
+
+    target = hardest_target(make())
+    cases = [
+        ("`plan` (clear the scene)", {}),
+        (f"`plan` target {target!r}", {"target": target}),
+        (f"`plan` target {target!r}, `min_success=0.95`", {"target": target, "min_success": 0.95}),
+    ]
+    out = []
+    for name, kwargs in cases:
+        t_none, t_score = paired_median_seconds(
+            (
+                lambda _, kw=kwargs: plan(make(), **kw),
+                lambda _, kw=kwargs: plan(make(), **kw, existence="score"),
+            ),
+            repeats=max(10, 100 // r),
+            warmup=3,
+        )
+        ratio = t_score / t_none
+        out.append(
+            (
+                name,
+                f"{t_none * 1e3:.2f} ms",
+                f"{t_score * 1e3:.2f} ms",
+                f"{ratio:.2f}×",
+                f"≤ 2×: {_ok(ratio <= 2.0)}",
+            )
+        )
+    return out
 
 
 def _floor_rows(
