@@ -20,7 +20,6 @@ import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import NoReturn
 
 import pydantic
@@ -38,6 +37,7 @@ from relgraph.guard import (
     debug_enabled,
     one_line,
     read_json,
+    write_atomic,
 )
 
 __all__ = [
@@ -363,10 +363,7 @@ def _run_schema(args: argparse.Namespace) -> int:
 
 def _write(path: str, text: str) -> None:
     """Write an output file (checked before planning), reporting failures as input errors."""
-    try:
-        Path(path).write_text(text, encoding="utf-8")
-    except OSError as err:
-        raise InputError(f"{path}: cannot write: {one_line(err.strerror or err)}") from err
+    write_atomic(path, text)  # whole or not at all; failures are InputErrors naming the file
 
 
 def _run_export(args: argparse.Namespace) -> int:

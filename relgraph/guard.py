@@ -1,5 +1,8 @@
 """Bad-input guards for files read and written: bounded JSON, output paths checked before work.
 
+Files are written whole or not at all (:func:`atomic_file`, :func:`write_atomic`): a temporary
+file in the same folder, flushed to disk, then renamed over the target.
+
 Every helper raises :class:`InputError` (a :class:`~relgraph.RelGraphError` and a ``ValueError``)
 with one line that names the file or option, which both command lines print and turn into exit
 status 2 (:mod:`relgraph.cli` holds the argparse side). Also here, for library code as much as
@@ -11,12 +14,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import sys
 import tempfile
 import unicodedata
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pydantic_core
 
@@ -25,12 +29,14 @@ from relgraph._errors import RelGraphError
 __all__ = [
     "DEBUG_ENV",
     "InputError",
+    "atomic_file",
     "check_output_path",
     "debug_enabled",
     "one_line",
     "parse_json",
     "quiet_stderr",
     "read_json",
+    "write_atomic",
 ]
 
 #: Set to ``1`` to get the traceback of an unexpected error (as ``--debug`` does).
@@ -170,7 +176,8 @@ def check_output_path(
     ------
     InputError
         Empty name, a NUL byte, an unsupported extension, a folder, a missing parent folder,
-        or a place this process may not write.
+        a place this process may not write, or a write-protected file (no write permission
+        bit at all: refused for root too, who could otherwise replace it).
 
     Examples
     --------
@@ -203,11 +210,124 @@ def check_output_path(
         raise InputError(f"{where}: folder '{parent}' does not exist")
     if not parent.is_dir():
         raise InputError(f"{where}: '{parent}' is not a folder")
-    if out.exists() and not os.access(out, os.W_OK):
+    if out.exists() and (not os.access(out, os.W_OK) or _write_protected(out)):
         raise InputError(f"{where}: the file is not writable")
     if not out.exists() and not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{where}: folder '{parent}' is not writable")
     return out
+
+
+def _write_protected(path: Path) -> bool:
+    """A regular file without any write permission bit (``chmod a-w``): the owner protected it."""
+    try:
+        info = path.stat()
+    except OSError:
+        return False
+    return stat.S_ISREG(info.st_mode) and not info.st_mode & 0o222
+
+
+@contextlib.contextmanager
+def atomic_file(
+    path: str | os.PathLike[str],
+    mode: str = "wb",
+    *,
+    option: str | None = None,
+    encoding: str | None = None,
+) -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success flush, fsync and rename it over ``path``.
+
+    A crash, Ctrl-C or full disk therefore leaves either the old file or the new one, never
+    half of one, and the temporary file is removed on any failure. A file that exists keeps
+    its permission bits; a new one gets the umask's (as ``open`` gives). A target that is not
+    a regular file (``/dev/null``, a pipe) is written in place: renaming over a device would
+    replace it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder must exist.
+    mode : {"wb", "w"}
+        Binary or text.
+    option : str, optional
+        The option that named the file (``"--json"``), for the messages.
+    encoding : str, optional
+        For text mode (default UTF-8).
+
+    Raises
+    ------
+    InputError
+        If the target is write-protected or not writable (as :func:`check_output_path`), or
+        the write fails (``OPTION PATH: cannot write: No space left on device``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> target = Path(tempfile.mkdtemp()) / "out.json"
+    >>> with atomic_file(target, "w") as handle:
+    ...     _ = handle.write("{}")
+    >>> target.read_text(), sorted(p.name for p in target.parent.iterdir())
+    ('{}', ['out.json'])
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError(f"atomic_file mode must be 'wb' or 'w'; got {mode!r}")
+    target = Path(path)
+    where = f"{option} {os.fspath(path)}" if option else os.fspath(path)
+    kwargs: dict[str, Any] = {"encoding": encoding or "utf-8"} if mode == "w" else {}
+    try:
+        info = target.stat()
+    except FileNotFoundError:
+        info = None
+    except OSError as err:
+        raise InputError(f"{where}: cannot write: {one_line(err.strerror or err)}") from err
+    if info is not None and not stat.S_ISREG(info.st_mode):
+        if stat.S_ISDIR(info.st_mode):
+            raise InputError(f"{where}: is a folder, expected a file name")
+        try:
+            with open(target, mode, **kwargs) as handle:
+                yield handle
+        except OSError as err:
+            raise InputError(f"{where}: cannot write: {one_line(err.strerror or err)}") from err
+        return
+    if info is not None and (_write_protected(target) or not os.access(target, os.W_OK)):
+        raise InputError(f"{where}: the file is not writable")
+    # open() rather than mkstemp so a new file gets the umask's permissions, not 0600
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        try:
+            with open(tmp, mode, **kwargs) as handle:
+                yield handle
+                handle.flush()
+                os.fsync(handle.fileno())
+            if info is not None:
+                os.chmod(tmp, stat.S_IMODE(info.st_mode))
+            os.replace(tmp, target)
+        except OSError as err:
+            raise InputError(f"{where}: cannot write: {one_line(err.strerror or err)}") from err
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    with contextlib.suppress(OSError):  # the rename itself survives a power cut once synced
+        folder = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+
+
+def write_atomic(
+    path: str | os.PathLike[str], data: str | bytes, *, option: str | None = None
+) -> Path:
+    """Write ``data`` (text as UTF-8) to ``path`` whole or not at all (:func:`atomic_file`).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> write_atomic(Path(tempfile.mkdtemp()) / "a.txt", "hello\\n").read_text()
+    'hello\\n'
+    """
+    with atomic_file(path, "w" if isinstance(data, str) else "wb", option=option) as handle:
+        handle.write(data)
+    return Path(path)
 
 
 def debug_enabled(flag: bool = False) -> bool:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from relgraph.guard import atomic_file
 from relgraph_vision.reporting import markdown_table, percent
 
 __all__ = [
@@ -702,5 +703,6 @@ def write_reliability_diagram(
             ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=90)
+    with atomic_file(path) as handle:  # whole or not at all
+        fig.savefig(handle, dpi=90, format="png")
     return path

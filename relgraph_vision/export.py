@@ -18,6 +18,8 @@ from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
 from torchvision.ops import box_iou
 
+from relgraph.guard import atomic_file
+
 from ._boxes import intersection_boxes, rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
 from .relation_head import pair_probabilities, relation_matrix
@@ -351,4 +353,5 @@ def _write_metadata(path: Path, net: nn.Module, height: int, width: int, max_box
     entry = proto.metadata_props.add()
     entry.key, entry.value = "relgraph", json.dumps(meta)
     proto.doc_string = "relgraph-vision network: detector, grasp head, relation head"
-    onnx.save(proto, str(path))
+    with atomic_file(path) as handle:  # whole or not at all
+        onnx.save(proto, handle)

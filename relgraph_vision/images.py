@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from relgraph.guard import debug_enabled, quiet_stderr
+from relgraph.guard import InputError, debug_enabled, quiet_stderr, write_atomic
 
 __all__ = ["ImageLike", "describe", "load_image", "write_rgb"]
 
@@ -106,10 +106,22 @@ def _read_image(path: Path) -> np.ndarray:
 
 
 def write_rgb(path: str | Path, image: np.ndarray, name: str) -> None:
-    """Write an RGB uint8 image with OpenCV; ``name`` starts the error message."""
+    """Write an RGB uint8 image with OpenCV, whole or not at all; ``name`` starts the message.
+
+    The image is encoded in memory and written through :func:`relgraph.guard.write_atomic`
+    (a temporary file, flushed, renamed; a write-protected file refused).
+    """
     import cv2
 
+    suffix = Path(path).suffix or ".png"
     with quiet_stderr(show=debug_enabled()):
-        written = cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        try:
+            written, data = cv2.imencode(suffix, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        except cv2.error:
+            written = False
     if not written:
         raise OSError(f"{name}: OpenCV could not write it (use .png or .jpg)")
+    try:
+        write_atomic(path, data.tobytes())
+    except InputError as err:
+        raise OSError(f"{name}: {str(err).removeprefix(f'{path}: ')}") from err

@@ -28,6 +28,7 @@ import pydantic_core
 import torch
 
 from relgraph import RelGraphError
+from relgraph.guard import atomic_file
 
 if TYPE_CHECKING:
     from torch import nn
@@ -84,8 +85,9 @@ class ModelNotFoundError(ModelFileError, FileNotFoundError):
 def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = False) -> Path:
     """Write ``model`` (config, class names and weights) to one file at ``path``.
 
-    The file is written to a temporary name and renamed into place, so an interrupted save
-    never leaves a truncated model behind.
+    The file is written to a temporary name, flushed to disk and renamed into place
+    (:func:`relgraph.guard.atomic_file`), so an interrupted save never leaves a truncated model
+    behind; a write-protected file is refused, a replaced one keeps its permissions.
 
     Parameters
     ----------
@@ -106,6 +108,8 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
     ------
     TypeError
         If ``model`` is not an ``nn.Module`` with a ``config`` attribute.
+    relgraph.guard.InputError
+        If ``path`` is write-protected or cannot be written (a ``ValueError``).
 
     Examples
     --------
@@ -144,15 +148,8 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # open() rather than mkstemp so the file gets the umask's permissions, not 0600
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as handle:
-            torch.save(payload, handle)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as handle:  # flushed to disk, then renamed; a read-only file refused
+        torch.save(payload, handle)
     return path
 
 

@@ -16,12 +16,14 @@ import pytest
 import relgraph
 from relgraph.guard import (
     InputError,
+    atomic_file,
     check_output_path,
     debug_enabled,
     one_line,
     parse_json,
     quiet_stderr,
     read_json,
+    write_atomic,
 )
 
 ROOT_USER = hasattr(os, "geteuid") and os.geteuid() == 0
@@ -194,6 +196,49 @@ def test_check_output_path_refuses_unwritable(tmp_path) -> None:
             check_output_path(locked / "out.png", "--out")
     finally:
         locked.chmod(0o700)
+
+
+def test_write_protected_file_is_refused_even_for_root(tmp_path) -> None:
+    """A file with no write bit (chmod 444) is refused by the output check and by the atomic
+    writer, root included (who could otherwise replace it): the file keeps its bytes."""
+    frozen = tmp_path / "model.pt"
+    frozen.write_text("precious")
+    frozen.chmod(0o444)
+    try:
+        with pytest.raises(InputError, match=r"^--out .*model.pt: the file is not writable$"):
+            check_output_path(frozen, "--out")
+        with pytest.raises(InputError, match=r"^--out .*model.pt: the file is not writable$"):
+            write_atomic(frozen, "new", option="--out")
+        assert frozen.read_text() == "precious"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["model.pt"]
+    finally:
+        frozen.chmod(0o644)
+
+
+def test_atomic_file_keeps_old_file_on_failure_and_mode_on_success(tmp_path) -> None:
+    """An exception (or Ctrl-C) inside the block leaves the old file and no temporary file; a
+    successful replacement keeps the old file's permission bits."""
+    target = tmp_path / "config.json"
+    target.write_text("old")
+    target.chmod(0o640)
+    for error in (RuntimeError("disk"), KeyboardInterrupt()):
+        with pytest.raises(type(error)), atomic_file(target, "w") as handle:
+            handle.write("half a fi")
+            raise error
+        assert target.read_text() == "old"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
+    write_atomic(target, b"new")
+    assert target.read_bytes() == b"new" and (target.stat().st_mode & 0o777) == 0o640
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_atomic_file_writes_devices_in_place_and_names_the_option() -> None:
+    """A device is written in place, never renamed over; a full disk is one line naming the
+    option and the file."""
+    write_atomic("/dev/null", "x")
+    assert Path("/dev/null").is_char_device()
+    with pytest.raises(InputError, match=r"^--json /dev/full: cannot write: No space left"):
+        write_atomic("/dev/full", "x" * 100_000, option="--json")
 
 
 def test_one_line_escapes_controls() -> None:

@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from relgraph.guard import check_output_path
+from relgraph.guard import check_output_path, write_atomic
 from relgraph_vision.commands._options import add_model_options, check_score_threshold
 from relgraph_vision.protocol import PROTOCOLS
 from relgraph_vision.reporting import jsonable
@@ -84,6 +84,6 @@ def run_eval(args: argparse.Namespace) -> int:
         path = Path(args.json)
         if path.parent != Path():
             path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(jsonable(results), indent=2) + "\n", encoding="utf-8")
+        write_atomic(path, json.dumps(jsonable(results), indent=2) + "\n", option="--json")
         print(f"wrote {path}")
     return 0

@@ -10,7 +10,7 @@ import os
 import sys
 from typing import Any
 
-from relgraph.guard import InputError, check_output_path, read_json
+from relgraph.guard import InputError, check_output_path, read_json, write_atomic
 
 __all__ = ["boxes_from_json", "configure_relate", "run_relate"]
 
@@ -105,6 +105,6 @@ def run_relate(args: argparse.Namespace) -> int:
     if out is None:
         print(text)
     else:
-        out.write_text(text + "\n", encoding="utf-8")
+        write_atomic(out, text + "\n", option="--out")
         print(f"wrote {os.fspath(out)}", file=sys.stderr)
     return 0

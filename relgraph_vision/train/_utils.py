@@ -10,6 +10,7 @@ import json
 import math
 import os
 import random
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import Dataset
 from torch.utils.data.distributed import DistributedSampler
+
+from relgraph.guard import atomic_file, one_line, write_atomic
 
 # ----------------------------------------------------------------------------- random states
 
@@ -267,26 +270,61 @@ def barrier(ctx: DistContext) -> None:
 
 
 def atomic_save(obj: Any, path: Path) -> None:
-    """``torch.save`` through a temporary file, so an interrupted write never leaves half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` through a temporary file, flushed to disk, then renamed: never half a file."""
+    with atomic_file(path) as handle:
+        torch.save(obj, handle)
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The records of a JSON-lines file (none when it does not exist)."""
+    """The records of a JSON-lines log (none when it does not exist).
+
+    A last line cut short (a crash or a full disk while appending) is dropped with a warning:
+    the records before it are whole. A bad line anywhere else is a ``ValueError`` naming the
+    file and the line.
+
+    Examples
+    --------
+    >>> import tempfile, warnings
+    >>> log = Path(tempfile.mkdtemp()) / "metrics.jsonl"
+    >>> _ = log.write_text('{"iteration": 1}\\n{"iterat')
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     read_jsonl(log), len(caught)
+    ([{'iteration': 1}], 1)
+    """
     if not path.exists():
         return []
-    with path.open(encoding="utf-8") as fh:
-        return [json.loads(line) for line in fh if line.strip()]
+    with path.open(encoding="utf-8", errors="replace") as fh:
+        lines = fh.read().split("\n")
+    numbered = [(n, line) for n, line in enumerate(lines, 1) if line.strip()]
+    records = []
+    for position, (number, line) in enumerate(numbered):
+        try:
+            record = json.loads(line)
+            if not isinstance(record, dict):
+                raise ValueError(f"a JSON {type(record).__name__}, not an object")
+        except ValueError as err:
+            if position == len(numbered) - 1:  # torn by an interrupted append
+                warnings.warn(
+                    f"{path}: dropped its last line {number}, cut short ({one_line(err)})",
+                    stacklevel=2,
+                )
+                break
+            raise ValueError(
+                f"{path}: line {number} is not a JSON record: {one_line(err)}"
+            ) from err
+        records.append(record)
+    return records
+
+
+def write_jsonl(path: Path, records: list[dict[str, Any]]) -> None:
+    """Replace the JSON-lines file ``path`` with ``records``, whole or not at all."""
+    write_atomic(path, "".join(json.dumps(record) + "\n" for record in records))
 
 
 def truncate_jsonl(path: Path, iteration: int) -> None:
     """Drop records logged after ``iteration``: a resumed run repeats those iterations."""
-    records = [r for r in read_jsonl(path) if r.get("iteration", 0) <= iteration]
-    with path.open("w", encoding="utf-8") as fh:
-        for record in records:
-            fh.write(json.dumps(record) + "\n")
+    write_jsonl(path, [r for r in read_jsonl(path) if r.get("iteration", 0) <= iteration])
 
 
 def _finite(value: Any) -> bool:
@@ -343,7 +381,8 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> None:
         for x in boundary:
             ax.axvline(x, color="grey", ls=":", lw=0.8)
         ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=90)
+    with atomic_file(path) as handle:
+        fig.savefig(handle, dpi=90, format="png")
 
 
 class FirstImages:

@@ -308,3 +308,23 @@ def test_shipped_default_model_passes_every_check():
     vio.check_crc(vio.DEFAULT_MODEL_PATH)
     payload = vio._read(vio.DEFAULT_MODEL_PATH)
     assert payload["format_version"] == 1 and payload["state_dict"]
+
+
+def test_save_model_refuses_a_write_protected_file_and_keeps_modes(model, tmp_path):
+    """A model file with no write bit is refused (root too) and left as it was; a file that may
+    be replaced keeps its permission bits, and no temporary file is left behind."""
+    from relgraph.guard import InputError
+
+    frozen = tmp_path / "frozen.pt"
+    frozen.write_bytes(b"precious")
+    frozen.chmod(0o444)
+    with pytest.raises(InputError, match="frozen.pt: the file is not writable"):
+        save_model(model, frozen)
+    assert frozen.read_bytes() == b"precious"
+    shared = tmp_path / "shared.pt"
+    shared.write_bytes(b"old")
+    shared.chmod(0o664)
+    save_model(model, shared)
+    assert (shared.stat().st_mode & 0o777) == 0o664 and load_model(shared).config == model.config
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frozen.pt", "shared.pt"]
+    frozen.chmod(0o644)
