@@ -20,7 +20,7 @@ import numpy as np
 import relgraph
 from relgraph_vision.api import plan_text
 
-__all__ = ["DemoResult", "check_output_folder", "demo", "demo_report"]
+__all__ = ["DEMO_FILES", "DemoResult", "check_output_folder", "demo", "demo_report"]
 
 #: Height in pixels of the strip's and the animation's pictures (captions come below).
 PANEL_HEIGHT = 240
@@ -78,27 +78,50 @@ def _check_target(target: str) -> None:
         )
 
 
-def check_output_folder(out: str | Path, option: str = "out") -> Path:
+#: The files a demo writes in its folder.
+DEMO_FILES = ("episode.png", "episode.gif")
+
+
+def check_output_folder(
+    out: str | Path, option: str = "out", *, gif: bool = True, replace: bool = False
+) -> Path:
     """The output folder ``out``, refused before any work if it cannot hold the pictures.
+
+    Both pictures are checked (the GIF too when ``gif``), and pictures of an earlier demo
+    already there are replaced only with ``replace`` (``demo --force``).
 
     Raises
     ------
     NotADirectoryError
         If ``out`` exists and is not a folder; the message starts with ``option``.
+    FileExistsError
+        If ``out`` already holds ``episode.png`` or ``episode.gif`` and ``replace`` is False.
     relgraph.guard.InputError
-        If ``episode.png`` could not be written there.
+        If ``out`` is empty or a picture could not be written there.
 
     Examples
     --------
     >>> check_output_folder("demo-out").name
     'demo-out'
     """
-    from relgraph.guard import check_output_path
+    from relgraph.guard import InputError, check_output_path
+    from relgraph_vision.outputs import refuse_existing
 
+    if not str(out):  # Path("") is the current folder: never written by accident
+        raise InputError(f"{option}: empty path")
     folder = Path(out)
     if folder.exists() and not folder.is_dir():
         raise NotADirectoryError(f"{option} {folder}: exists and is not a folder")
-    check_output_path(folder / "episode.png", option, (".png",), create_parents=True)
+    names = DEMO_FILES if gif else DEMO_FILES[:1]
+    for name in names:
+        check_output_path(folder / name, option, (Path(name).suffix,), create_parents=True)
+    if not replace:
+        refuse_existing(
+            folder,
+            names,
+            what="a demo's pictures",
+            hint=f"pass --force to replace them, or choose another {option}",
+        )
     return folder
 
 
@@ -108,11 +131,20 @@ def _write_gif(path: Path, panels: list[np.ndarray]) -> bool:
         from PIL import Image
     except ImportError:
         return False
+    from relgraph.guard import atomic_file
+
     frames = [Image.fromarray(p) for p in panels]
     durations = [GIF_FRAME_MS] * (len(frames) - 1) + [GIF_LAST_MS]
-    frames[0].save(
-        path, save_all=True, append_images=frames[1:], duration=durations, loop=0, optimize=False
-    )
+    with atomic_file(path) as handle:  # whole or not at all
+        frames[0].save(
+            handle,
+            format="GIF",
+            save_all=True,
+            append_images=frames[1:],
+            duration=durations,
+            loop=0,
+            optimize=False,
+        )
     return True
 
 
@@ -128,6 +160,7 @@ def demo(
     score_threshold: float = 0.5,
     size: int = 320,
     gif: bool = True,
+    replace: bool = False,
 ) -> DemoResult:
     """Build a pile with ``target`` under other objects and run one episode of ``policy`` on it.
 
@@ -162,6 +195,9 @@ def demo(
         Camera image side in pixels (320, as the measured episodes of ``docs/sim.md``).
     gif : bool
         Also write the animated GIF (needs Pillow; skipped without it).
+    replace : bool, default False
+        Replace the pictures of an earlier demo in ``out``; otherwise they are refused
+        (:func:`check_output_folder`) before any work.
 
     Returns
     -------
@@ -174,6 +210,8 @@ def demo(
         policy or world, a success floor outside [0, 1] (the message names it).
     NotADirectoryError
         If ``out`` exists and is not a folder.
+    FileExistsError
+        If ``out`` already holds a demo's pictures and ``replace`` is False.
     ImportError
         The physics world without PyBullet (the ``sim`` extra); ``world="flat"`` needs none.
 
@@ -200,7 +238,7 @@ def demo(
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; policies are {', '.join(POLICIES)}")
     check_min_success(min_success)
-    out = check_output_folder(out)
+    out = check_output_folder(out, gif=gif, replace=replace)
     world_name, make_world = world_factory(world)
     if policy != "oracle" and model is None:
         from relgraph_vision.io import load_model

@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from relgraph.guard import check_output_path, write_atomic
 from relgraph_vision.calibration import DEFAULT_BINS
 from relgraph_vision.commands._options import UsageError
 from relgraph_vision.reporting import jsonable
 
 __all__ = ["configure_calibrate", "run_calibrate"]
+
+#: The most ECE bins ``--bins`` takes: finer than any held-out set can fill.
+MAX_BINS = 10_000
 
 #: The image sets of a VMRD-layout dataset.
 SPLITS = ("trainval", "test", "all")
@@ -78,17 +81,14 @@ def run_calibrate(args: argparse.Namespace) -> int:
         write_reliability_diagram,
     )
 
-    if args.bins < 1:
-        raise UsageError(f"--bins must be at least 1; got {args.bins}")
-    out = Path(args.out)
-    if out.is_dir():
-        raise UsageError(f"--out {args.out}: is a folder; give the model file to write")
-    for option in ("diagram", "json"):
-        value = getattr(args, option)
-        if value is not None and not Path(value).resolve().parent.is_dir():
-            raise UsageError(f"--{option} {value}: folder '{Path(value).parent}' does not exist")
-    if args.diagram is not None and Path(args.diagram).suffix.lower() != ".png":
-        raise UsageError(f"--diagram {args.diagram}: must be a .png file")
+    if not 1 <= args.bins <= MAX_BINS:  # 10**12 bins once ran the whole fit, then MemoryError
+        raise UsageError(f"--bins {args.bins}: must be 1 to {MAX_BINS}")
+    # every output checked before the fit: nothing is lost to a file that cannot be written
+    out = check_output_path(args.out, "--out")
+    if args.diagram is not None:
+        check_output_path(args.diagram, "--diagram", (".png",))
+    if args.json is not None:
+        check_output_path(args.json, "--json")
 
     import torch
 
@@ -155,6 +155,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
             "temperature": temperature,
             "reports": reports,
         }
-        Path(args.json).write_text(json.dumps(jsonable(payload), indent=2) + "\n", "utf-8")
+        write_atomic(args.json, json.dumps(jsonable(payload), indent=2) + "\n", option="--json")
         print(f"wrote {args.json}")
     return 0

@@ -53,6 +53,9 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     add_policy_option(parser)
     add_min_success_option(parser, help="success floor for the plans, in [0, 1] (default none)")
     add_model_options(parser)
+    parser.add_argument(
+        "--force", action="store_true", help="replace the pictures of an earlier demo in --out"
+    )
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -62,7 +65,7 @@ def _check_args(args: argparse.Namespace) -> None:
     check_min_success(args)
     check_model(args)
     check_target(args)
-    check_output_folder(args.out, "--out")
+    check_output_folder(args.out, "--out", replace=args.force)
     check_world(args, "; or run with --world flat")
 
 
@@ -83,6 +86,7 @@ def run_demo(args: argparse.Namespace) -> int:
         policy=args.policy,
         min_success=args.min_success,
         score_threshold=args.score_threshold,
+        replace=args.force,
     )
     for line in demo_report(result):
         print(line)

@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from relgraph_vision.commands._options import add_world_option
+from relgraph_vision.commands._options import UsageError, add_world_option
 
 __all__ = ["configure_synth", "run_synth"]
 
@@ -26,7 +26,14 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         default=0.1,
         help="share of scenes in the test split (default 0.1)",
     )
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="worker processes (default 1; at most 4 per core)"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a synthetic dataset already in --out (never another folder's files)",
+    )
     add_world_option(
         parser,
         default="flat",
@@ -37,8 +44,17 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
 
 def run_synth(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision synth``: generate the dataset and print where it is."""
+    from relgraph_vision.datasets.writer import check_dataset_folder, max_jobs
     from relgraph_vision.sim.worlds import generate_dataset
 
+    if not 1 <= args.jobs <= max_jobs():
+        raise UsageError(f"--jobs {args.jobs}: must be 1 to {max_jobs()} (4 per CPU core)")
+    if args.n < 1:
+        raise UsageError(f"--n {args.n}: must be at least 1")
+    try:
+        check_dataset_folder(args.out, replace=args.force)
+    except OSError as err:
+        raise UsageError(f"--out {err}") from err
     root = generate_dataset(
         args.world,
         args.out,
@@ -48,6 +64,7 @@ def run_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         jobs=args.jobs,
         progress=not args.no_progress,
+        replace=args.force,
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")

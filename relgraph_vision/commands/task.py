@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from relgraph.guard import check_output_path, write_atomic
 from relgraph_vision.commands._options import (
     UsageError,
     add_min_success_option,
@@ -77,12 +77,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
     check_score_threshold(args)
     check_min_success(args)
-    if args.json is not None:
-        path = Path(args.json)
-        if path.is_dir():
-            raise UsageError(f"--json {args.json}: is a folder, not a file")
-        if not path.resolve().parent.is_dir():
-            raise UsageError(f"--json {args.json}: folder '{path.parent}' does not exist")
+    if args.json is not None:  # every episode would run, then the results be lost
+        check_output_path(args.json, "--json")
     check_model(args)
 
 
@@ -110,6 +106,6 @@ def run_task(args: argparse.Namespace) -> int:
     outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items())
     print(f"outcomes: {outcomes}")
     if args.json is not None:
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+        write_atomic(args.json, json.dumps(summary, indent=2) + "\n", option="--json")
         print(f"wrote {args.json}")
     return 0

@@ -377,6 +377,7 @@ def generate_synthetic(
     test_fraction: float = 0.1,
     jobs: int = 1,
     progress: bool = True,
+    replace: bool = False,
 ) -> Path:
     """Write ``n`` flat synthetic scenes under ``out`` in the VMRD layout.
 
@@ -389,7 +390,7 @@ def generate_synthetic(
     Parameters
     ----------
     out : str or pathlib.Path
-        Dataset folder (created; existing files of the same names are overwritten).
+        Dataset folder: missing or empty, written whole or not at all.
     n : int
         Number of scenes, at least 1.
     seed : int
@@ -402,6 +403,9 @@ def generate_synthetic(
         Worker processes (1 = this process).
     progress : bool
         Show a tqdm progress bar.
+    replace : bool, default False
+        Replace a synthetic dataset already in ``out`` (``synth --force``); see
+        :func:`relgraph_vision.datasets.writer.write_dataset`.
 
     Returns
     -------
@@ -429,4 +433,5 @@ def generate_synthetic(
         jobs=jobs,
         progress=progress,
         meta=meta,
+        replace=replace,
     )

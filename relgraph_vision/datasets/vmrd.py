@@ -24,6 +24,7 @@ from relgraph_vision.datasets.records import (
     read_masks,
     read_record,
 )
+from relgraph_vision.outputs import IncompleteFolderError, check_complete
 
 __all__ = ["SPLITS", "VMRD", "VMRD_CLASSES", "LabelNoiseWarning", "collate_fn"]
 
@@ -116,6 +117,10 @@ class VMRD(Dataset):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset folder not found")
+        try:  # a generator killed mid-write leaves its marker: never load half a dataset
+            check_complete(self.root)
+        except IncompleteFolderError as err:
+            raise DatasetError(str(err)) from err
         self.split = split
         self.transforms = transforms
         self.classes = tuple(classes)

@@ -6,6 +6,7 @@ The flat generator and the physics world both write through it, in one process o
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,8 +21,16 @@ from relgraph_vision.datasets.records import (
     write_record,
 )
 from relgraph_vision.datasets.tabletop import SYNTHETIC_CLASSES, check_size
+from relgraph_vision.outputs import staged_folder
 
-__all__ = ["SceneFiles", "image_id", "write_dataset"]
+__all__ = [
+    "MAX_JOBS_PER_CORE",
+    "SceneFiles",
+    "check_dataset_folder",
+    "image_id",
+    "max_jobs",
+    "write_dataset",
+]
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,21 @@ class SceneFiles:
     depth: np.ndarray | None = None
     masks: np.ndarray | None = None
     info: Mapping = field(default_factory=dict)
+
+
+#: Worker processes allowed per CPU core (``jobs``); more only thrash.
+MAX_JOBS_PER_CORE = 4
+
+
+def max_jobs() -> int:
+    """The most worker processes ``write_dataset`` starts: :data:`MAX_JOBS_PER_CORE` per core.
+
+    Examples
+    --------
+    >>> max_jobs() >= MAX_JOBS_PER_CORE
+    True
+    """
+    return MAX_JOBS_PER_CORE * (os.cpu_count() or 1)
 
 
 def image_id(index: int, n: int) -> str:
@@ -87,6 +111,7 @@ def write_dataset(
     jobs: int = 1,
     progress: bool = True,
     meta: Mapping | None = None,
+    replace: bool = False,
 ) -> Path:
     """Write ``n`` scenes made by ``scene(seed, index, (height, width), image_id)`` under ``out``.
 
@@ -98,7 +123,8 @@ def write_dataset(
     Parameters
     ----------
     out : str or pathlib.Path
-        Dataset folder (created; existing files of the same names are overwritten).
+        Dataset folder, written whole or not at all (:func:`relgraph_vision.outputs.staged_folder`):
+        it must be missing or empty, unless ``replace``.
     n : int
         Number of scenes, at least 1.
     scene : callable
@@ -116,13 +142,20 @@ def write_dataset(
         Show a tqdm progress bar.
     meta : mapping, optional
         Written first in ``synthetic.json``.
+    replace : bool, default False
+        Replace an existing dataset that this writer made (it holds ``synthetic.json``); any
+        other non-empty folder (a real VMRD copy) is never replaced.
 
     Returns
     -------
     pathlib.Path
         ``out``.
+
+    Raises
+    ------
+    FileExistsError
+        If ``out`` is not empty and ``replace`` is False, or it is not a synthetic dataset.
     """
-    from tqdm import tqdm
 
     if int(n) < 1:
         raise ValueError(f"n must be at least 1; got {n!r}")
@@ -130,12 +163,62 @@ def write_dataset(
         raise ValueError(f"seed must be non-negative; got {seed!r}")
     if not 0.0 <= float(test_fraction) < 1.0:
         raise ValueError(f"test_fraction must be in [0, 1); got {test_fraction!r}")
-    if int(jobs) < 1:
-        raise ValueError(f"jobs must be at least 1; got {jobs!r}")
+    if not 1 <= int(jobs) <= max_jobs():
+        raise ValueError(
+            f"jobs must be 1 to {max_jobs()} ({MAX_JOBS_PER_CORE} per CPU core); got {jobs!r}"
+        )
+    jobs = min(int(jobs), int(n))  # a worker per scene at most
     n, seed, hw = int(n), int(seed), check_size(size)
+    check_dataset_folder(out, replace=replace)
+    with staged_folder(out, replace=replace) as staging:
+        _write_all(staging, n, scene, seed, hw, float(test_fraction), int(jobs), progress, meta)
+    return Path(out)
+
+
+def check_dataset_folder(out: str | Path, *, replace: bool = False) -> None:
+    """Refuse ``out`` before any work unless it is missing, empty, or a synthetic dataset to replace.
+
+    Raises
+    ------
+    FileExistsError, NotADirectoryError
+        The message names the folder and how to go on.
+
+    Examples
+    --------
+    >>> check_dataset_folder("no-such-folder")
+    """
     root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
-    work = [(scene, str(root), seed, i, n, hw) for i in range(n)]
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(f"'{out}' exists and is not a folder")
+    if not root.is_dir() or not any(root.iterdir()):
+        return
+    if not replace:
+        raise FileExistsError(
+            f"'{out}' is not empty: a dataset is written into a new or empty folder; choose "
+            "another --out, or pass --force to replace a synthetic dataset written there"
+        )
+    if not (root / "synthetic.json").is_file():
+        raise FileExistsError(
+            f"'{out}' is not empty and holds no synthetic.json: it is not a dataset this "
+            "generator wrote, and --force replaces only those; choose another --out"
+        )
+
+
+def _write_all(
+    root: Path,
+    n: int,
+    scene: Callable,
+    seed: int,
+    hw: tuple[int, int],
+    test_fraction: float,
+    jobs: int,
+    progress: bool,
+    meta: Mapping | None,
+) -> None:
+    """Write every scene, the image sets and ``synthetic.json`` into the folder ``root``."""
+    from tqdm import tqdm
+
+    work = ((scene, str(root), seed, i, n, hw) for i in range(n))  # lazy: n may be large
     bar = tqdm(total=n, desc="synth", unit="scene", disable=not progress)
     stats: list[dict] = []
     if jobs == 1:
@@ -175,4 +258,3 @@ def write_dataset(
         **({"images": info} if info else {}),
     }
     (root / "synthetic.json").write_text(json.dumps(written, indent=2) + "\n")
-    return root

@@ -57,6 +57,7 @@ def generate_physics(
     test_fraction: float = 0.1,
     jobs: int = 1,
     progress: bool = True,
+    replace: bool = False,
     depth_noise: DepthNoise | None = D435,
 ) -> Path:
     """Write ``n`` PyBullet scenes under ``out``: the VMRD layout plus ``depth/`` and ``masks/``.
@@ -71,7 +72,7 @@ def generate_physics(
 
     Parameters
     ----------
-    out, n, seed, size, test_fraction, jobs, progress
+    out, n, seed, size, test_fraction, jobs, progress, replace
         As :func:`relgraph_vision.datasets.generate_synthetic`.
     depth_noise : DepthNoise or None
         The depth camera's noise (default :data:`relgraph_vision.sim.depth.D435`); None
@@ -113,4 +114,5 @@ def generate_physics(
         jobs=jobs,
         progress=progress,
         meta=meta,
+        replace=replace,
     )

@@ -7,14 +7,15 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from relgraph.guard import write_atomic
 from relgraph_vision.config import ModelConfig
+from relgraph_vision.outputs import refuse_existing
 from relgraph_vision.reporting import MISSING, percent
 from relgraph_vision.train import _utils as tu
 from relgraph_vision.train.config import DETECTOR_PREFIXES, TrainConfig
@@ -67,7 +68,8 @@ def ablation(
     Raises
     ------
     FileExistsError
-        If a run directory already holds a run and ``resume`` is False.
+        If ``out_dir`` already holds any of the ablation's folders or ``ablation.json`` and
+        ``resume`` is False.
     ValueError
         Under torchrun (``WORLD_SIZE`` > 1).
     """
@@ -81,6 +83,11 @@ def ablation(
     out = Path(out_dir)
     base = config.resolved_model().model_dump()
     shared = out / "stage1"
+    if not resume:  # finished variants are skipped only when asked (resume)
+        names = ["stage1", *(name for name, _, _ in ABLATION_VARIANTS), "ablation.json"]
+        refuse_existing(
+            out, names, what="an ablation", hint="resume it (--resume) or choose another --out"
+        )
     if not (shared / "model.pt").exists():
         detector = config.model_copy(update={"stage2_iters": 0, "stage3_iters": 0})
         resumable = resume and (shared / "checkpoint.pt").exists()
@@ -106,7 +113,7 @@ def ablation(
         rows.append(
             {"variant": name, "msfa": msfa, "intersection": intersection, **scalar_metrics(metrics)}
         )
-    (out / "ablation.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    write_atomic(out / "ablation.json", json.dumps(rows, indent=2) + "\n")
     return rows
 
 
@@ -127,8 +134,9 @@ def _fork_stage1(shared: Path, run_dir: Path, model_config: ModelConfig, seed: i
     run_dir.mkdir(parents=True, exist_ok=True)
     fork = {**ckpt, "model_config": model_config.model_dump_json(), "model": state}
     fork.update(optimizer=None, scheduler=None)  # stage 2 starts with its own optimizer
+    # the log first: the checkpoint is what marks the fork as made
+    write_atomic(run_dir / "metrics.jsonl", (shared / "metrics.jsonl").read_bytes())
     tu.atomic_save(fork, run_dir / "checkpoint.pt")
-    shutil.copyfile(shared / "metrics.jsonl", run_dir / "metrics.jsonl")
 
 
 def format_ablation(rows: Sequence[dict[str, Any]]) -> str:

@@ -15,11 +15,27 @@ from typing import Any
 import torch
 from torch import nn
 
+from relgraph.guard import write_atomic
+from relgraph_vision.outputs import refuse_existing
 from relgraph_vision.train import _utils as tu
 from relgraph_vision.train.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from relgraph_vision.train.config import STAGE_LOSSES, STAGE_MODULES, TrainConfig
 
-__all__ = ["Trainer", "evaluate_subset", "make_optimizer", "scalar_metrics", "train"]
+__all__ = [
+    "RUN_FILES",
+    "RUN_OPTION",
+    "Trainer",
+    "evaluate_subset",
+    "make_optimizer",
+    "scalar_metrics",
+    "train",
+]
+
+
+#: The files a run writes in its folder: any of them means the folder holds a run.
+RUN_FILES = ("config.json", "checkpoint.pt", "metrics.jsonl", "curves.png", "model.pt")
+#: The option that names a run folder, for the messages.
+RUN_OPTION = "--out"
 
 
 def _unwrap(model: nn.Module) -> nn.Module:
@@ -196,21 +212,20 @@ class Trainer:
             )
         self.per_rank_batch = config.batch_size // ctx.world_size
         if ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
-            if self.ckpt_path.exists() and not resume:
-                raise FileExistsError(
-                    f"'{out}' already holds a run (checkpoint.pt); resume it or choose another --out"
+            if not resume:  # a run's files are never replaced by a new run, checkpoint or not
+                hint = (
+                    f"resume it (--resume) or choose another {RUN_OPTION}"
+                    if self.ckpt_path.exists()
+                    else f"it has no checkpoint.pt to resume from; choose another {RUN_OPTION}"
                 )
+                refuse_existing(out, RUN_FILES, what="a run", hint=hint)
+            out.mkdir(parents=True, exist_ok=True)
         ckpt = load_checkpoint(self.ckpt_path, self.model_config) if resume else None
         if ctx.is_main:
             saved = config.model_copy(update={"model": self.model_config})
-            (out / "config.json").write_text(
-                saved.model_dump_json(indent=2) + "\n", encoding="utf-8"
-            )
+            write_atomic(out / "config.json", saved.model_dump_json(indent=2) + "\n")
             if ckpt is not None:
                 tu.truncate_jsonl(self.metrics_path, ckpt["iteration"])
-            elif self.metrics_path.exists():
-                self.metrics_path.unlink()
 
         # the datasets first: a wrong --data fails before any model is built
         train_set = VMRD(config.data, split="trainval")
@@ -503,7 +518,8 @@ def train(
     Raises
     ------
     FileExistsError
-        If ``out_dir`` already holds a checkpoint and ``resume`` is False.
+        If ``out_dir`` already holds a run (any of :data:`RUN_FILES`, a finished run whose
+        ``checkpoint.pt`` was deleted included) and ``resume`` is False.
     FileNotFoundError
         If ``resume`` is True and there is no checkpoint.
     ValueError

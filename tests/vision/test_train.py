@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -270,6 +271,52 @@ def test_existing_run_is_not_overwritten(full_run, config: TrainConfig) -> None:
     out, _ = full_run
     with pytest.raises(FileExistsError, match="resume"):
         train(config, out)
+
+
+def test_finished_run_without_its_checkpoint_is_not_overwritten(full_run, config, tmp_path):
+    """A finished run whose checkpoint.pt was deleted (it is large) is refused, naming the files
+    found, and keeps every file (its metrics.jsonl was once deleted, model.pt rewritten)."""
+    out, _ = full_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    (copy / "checkpoint.pt").unlink()
+    before = {p.name: p.read_bytes() for p in copy.iterdir()}
+    with pytest.raises(FileExistsError, match=r"already holds a run \(config.json, .*model.pt"):
+        train(config, copy)
+    assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
+
+
+def test_torn_last_metrics_line_is_dropped_on_resume(config, tmp_path):
+    """A half-written last line of metrics.jsonl (a crash, a full disk) is dropped with a
+    warning naming the file, and the run resumes from its checkpoint."""
+    out = tmp_path / "run"
+    train(config, out, until=1)
+    with (out / "metrics.jsonl").open("a", encoding="utf-8") as fh:
+        fh.write('{"kind": "train", "iteration": 2, "loss": 0.')
+    with pytest.warns(UserWarning, match=r"metrics.jsonl: dropped its last line"):
+        result = train(config, out, resume=True, until=2)
+    assert result["iteration"] == 2
+    records = tu.read_jsonl(out / "metrics.jsonl")  # whole again: no warning, no error
+    assert [r["iteration"] for r in records if r["kind"] == "train"] == [1, 2]
+
+
+def test_bad_metrics_line_before_the_end_names_file_and_line(tmp_path):
+    """A bad line that is not the last is not a torn append: a ValueError naming file and line."""
+    log = tmp_path / "metrics.jsonl"
+    log.write_text('{"iteration": 1}\nnot json\n{"iteration": 2}\n')
+    with pytest.raises(ValueError, match=r"metrics.jsonl: line 2 is not a JSON record"):
+        tu.read_jsonl(log)
+
+
+def test_ablation_without_resume_refuses_an_existing_ablation(config, tmp_path):
+    """ablation into a folder that holds a trained variant, without resume, is refused before
+    any training (it once skipped training and printed Table I from the old files)."""
+    out = tmp_path / "abl"
+    (out / "baseline").mkdir(parents=True)
+    (out / "baseline" / "model.pt").write_bytes(b"old")
+    with pytest.raises(FileExistsError, match=r"already holds an ablation \(baseline\)"):
+        ablation(config, out)
+    assert sorted(p.name for p in out.iterdir()) == ["baseline"]
 
 
 def test_resume_needs_a_checkpoint(tmp_path: Path, config: TrainConfig) -> None:
