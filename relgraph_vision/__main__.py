@@ -3,6 +3,12 @@
 See :mod:`relgraph_vision.cli` for the subcommands.
 """
 
-from relgraph_vision.cli import main
+import sys
+
+try:  # Ctrl-C while the command line loads is exit 130 and one line, as it is later
+    from relgraph_vision.cli import main
+except KeyboardInterrupt:
+    print("relgraph-vision: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 raise SystemExit(main())

@@ -41,6 +41,7 @@ __all__ = [
     "ModelNotFoundError",
     "check_crc",
     "check_state",
+    "load_failure",
     "load_model",
     "load_weights",
     "save_model",
@@ -153,6 +154,29 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
     return path
 
 
+def load_failure(err: BaseException) -> str:
+    """Why ``torch.load(..., weights_only=True)`` failed, in one line of our own words.
+
+    torch's refusal of a file holding Python objects advises loading with
+    ``weights_only=False``, which runs code from the file: that advice is never repeated.
+
+    Examples
+    --------
+    >>> import pickle
+    >>> why = load_failure(pickle.UnpicklingError("Weights only load failed: weights_only=False"))
+    >>> why.startswith("it holds Python objects"), "weights_only" in why
+    (True, False)
+    """
+    import pickle
+
+    if isinstance(err, pickle.UnpicklingError) and "weights_only" in str(err).lower():
+        return (
+            "it holds Python objects other than tensors, which are not loaded "
+            "(that would run code from the file)"
+        )
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
 def _read(path: Path) -> dict[str, Any]:
     """The checked payload dict of the model file at ``path``."""
     if not path.exists():
@@ -165,7 +189,7 @@ def _read(path: Path) -> dict[str, Any]:
     except OSError:
         raise
     except Exception as err:  # pickle, zip and weights_only errors all mean "not ours"
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        first = load_failure(err)
         raise ModelFileError(
             f"'{path}' is not a readable relgraph-vision model file (corrupt or another "
             f"format): {first}"

@@ -12,7 +12,7 @@ import torch
 from pydantic import ValidationError
 
 from relgraph_vision.config import ModelConfig
-from relgraph_vision.io import ModelFileError, check_crc
+from relgraph_vision.io import ModelFileError, check_crc, load_failure
 
 __all__ = ["CHECKPOINT_FIELDS", "CHECKPOINT_FORMAT", "load_checkpoint"]
 
@@ -50,7 +50,7 @@ def load_checkpoint(path: Path, model_config: ModelConfig) -> dict[str, Any]:
     except ModelFileError as err:
         raise ValueError(f"cannot resume: {err}") from err
     except Exception as err:  # truncated zip, pickle or weights_only errors: not readable
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        first = load_failure(err)
         raise ValueError(
             f"cannot resume: '{path}' is not a readable checkpoint (truncated or corrupt): {first}"
         ) from err

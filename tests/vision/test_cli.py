@@ -426,3 +426,38 @@ def test_fuzz_vision_arguments_give_documented_exit_codes(argv, tmp_path_factory
         if status != 0:
             assert err.getvalue().count("\n") == 1, (argv, err.getvalue())
         assert "Traceback" not in err.getvalue()
+
+
+_INTERRUPT_ON_IMPORT = """
+import runpy, sys
+class Interrupt:
+    def find_spec(self, name, path=None, target=None):
+        if name == sys.argv[2]:
+            raise KeyboardInterrupt
+sys.meta_path.insert(0, Interrupt())
+runpy.run_module(sys.argv[1], run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.parametrize(
+    ("package", "module"),
+    [("relgraph_vision", "relgraph_vision.cli"), ("relgraph", "relgraph.cli")],
+)
+def test_ctrl_c_while_the_command_line_loads_is_one_line_and_130(package, module):
+    """Ctrl-C while ``python -m`` imports the command line (before main runs) exits 130 with
+    one line, not a traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    result = subprocess.run(
+        [sys.executable, "-c", _INTERRUPT_ON_IMPORT, package, module],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+        timeout=120,
+    )
+    assert result.returncode == 130, result.stderr
+    assert result.stderr == f"{package.replace('_', '-')}: interrupted\n"

@@ -328,3 +328,13 @@ def test_save_model_refuses_a_write_protected_file_and_keeps_modes(model, tmp_pa
     assert (shared.stat().st_mode & 0o777) == 0o664 and load_model(shared).config == model.config
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frozen.pt", "shared.pt"]
     frozen.chmod(0o644)
+
+
+def test_file_of_python_objects_is_refused_without_torchs_unsafe_advice(tmp_path):
+    """A pickle holding Python objects is a ModelFileError that does not repeat torch's advice
+    to load with weights_only=False (which would run code from the file)."""
+    path = tmp_path / "pickled.pt"
+    torch.save({"config": collections.OrderedDict, "obj": object()}, path)
+    with pytest.raises(ModelFileError, match="Python objects other than tensors") as info:
+        load_model(path)
+    assert "weights_only" not in str(info.value) and "\n" not in str(info.value)
