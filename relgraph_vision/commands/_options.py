@@ -15,6 +15,7 @@ __all__ = [
     "add_model_options",
     "add_policy_option",
     "add_world_option",
+    "check_folder_option",
     "check_min_success",
     "check_model",
     "check_score_threshold",
@@ -82,6 +83,31 @@ def check_model(args: argparse.Namespace) -> None:
     """``--model`` names a file (or is left out: the shipped model)."""
     if args.model is not None and not Path(args.model).is_file():
         raise UsageError(f"--model {args.model}: no such file")
+
+
+def check_folder_option(value: str | Path, option: str = "--out") -> Path:
+    """An output folder option: not empty (``""`` would mean the current folder), not a file,
+    and not under a file; returned as a Path.
+
+    Examples
+    --------
+    >>> check_folder_option("")
+    Traceback (most recent call last):
+    ...
+    relgraph_vision.commands._options.UsageError: --out: empty path
+    """
+    text = str(value)
+    if not text:
+        raise UsageError(f"{option}: empty path")
+    folder = Path(text)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{option} {text}: exists and is not a folder")
+    parent = folder.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise UsageError(f"{option} {text}: '{parent}' is not a folder")
+    return folder
 
 
 def check_score_threshold(args: argparse.Namespace) -> None:

@@ -7,16 +7,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-from relgraph_vision.commands._options import UsageError, add_world_option
+from relgraph_vision.commands._options import UsageError, add_world_option, check_folder_option
 
 __all__ = ["configure_synth", "run_synth"]
 
 
 def configure_synth(parser: argparse.ArgumentParser) -> None:
     """Add the ``relgraph-vision synth`` options to ``parser``."""
-    parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
+    parser.add_argument("--out", required=True, help="dataset folder to write")
     parser.add_argument("--n", type=int, default=2000, help="number of scenes (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     parser.add_argument("--size", type=int, default=320, help="image side in pixels (default 320)")
@@ -51,6 +50,7 @@ def run_synth(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs {args.jobs}: must be 1 to {max_jobs()} (4 per CPU core)")
     if args.n < 1:
         raise UsageError(f"--n {args.n}: must be at least 1")
+    check_folder_option(args.out)
     try:
         check_dataset_folder(args.out, replace=args.force)
     except OSError as err:

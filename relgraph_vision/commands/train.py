@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from relgraph_vision.commands._options import check_folder_option
 from relgraph_vision.config import ModelConfig
 from relgraph_vision.reporting import percent
 from relgraph_vision.train import PRESETS, TrainConfig, ablation, format_ablation, train
@@ -166,7 +167,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision train``; return the exit status (0: trained or stopped cleanly)."""
-    out = Path(args.out)
+    out = check_folder_option(args.out)  # "" would train into the current folder
     config = config_from_args(args, out if args.resume else None)
     time_limit = None if args.time_limit is None else 60.0 * args.time_limit
     result = train(config, out, resume=args.resume, until=args.until, time_limit=time_limit)
@@ -203,6 +204,7 @@ def configure_ablation(parser: argparse.ArgumentParser) -> None:
 
 def run_ablation(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision ablation``: train the four variants and print Table I."""
+    check_folder_option(args.out)
     config = config_from_args(args)
     rows = ablation(config, args.out, resume=args.resume, eval_max_images=args.eval_images)
     print(format_ablation(rows))

@@ -226,3 +226,20 @@ def test_demo_output_folder_rules(tmp_path, capsys):
     assert (out / "episode.png").read_bytes() == b"an earlier demo"
     assert main([*argv, "--out", str(out), "--force"]) == 0
     assert (out / "episode.png").read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize("command", ["synth", "train", "ablation"])
+def test_folder_options_refuse_empty_a_file_and_under_a_file(command, tmp_path, capsys):
+    """--out "" (once: train wrote its run into the current folder), a file, or a path under a
+    file: exit 2, one line naming --out, before any work."""
+    (tmp_path / "file").write_text("x")
+    for out, words in (
+        ("", "--out: empty path"),
+        (str(tmp_path / "file"), "exists and is not a folder"),
+        (str(tmp_path / "file" / "sub"), "is not a folder"),
+    ):
+        extra = ["--n", "2"] if command == "synth" else ["--data", str(tmp_path)]
+        assert main([command, "--out", out, *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err and "--out" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
