@@ -31,6 +31,7 @@ import pydantic_core
 import torch
 
 from relgraph import RelGraphError
+from relgraph.guard import atomic_file
 
 if TYPE_CHECKING:
     from torch import nn
@@ -44,6 +45,7 @@ __all__ = [
     "SENSORS",
     "check_crc",
     "check_state",
+    "load_failure",
     "load_model",
     "load_weights",
     "relation_temperature",
@@ -94,8 +96,9 @@ class ModelNotFoundError(ModelFileError, FileNotFoundError):
 def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = False) -> Path:
     """Write ``model`` (config, class names and weights) to one file at ``path``.
 
-    The file is written to a temporary name and renamed into place, so an interrupted save
-    never leaves a truncated model behind.
+    The file is written to a temporary name, flushed to disk and renamed into place
+    (:func:`relgraph.guard.atomic_file`), so an interrupted save never leaves a truncated model
+    behind; a write-protected file is refused, a replaced one keeps its permissions.
 
     Parameters
     ----------
@@ -116,6 +119,8 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
     ------
     TypeError
         If ``model`` is not an ``nn.Module`` with a ``config`` attribute.
+    relgraph.guard.InputError
+        If ``path`` is write-protected or cannot be written (a ``ValueError``).
 
     Examples
     --------
@@ -157,16 +162,32 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
         payload["relation_temperature_rgbd"] = float(rgbd)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # open() rather than mkstemp so the file gets the umask's permissions, not 0600
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as handle:
-            torch.save(payload, handle)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as handle:  # flushed to disk, then renamed; a read-only file refused
+        torch.save(payload, handle)
     return path
+
+
+def load_failure(err: BaseException) -> str:
+    """Why ``torch.load(..., weights_only=True)`` failed, in one line of our own words.
+
+    torch's refusal of a file holding Python objects advises loading with
+    ``weights_only=False``, which runs code from the file: that advice is never repeated.
+
+    Examples
+    --------
+    >>> import pickle
+    >>> why = load_failure(pickle.UnpicklingError("Weights only load failed: weights_only=False"))
+    >>> why.startswith("it holds Python objects"), "weights_only" in why
+    (True, False)
+    """
+    import pickle
+
+    if isinstance(err, pickle.UnpicklingError) and "weights_only" in str(err).lower():
+        return (
+            "it holds Python objects other than tensors, which are not loaded "
+            "(that would run code from the file)"
+        )
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -181,7 +202,7 @@ def _read(path: Path) -> dict[str, Any]:
     except OSError:
         raise
     except Exception as err:  # pickle, zip and weights_only errors all mean "not ours"
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        first = load_failure(err)
         raise ModelFileError(
             f"'{path}' is not a readable relgraph-vision model file (corrupt or another "
             f"format): {first}"

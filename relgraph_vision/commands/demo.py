@@ -58,6 +58,9 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     add_sensor_option(
         parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
     )
+    parser.add_argument(
+        "--force", action="store_true", help="replace the pictures of an earlier demo in --out"
+    )
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -67,7 +70,7 @@ def _check_args(args: argparse.Namespace) -> None:
     check_min_success(args)
     check_model(args)
     check_target(args)
-    check_output_folder(args.out, "--out")
+    check_output_folder(args.out, "--out", replace=args.force)
     check_world(args, "; or run with --world flat")
     args.sensor = world_sensor(args)
 
@@ -90,6 +93,7 @@ def run_demo(args: argparse.Namespace) -> int:
         min_success=args.min_success,
         score_threshold=args.score_threshold,
         sensor=args.sensor,
+        replace=args.force,
     )
     for line in demo_report(result):
         print(line)

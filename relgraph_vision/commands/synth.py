@@ -7,16 +7,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-from relgraph_vision.commands._options import add_world_option
+from relgraph_vision.commands._options import UsageError, add_world_option, check_folder_option
 
 __all__ = ["configure_synth", "run_synth"]
 
 
 def configure_synth(parser: argparse.ArgumentParser) -> None:
     """Add the ``relgraph-vision synth`` options to ``parser``."""
-    parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
+    parser.add_argument("--out", required=True, help="dataset folder to write")
     parser.add_argument("--n", type=int, default=2000, help="number of scenes (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     parser.add_argument("--size", type=int, default=320, help="image side in pixels (default 320)")
@@ -26,7 +25,14 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         default=0.1,
         help="share of scenes in the test split (default 0.1)",
     )
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="worker processes (default 1; at most 4 per core)"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a synthetic dataset already in --out (never another folder's files)",
+    )
     add_world_option(
         parser,
         default="flat",
@@ -37,8 +43,18 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
 
 def run_synth(args: argparse.Namespace) -> int:
     """Run ``relgraph-vision synth``: generate the dataset and print where it is."""
+    from relgraph_vision.datasets.writer import check_dataset_folder, max_jobs
     from relgraph_vision.sim.worlds import generate_dataset
 
+    if not 1 <= args.jobs <= max_jobs():
+        raise UsageError(f"--jobs {args.jobs}: must be 1 to {max_jobs()} (4 per CPU core)")
+    if args.n < 1:
+        raise UsageError(f"--n {args.n}: must be at least 1")
+    check_folder_option(args.out)
+    try:
+        check_dataset_folder(args.out, replace=args.force)
+    except OSError as err:
+        raise UsageError(f"--out {err}") from err
     root = generate_dataset(
         args.world,
         args.out,
@@ -48,6 +64,7 @@ def run_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         jobs=args.jobs,
         progress=not args.no_progress,
+        replace=args.force,
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")
