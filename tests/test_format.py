@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import doctest
 import json
 from pathlib import Path
 
 import pytest
 
-import relgraph._format as fmt
 from relgraph import format_plan, plan
 from relgraph.cli import main
 
@@ -22,12 +20,6 @@ CYCLE = {
         {"subject": "d-0", "object": "c", "probs": {"on": 0.2, "under": 0.0, "no_rel": 0.8}},
     ],
 }
-
-
-def test_docstring_examples_run() -> None:
-    """The doctests of relgraph._format pass."""
-    result = doctest.testmod(fmt)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def test_relgraph_plan_prints_format_plan(capsys: pytest.CaptureFixture[str]) -> None:

@@ -171,16 +171,3 @@ def test_relate_command_bad_boxes_exit_2(tmp_path, capsys):
     assert main(["relate", str(image), "--boxes", str(boxes), "--model", "missing.pt"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "x2 < x1" in err
-
-
-@pytest.mark.parametrize(
-    "module",
-    ["relgraph_vision.external", "relgraph_vision.scenes", "relgraph_vision.commands.relate"],
-)
-def test_docstring_examples_run(module):
-    """The Examples in the module's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0

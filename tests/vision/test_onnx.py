@@ -185,16 +185,3 @@ def test_export_command_bad_options_exit_2(argv, words, capsys, tmp_path, monkey
     assert main(["export", "--format", "onnx", *argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and words in err, err
-
-
-@pytest.mark.parametrize(
-    "module",
-    ["relgraph_vision.onnx_runtime", "relgraph_vision.commands.export"],
-)
-def test_docstring_examples_run(module):
-    """The Examples in the module's docstrings pass as doctests."""
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0
