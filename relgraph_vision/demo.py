@@ -156,7 +156,7 @@ def demo(
     world: str | Callable[..., Any] = "physics",
     policy: str = "closed",
     min_success: float | None = None,
-    score_threshold: float = 0.5,
+    score_threshold: float | None = None,
     size: int = 320,
     gif: bool = True,
     sensor: str | None = None,
@@ -186,11 +186,12 @@ def demo(
         The world, by name or as a constructor with PhysicsWorld's signature.
     policy : str
         One of :data:`relgraph_vision.sim.POLICIES`; ``closed`` looks and re-plans before
-        every pick.
+        every pick; ``careful`` also plans with the unsure detections and takes closer looks
+        (:class:`relgraph_vision.sim.CarefulPolicy`).
     min_success : float, optional
         The success floor passed to ``relgraph.plan`` (by the policy and the oracle's plan).
-    score_threshold : float
-        Minimum detection score.
+    score_threshold : float, optional
+        Minimum detection score; None: the policy's default (0.5; 0.05 for ``careful``).
     size : int
         Camera image side in pixels (320, as the measured episodes of ``docs/sim.md``).
     gif : bool
@@ -392,7 +393,13 @@ def demo_report(result: DemoResult) -> list[str]:
             "plans on the true pile before every pick"
             if result.policy == "oracle"
             else "look, detect, plan, pick"
-            + (" the plan's first step, and again" if result.policy == "closed" else "")
+            + (
+                " the plan's first step, and again"
+                if result.policy == "closed"
+                else " (closer looks when unsure), and again"
+                if result.policy == "careful"
+                else ""
+            )
         ),
     ]
     never_seen = True

@@ -39,8 +39,11 @@ class UsageError(ValueError):
     """
 
 
-def add_model_options(parser: argparse.ArgumentParser) -> None:
+def add_model_options(parser: argparse.ArgumentParser, *, per_policy: bool = False) -> None:
     """``--model`` and ``--score-threshold``, shared by the subcommands that run detection.
+
+    With ``per_policy`` the threshold's default is None: each policy's own (0.5; 0.05 for
+    ``careful``).
 
     Examples
     --------
@@ -56,9 +59,10 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--score-threshold",
         type=float,
-        default=0.5,
+        default=None if per_policy else 0.5,
         metavar="P",
-        help="minimum detection score (default 0.5)",
+        help="minimum detection score (default 0.5"
+        + ("; 0.05 for --policy careful)" if per_policy else ")"),
     )
 
 
@@ -180,7 +184,7 @@ def check_score_threshold(args: argparse.Namespace) -> None:
     ...
     relgraph_vision.commands._options.UsageError: --score-threshold 2.0: must be in [0, 1]
     """
-    if not 0.0 <= args.score_threshold <= 1.0:
+    if args.score_threshold is not None and not 0.0 <= args.score_threshold <= 1.0:
         raise UsageError(f"--score-threshold {args.score_threshold}: must be in [0, 1]")
 
 

@@ -54,7 +54,7 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     )
     add_policy_option(parser)
     add_min_success_option(parser, help="success floor for the plans, in [0, 1] (default none)")
-    add_model_options(parser)
+    add_model_options(parser, per_policy=True)
     add_sensor_option(
         parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
     )

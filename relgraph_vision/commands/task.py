@@ -73,7 +73,7 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--objects", type=int, metavar="N", help="objects per pile, 2 to 15 (default: the world's)"
     )
-    add_model_options(parser)
+    add_model_options(parser, per_policy=True)
     add_sensor_option(
         parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
     )

@@ -24,6 +24,7 @@ from relgraph_vision.sim.depth import D435, DepthNoise, Observation
 from relgraph_vision.sim.episodes import (
     POLICIES,
     SENSORS,
+    CarefulPolicy,
     ClosedLoopPolicy,
     Decision,
     Episode,
@@ -42,6 +43,7 @@ from relgraph_vision.sim.strip import episode_strip
 from relgraph_vision.sim.worlds import WORLDS, generate_dataset, world_class
 
 __all__ = [
+    "CarefulPolicy",
     "ClosedLoopPolicy",
     "D435",
     "DISTURB_DEGREES",

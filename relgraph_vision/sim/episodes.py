@@ -1,6 +1,7 @@
 """Closed-loop task episodes: a robot must pick a covered target from a pile without a collapse.
 
-Four policies (oracle, open, closed, naive) run in any World; ``relgraph-vision task`` reports them.
+Five policies (oracle, open, closed, naive, careful) run in any World; ``relgraph-vision task``
+reports them.
 """
 
 from __future__ import annotations
@@ -16,14 +17,18 @@ import numpy as np
 
 import relgraph
 from relgraph_vision.datasets.tabletop import SYNTHETIC_CLASSES, check_class
-from relgraph_vision.sim._world import PickResult, World
+from relgraph_vision.sim._world import LookNotSupportedError, PickResult, World
 from relgraph_vision.sim.physics import PileError
 from relgraph_vision.sim.worlds import world_class
 
 __all__ = [
+    "CAREFUL_FLOOR",
+    "CAREFUL_LOOK_VALUE",
+    "CAREFUL_THRESHOLD",
     "OUTCOMES",
     "POLICIES",
     "SENSORS",
+    "CarefulPolicy",
     "ClosedLoopPolicy",
     "Decision",
     "Episode",
@@ -44,7 +49,7 @@ __all__ = [
 ]
 
 #: Policy names, as ``relgraph-vision task --policy`` takes them.
-POLICIES = ("oracle", "open", "closed", "naive")
+POLICIES = ("oracle", "open", "closed", "naive", "careful")
 #: How an episode ends: the target picked (a success unless the pick was a collapse), a
 #: collapse, two failed grasps in a row, the pick limit (2 x objects), or the policy has
 #: nothing left to pick (nothing detected, or an open-loop plan used up).
@@ -53,6 +58,14 @@ OUTCOMES = ("target", "collapse", "failed_grasps", "pick_limit", "gave_up")
 SENSORS = ("rgb", "rgbd")
 #: Consecutive failed grasps that end an episode (VGN's clutter-removal rule).
 MAX_CONSECUTIVE_FAILURES = 2
+#: The careful policy's success floor when none is given.
+CAREFUL_FLOOR = 0.9
+#: The careful policy's detection score threshold when none is given: it plans with the unsure
+#: detections too, each weighed by its score.
+CAREFUL_THRESHOLD = 0.05
+#: The value (rise in expected success, ``relgraph.uncertain_pairs``) that makes a pair on the
+#: careful policy's plan worth a closer look.
+CAREFUL_LOOK_VALUE = 0.05
 
 
 # -- decisions and policies ------------------------------------------------------------------
@@ -75,7 +88,10 @@ class Decision:
         The picture it looked at (None for the oracle).
     looks : int
         Images the policy took for this decision (0 for the oracle and for an open-loop
-        plan's later steps).
+        plan's later steps), closer looks included.
+    view : int or None
+        The view ``obj`` was detected in, handed to ``world.pick(obj, view=...)``: a closer
+        look's number; None for the world's own camera (the pick is then ``pick(obj)``).
     """
 
     obj: relgraph.SceneObject | None
@@ -84,6 +100,7 @@ class Decision:
     note: str = ""
     image: np.ndarray | None = field(default=None, repr=False)
     looks: int = 0
+    view: int | None = None
 
 
 class Policy(Protocol):
@@ -170,14 +187,26 @@ def _first_with_label(scene: relgraph.Scene, label: str) -> relgraph.SceneObject
     return max(found, key=lambda o: o.score) if found else None
 
 
-def _safest(scene: relgraph.Scene) -> relgraph.SceneObject | None:
-    """The object least likely to have something resting on it: lowest 1 - prod(1 - P(k on x)),
-    as ``relgraph.Step.risk`` with every object present; ties to the higher score."""
-    if not scene.objects:
-        return None
+def _risks(scene: relgraph.Scene, existence: bool = False) -> np.ndarray:
+    """Each object's risk of something resting on it, every object present: 1 - prod_k(1 - P(k
+    on x)), as ``relgraph.Step.risk``; with ``existence`` each k weighed by its score,
+    1 - prod_k(1 - score_k P(k on x)), as ``relgraph.plan(..., existence="score")``."""
     p_on = scene.to_matrix()[:, :, 0]  # [k, x] = P(k on x); the diagonal is 0
-    risk = 1.0 - np.prod(1.0 - p_on, axis=0)
-    best = min(range(len(scene.objects)), key=lambda x: (risk[x], -scene.objects[x].score, x))
+    if existence:
+        p_on = p_on * np.array([o.score for o in scene.objects])[:, None]
+    return 1.0 - np.prod(1.0 - p_on, axis=0)
+
+
+def _safest(
+    scene: relgraph.Scene, existence: bool = False, skip: str | None = None
+) -> relgraph.SceneObject | None:
+    """The object (other than the id ``skip``) least likely to have something resting on it
+    (:func:`_risks`); ties to the higher score."""
+    candidates = [x for x, o in enumerate(scene.objects) if o.id != skip]
+    if not candidates:
+        return None
+    risk = _risks(scene, existence)
+    best = min(candidates, key=lambda x: (risk[x], -scene.objects[x].score, x))
     return scene.objects[best]
 
 
@@ -250,17 +279,20 @@ class _Detecting:
             )
 
     def _look(self, world: World) -> tuple[np.ndarray, relgraph.Scene]:
+        if self._sensor == "rgbd":
+            seen = world.observe_rgbd()  # type: ignore[attr-defined]
+            return seen.rgb, self._detect(seen.rgb, seen.depth)
+        image = world.observe()
+        return image, self._detect(image, None)
+
+    def _detect(self, image: np.ndarray, depth: np.ndarray | None) -> relgraph.Scene:
+        """``detect`` on ``image``, given ``depth`` when the sensor is rgbd and the model reads it."""
         from relgraph_vision.api import detect
 
         options: dict[str, Any] = {"model": self.model, "score_threshold": self.score_threshold}
-        if self._sensor == "rgbd":
-            seen = world.observe_rgbd()  # type: ignore[attr-defined]
-            image = seen.rgb
-            if uses_depth(self.model):
-                options["depth"] = seen.depth
-        else:
-            image = world.observe()
-        return image, detect(image, **options)
+        if depth is not None and self._sensor == "rgbd" and uses_depth(self.model):
+            options["depth"] = depth
+        return detect(image, **options)
 
 
 class OpenLoopPolicy(_Detecting):
@@ -353,11 +385,193 @@ class NaivePolicy(_Detecting):
         return Decision(obj, scene, None, f"no {self.target} seen: most confident", image, looks=1)
 
 
+def _centre(*objs: relgraph.SceneObject) -> tuple[float, float] | None:
+    """The centre of the box around the objects' boxes; None when one has no box."""
+    boxes = [o.bbox for o in objs]
+    if any(b is None for b in boxes):
+        return None
+    x1, y1 = min(b[0] for b in boxes), min(b[1] for b in boxes)  # type: ignore[index]
+    x2, y2 = max(b[2] for b in boxes), max(b[3] for b in boxes)  # type: ignore[index]
+    return (x1 + x2) / 2.0, (y1 + y2) / 2.0
+
+
+class CarefulPolicy(_Detecting):
+    """Plans with the unsure detections, looks closer when its plan is unsafe, and removes the
+    safest object when no plan is safe enough.
+
+    Before every pick it observes and detects at a low score threshold, and plans to the
+    target with ``relgraph.plan(..., min_success=floor, existence="score")``: each detection's
+    score is the probability that it exists, so an object the detector is unsure of still
+    counts, weighed by its score. Then:
+
+    1. **A closer look** when the plan's success probability is below the floor, or when
+       ``relgraph.uncertain_pairs`` gives a pair with an object on the plan a value of at least
+       ``look_value``: the camera comes closer (``world.look``), centred on the target's box
+       (below the floor) or on that pair's boxes, and the policy detects in that view. At most
+       ``max_looks`` per decision and ``look_budget`` per episode; in a world without closer
+       looks (the flat world, :class:`~relgraph_vision.sim.LookNotSupportedError`) it takes
+       none.
+    2. **How the views combine: the later view replaces the earlier.** When the closer view
+       detects the target, the policy plans on that view's detections alone and picks through
+       it (``pick(obj, view=...)``); otherwise it keeps the first view's. Nothing moved
+       between the two images (a view lasts until the next pick), so where they disagree on
+       whether an object is there or what rests on what, they disagree about the same pile,
+       and the closer view, with each object twice as large in the image, is the better
+       reading; averaging in the coarser view would only pull it back towards the error that
+       made the policy look. Objects that the closer view cuts off are left out of its plan;
+       what rests on the target lies at the target, in the middle of that view.
+    3. **A pick it can stand behind.** When the plan reaches the floor it picks the plan's
+       first step. When not, even after its looks, it removes the safest non-target object
+       (the lowest risk 1 − Π (1 − score_k · P(k on x))): clearing the pile uncovers the
+       target and changes what the next look sees. It never takes a pick whose own risk
+       exceeds 1 − floor while a safer one exists: when the target itself is safer than
+       every other object and that object's risk exceeds 1 − floor, it picks the target.
+
+    Without the target detected it removes the safest object (as ``closed`` does, each risk
+    weighed by existence); it takes no closer look, having nothing to centre it on.
+
+    Parameters
+    ----------
+    model : RelGraphNet, optional
+        The network; default the shipped model.
+    min_success : float, optional
+        The floor; default :data:`CAREFUL_FLOOR` (0.9).
+    score_threshold : float, default :data:`CAREFUL_THRESHOLD` (0.05)
+        Minimum detection score.
+    sensor : {"rgb", "rgbd"}, optional
+        As :class:`ClosedLoopPolicy`; a closer look's depth goes to ``detect`` like the first
+        view's.
+    max_looks : int, default 1
+        Closer looks per decision (0: none).
+    look_budget : int, default 2
+        Closer looks per episode, so that an episode takes at most this many.
+    look_value : float, default :data:`CAREFUL_LOOK_VALUE` (0.05)
+        The value of a pair on the plan (``UncertainPair.value``) worth a look.
+    """
+
+    name = "careful"
+
+    def __init__(
+        self,
+        *,
+        model: Any = None,
+        min_success: float | None = None,
+        score_threshold: float = CAREFUL_THRESHOLD,
+        sensor: str | None = None,
+        max_looks: int = 1,
+        look_budget: int = 2,
+        look_value: float = CAREFUL_LOOK_VALUE,
+    ) -> None:
+        super().__init__(
+            model=model, min_success=min_success, score_threshold=score_threshold, sensor=sensor
+        )
+        for label, value in (("max_looks", max_looks), ("look_budget", look_budget)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"{label} must be an int >= 0; got {value!r}")
+        if isinstance(look_value, bool) or not isinstance(look_value, (int, float)):
+            raise ValueError(f"look_value must be a number; got {look_value!r}")
+        self.floor = CAREFUL_FLOOR if min_success is None else float(min_success)
+        self.max_looks = int(max_looks)
+        self.look_budget = int(look_budget)
+        self.look_value = float(look_value)
+        self._looked = 0
+
+    def reset(self, world: World, target: str) -> None:
+        super().reset(world, target)
+        self._looked = 0
+        self._can_look = callable(getattr(world, "look", None))
+
+    def _plan(self, scene: relgraph.Scene, goal: relgraph.SceneObject) -> relgraph.Plan:
+        return relgraph.plan(scene, target=goal.id, min_success=self.floor, existence="score")
+
+    def _spot(
+        self, scene: relgraph.Scene, goal: relgraph.SceneObject, plan: relgraph.Plan
+    ) -> tuple[tuple[float, float] | None, str]:
+        """Where a closer look is worth taking, and why: the target's box centre when the plan
+        is below the floor, else that of the most valuable pair on the plan; (None, "") when
+        no look is worth it."""
+        if plan.success_probability < self.floor:
+            return _centre(goal), f"plan {plan.success_probability:.2f} < floor {self.floor:g}"
+        on_plan = set(plan.order)
+        pairs = relgraph.uncertain_pairs(
+            scene, target=goal.id, min_success=self.floor, existence="score"
+        )
+        for pair in pairs:
+            if pair.value < self.look_value:
+                break
+            if pair.subject in on_plan or pair.object in on_plan:
+                why = f"{pair.subject}-{pair.object} worth {pair.value:.2f}"
+                return _centre(scene.get(pair.subject), scene.get(pair.object)), why
+        return None, ""
+
+    def _closer(
+        self, world: World, at: tuple[float, float], image: np.ndarray
+    ) -> tuple[Any, relgraph.Scene] | None:
+        """A closer look centred on pixel ``at`` of the first view, and its detections; None in
+        a world that cannot look (remembered for the episode)."""
+        height, width = image.shape[:2]
+        u = min(max(at[0], 0.0), width - 1.0)
+        v = min(max(at[1], 0.0), height - 1.0)
+        try:
+            seen = world.look(u, v)  # type: ignore[attr-defined]
+        except LookNotSupportedError:
+            self._can_look = False
+            return None
+        self._looked += 1
+        return seen, self._detect(seen.rgb, seen.depth)
+
+    def decide(self, world: World) -> Decision:
+        image, scene = self._look(world)
+        looks, view, notes = 1, None, []
+        goal = _first_with_label(scene, self.target)
+        if goal is None:
+            obj = _safest(scene, existence=True)
+            if obj is None:
+                return Decision(None, scene, None, "nothing detected", image, looks=looks)
+            return Decision(obj, scene, None, f"no {self.target} seen: safest", image, looks=looks)
+        plan = self._plan(scene, goal)
+        for _ in range(self.max_looks):
+            if not self._can_look or self._looked >= self.look_budget:
+                break
+            at, why = self._spot(scene, goal, plan)
+            if at is None:
+                break
+            closer = self._closer(world, at, image)
+            if closer is None:
+                break
+            looks += 1
+            seen, near = closer
+            near_goal = _first_with_label(near, self.target)
+            if near_goal is None:
+                notes.append(f"looked closer ({why}): no {self.target} there, kept the first view")
+                break
+            notes.append(f"looked closer ({why})")
+            image, scene, goal, view = seen.rgb, near, near_goal, seen.view
+            plan = self._plan(scene, goal)
+        head = "; ".join(notes) + ": " if notes else ""
+        if plan.min_success_met:
+            obj = scene.get(plan.steps[0].object_id)
+            note = f"{head}plan step 1 of {len(plan.steps)}"
+            return Decision(obj, scene, plan, note, image, looks=looks, view=view)
+        obj = _safest(scene, existence=True, skip=goal.id)
+        risk = _risks(scene, existence=True)
+        ids = scene.ids
+        if obj is None or (
+            risk[ids.index(obj.id)] > 1.0 - self.floor
+            and risk[ids.index(goal.id)] < risk[ids.index(obj.id)]
+        ):
+            obj, why = goal, f"below floor {self.floor:g}: {self.target} is the safest pick"
+        else:
+            why = f"below floor {self.floor:g}: safest other object"
+        return Decision(obj, scene, plan, head + why, image, looks=looks, view=view)
+
+
 _POLICY_CLASSES: dict[str, type] = {
     "oracle": OraclePolicy,
     "open": OpenLoopPolicy,
     "closed": ClosedLoopPolicy,
     "naive": NaivePolicy,
+    "careful": CarefulPolicy,
 }
 
 
@@ -366,11 +580,12 @@ def make_policy(
     *,
     model: Any = None,
     min_success: float | None = None,
-    score_threshold: float = 0.5,
+    score_threshold: float | None = None,
     sensor: str | None = None,
 ) -> Policy:
     """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
-    :data:`SENSORS`, None = the world's default) is for the detecting policies.
+    :data:`SENSORS`, None = the world's default) and ``score_threshold`` (None = the policy's
+    default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies.
 
     Examples
     --------
@@ -379,16 +594,17 @@ def make_policy(
     >>> make_policy("greedy")
     Traceback (most recent call last):
     ...
-    ValueError: unknown policy 'greedy'; policies are oracle, open, closed, naive
+    ValueError: unknown policy 'greedy'; policies are oracle, open, closed, naive, careful
     """
     if name not in _POLICY_CLASSES:
         raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
     check_sensor(sensor)
     if name == "oracle":
         return OraclePolicy(min_success=min_success)
-    return _POLICY_CLASSES[name](
-        model=model, min_success=min_success, score_threshold=score_threshold, sensor=sensor
-    )
+    options: dict[str, Any] = {"model": model, "min_success": min_success, "sensor": sensor}
+    if score_threshold is not None:
+        options["score_threshold"] = score_threshold
+    return _POLICY_CLASSES[name](**options)
 
 
 # -- one episode ------------------------------------------------------------------------------
@@ -474,7 +690,7 @@ def run_episode(
     target: str | None = None,
     model: Any = None,
     min_success: float | None = None,
-    score_threshold: float = 0.5,
+    score_threshold: float | None = None,
     sensor: str | None = None,
     frames: bool = False,
 ) -> Episode:
@@ -546,7 +762,10 @@ def run_episode(
             if frames:
                 episode.frames.append((image, decision, None))
             break
-        result: PickResult = world.pick(decision.obj)
+        if decision.view is None:
+            result: PickResult = world.pick(decision.obj)
+        else:
+            result = world.pick(decision.obj, view=decision.view)
         if frames:
             episode.frames.append((image, decision, result))
         episode.picks += 1
@@ -560,6 +779,8 @@ def run_episode(
             "note": decision.note,
             "ms": round(ms, 3),
         }
+        if decision.view is not None:
+            step["view"] = decision.view
         if decision.plan is not None:
             step["plan_success"] = round(float(decision.plan.success_probability), 6)
         episode.steps.append(step)
@@ -646,7 +867,7 @@ def run_episodes(
     min_success: float | None = None,
     size: int | tuple[int, int] = 320,
     n_objects: int | None = None,
-    score_threshold: float = 0.5,
+    score_threshold: float | None = None,
     progress: bool = True,
     on_episode: Callable[[int, Episode], None] | None = None,
     sensor: str | None = None,
@@ -680,8 +901,9 @@ def run_episodes(
         Image side (or height, width) of the worlds' camera.
     n_objects : int, optional
         Objects per pile (the world's default when None).
-    score_threshold : float
-        Minimum detection score.
+    score_threshold : float, optional
+        Minimum detection score; None: the policy's default (0.5; ``careful``
+        :data:`CAREFUL_THRESHOLD`).
     progress : bool
         Show a tqdm progress bar on stderr.
     on_episode : callable, optional
