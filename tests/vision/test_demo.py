@@ -163,6 +163,23 @@ def test_run_demo_prints_the_steps_the_outcome_and_the_files(
     assert f"wrote {tmp_path / 'episode.png'} (picture strip)" in out
 
 
+def test_run_demo_takes_the_careful_policy(truthful_detect, monkeypatch, tmp_path, capsys):
+    """`demo --policy careful` tells its episode; with a perfect detector it retrieves the tape."""
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    monkeypatch.setattr(
+        "relgraph_vision.sim.episodes.world_factory",
+        lambda world: ("flat", _recording(truthful_detect, FlatWorld)),
+    )
+    parser = argparse.ArgumentParser()
+    demo_command.configure_demo(parser)
+    args = parser.parse_args(["--world", "flat", "--policy", "careful", "--out", str(tmp_path)])
+    assert args.score_threshold is None  # the policy's own: 0.05
+    assert demo_command.run_demo(args) == 0
+    out = capsys.readouterr().out
+    assert "policy careful: look, detect, plan, pick (closer looks when unsure)" in out
+    assert "outcome: target retrieved safely" in out
+
+
 def test_demo_rejects_a_class_the_generator_never_draws(tmp_path):
     """An unknown target is a ValueError listing the drawable classes, before any model load."""
     with pytest.raises(ValueError, match="choose one of .*tape"):

@@ -13,6 +13,7 @@ import relgraph_vision.api
 from relgraph_vision.cli import main
 from relgraph_vision.datasets import SYNTHETIC_CLASSES
 from relgraph_vision.sim import (
+    CarefulPolicy,
     Decision,
     FlatWorld,
     PickResult,
@@ -508,3 +509,175 @@ def test_task_json_round_trip(tmp_path, capsys):
     written.pop("ms_per_decision")
     expected.pop("ms_per_decision")
     assert written == expected
+
+
+# --- the careful policy -----------------------------------------------------------------------
+def _unsure(on, scores, boxes, labels=("tape", "box", "cup")) -> relgraph.Scene:
+    """A detection of ``labels`` with P(i on j) = ``on[(i, j)]`` (every other pair: no relation)."""
+    n = len(scores)
+    m = np.zeros((n, n, 3))
+    m[:, :, 2] = 1.0
+    for (i, j), p in on.items():
+        m[i, j, 0] = m[j, i, 1] = p
+    m[:, :, 2] = 1.0 - m[:, :, 0] - m[:, :, 1]
+    ids = [f"{label}-{'near' if boxes[0][0] >= 100 else 'far'}" for label in labels[:n]]
+    return relgraph.Scene.from_matrix(list(labels[:n]), m, ids=ids, scores=scores, boxes=boxes)
+
+
+FAR_BOXES = [(0, 0, 10, 10), (2, 2, 8, 8), (20, 20, 30, 30)]
+NEAR_BOXES = [(100, 100, 120, 120), (104, 104, 116, 116), (130, 130, 150, 150)]
+#: The box and the tape may each rest on the other: no plan to the tape reaches 0.9.
+FAR = _unsure({(1, 0): 0.5, (0, 1): 0.4}, (0.9, 0.9, 0.9), FAR_BOXES)
+#: Seen closer: the box surely rests on the tape, the tape on nothing.
+NEAR = _unsure({(1, 0): 0.99}, (0.95, 0.95, 0.95), NEAR_BOXES)
+
+
+class LookWorld(ScriptedWorld):
+    """A scripted world that can look closer: each look is a new view, its image all ones."""
+
+    def __init__(self, results):
+        super().__init__(results)
+        self.centres, self.views = [], []
+
+    def look(self, u, v, *, view=None, distance=None):
+        from relgraph_vision.sim import Observation
+
+        self.centres.append((u, v))
+        return Observation(
+            rgb=np.ones((32, 32, 3), np.uint8),
+            depth=np.full((32, 32), 0.4, np.float32),
+            segmentation=np.zeros((32, 32), np.int32),
+            intrinsics=(40.0, 40.0, 16.0, 15.0),
+            table_plane=(0.0, 0.0, -1.0, 0.5),
+            view=len(self.centres),
+        )
+
+    def pick(self, obj, view=None):
+        self.views.append(view)
+        return super().pick(obj)
+
+
+class NoLookWorld(ScriptedWorld):
+    """A scripted world with one fixed camera, as the flat world."""
+
+    def __init__(self, results):
+        super().__init__(results)
+        self.tries = 0
+
+    def look(self, u, v, *, view=None, distance=None):
+        from relgraph_vision.sim import LookNotSupportedError
+
+        self.tries += 1
+        raise LookNotSupportedError("one fixed camera")
+
+
+@pytest.fixture
+def two_views(monkeypatch):
+    """detect() answers FAR for the world's image and NEAR for a closer look's (all ones);
+    returns the score thresholds it was called with and the two scenes, to change."""
+    seen, scenes = [], {"far": FAR, "near": NEAR}
+
+    def detect(image, model=None, score_threshold=0.5, **kwargs):
+        seen.append(score_threshold)
+        return scenes["near" if image[0, 0, 0] == 1 else "far"]
+
+    monkeypatch.setattr(relgraph_vision.api, "detect", detect)
+    return seen, scenes
+
+
+def _careful(world, **options):
+    policy = CarefulPolicy(**options)
+    policy.reset(world, "tape")
+    return policy.decide(world)
+
+
+def test_careful_looks_closer_below_its_floor_and_picks_through_that_view(two_views):
+    """Below the floor it looks at the target's box centre, detects there at 0.05 and plans
+    on the closer view; the episode's pick goes through that view."""
+    world = LookWorld([PickResult("2"), PickResult("1")])
+    decision = _careful(world)
+    assert world.centres == [(5.0, 5.0)] and two_views[0] == [0.05, 0.05]
+    assert decision.looks == 2 and decision.view == 1 and decision.obj.id == "box-near"
+    assert decision.plan.min_success_met and "looked closer" in decision.note
+    episode = run_episode(LookWorld([PickResult("2"), PickResult("1")]), "careful", target="tape")
+    assert episode.success and episode.steps[0]["view"] == 1
+
+
+def test_careful_looks_at_a_pair_worth_it_even_above_its_floor(two_views):
+    """With the plan above its floor, a pair on the plan that uncertain_pairs values is looked at,
+    the camera centred on the pair's two boxes."""
+    two_views[1]["far"] = _unsure({(1, 0): 0.3}, (1.0, 1.0, 1.0), FAR_BOXES)
+    world = LookWorld([PickResult("2")])
+    decision = _careful(world, min_success=0.6)
+    assert world.centres == [(5.0, 5.0)] and decision.view == 1
+    two_views[1]["far"] = _unsure(
+        {(2, 0): 0.3}, (1.0, 1.0, 1.0), [(0, 0, 10, 10), (40, 40, 50, 50), (10, 0, 30, 20)]
+    )
+    world = LookWorld([PickResult("2")])
+    _careful(world, min_success=0.6)
+    assert world.centres == [(15.0, 10.0)]  # the tape's and the cup's boxes together
+
+
+def test_careful_keeps_the_first_view_when_the_closer_one_misses_the_target(two_views):
+    """A closer view without the target changes nothing: the pick is through the world's camera."""
+    two_views[1]["near"] = _unsure({}, (0.9,), [(100, 100, 110, 110)], labels=("cup",))
+    decision = _careful(LookWorld([MISS]))
+    assert decision.looks == 2 and decision.view is None and decision.scene is FAR
+    assert "kept the first view" in decision.note
+
+
+def test_careful_looks_at_most_its_budget_per_decision_and_episode(two_views):
+    """One closer look per decision by default, two per episode; max_looks=0 takes none."""
+    two_views[1]["near"] = FAR  # the closer view is no better: the plan stays below the floor
+    world = LookWorld([MISS])
+    policy = make_policy("careful")
+    policy.reset(world, "tape")
+    looks = [policy.decide(world).looks for _ in range(3)]
+    assert looks == [2, 2, 1] and len(world.centres) == 2
+    assert _careful(LookWorld([MISS]), max_looks=0).looks == 1
+    with pytest.raises(ValueError, match="max_looks"):
+        CarefulPolicy(max_looks=-1)
+
+
+def test_careful_removes_the_safest_other_object_when_no_plan_reaches_the_floor(two_views):
+    """Without a safe plan (and no look to take) it removes the object least likely to carry
+    anything: the cup beside the pile, not the box the plan would take first."""
+    world = NoLookWorld([MISS])
+    decision = _careful(world)
+    assert not decision.plan.min_success_met and decision.plan.steps[0].object_id == "box-far"
+    assert decision.obj.id == "cup-far" and "safest other object" in decision.note
+    assert decision.looks == 1 and decision.view is None and world.tries == 1
+
+
+def test_careful_never_takes_a_risky_pick_while_a_safer_exists(two_views):
+    """When every other object's risk exceeds 1 - floor and the target is safer, it picks the
+    target; a score weighs each risk (an object that may not exist is a smaller one)."""
+    risky = _unsure({(1, 0): 0.2, (0, 1): 0.5}, (0.9, 0.9), FAR_BOXES[:2])
+    two_views[1]["far"] = risky  # tape risk 0.18 < box risk 0.45 > 1 - 0.9
+    decision = _careful(NoLookWorld([MISS]))
+    assert decision.obj.id == "tape-far" and "is the safest pick" in decision.note
+    unsure_box = _unsure({(1, 0): 0.2, (0, 1): 0.5}, (0.1, 0.9), FAR_BOXES[:2])
+    two_views[1]["far"] = unsure_box  # the tape is unsure now: the box's risk is 0.05
+    assert _careful(NoLookWorld([MISS])).obj.id == "box-far"
+
+
+def test_careful_in_the_flat_world_takes_no_closer_look(two_views):
+    """The flat world cannot look: the policy decides on its one image and asks no more."""
+    world = FlatWorld(3, under="tape", size=96)
+    policy = make_policy("careful")
+    policy.reset(world, "tape")
+    for _ in range(2):
+        decision = policy.decide(world)
+        assert decision.looks == 1 and decision.view is None
+    assert run_episode(FlatWorld(3, under="tape", size=96), "careful").looks >= 1
+
+
+def test_task_runs_the_careful_policy(two_views, monkeypatch, capsys):
+    """`task --policy careful` runs its episodes, detecting at 0.05 unless told otherwise."""
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    argv = ["task", "--world", "flat", "--policy", "careful", "--episodes", "1", "--size", "96"]
+    assert main([*argv, "--target", "tape", "--no-progress"]) == 0
+    assert "careful" in capsys.readouterr().out.splitlines()[1]
+    assert set(two_views[0]) == {0.05}
+    assert main([*argv, "--target", "tape", "--no-progress", "--score-threshold", "0.3"]) == 0
+    assert two_views[0][-1] == 0.3
