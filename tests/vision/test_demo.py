@@ -142,19 +142,25 @@ def test_physics_episode_runs_and_closes_its_world(truthful_detect, tmp_path):
     assert all(isinstance(m, dict) for m in moved)
 
 
+def _flat_demo_args(worlds, monkeypatch, *argv):
+    """Parsed ``demo --world flat ...`` arguments, with no model loaded and the flat worlds built
+    recorded in ``worlds``."""
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    monkeypatch.setattr(
+        "relgraph_vision.sim.episodes.world_factory",
+        lambda world: ("flat", _recording(worlds, FlatWorld)),
+    )
+    parser = argparse.ArgumentParser()
+    demo_command.configure_demo(parser)
+    return parser.parse_args(["--world", "flat", *argv])
+
+
 def test_run_demo_prints_the_steps_the_outcome_and_the_files(
     truthful_detect, monkeypatch, tmp_path, capsys
 ):
     """The CLI body prints each step's plan with risks and what moved, the outcome, the truth's
     plan and the files, on the flat world."""
-    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
-    monkeypatch.setattr(
-        "relgraph_vision.sim.episodes.world_factory",
-        lambda world: ("flat", _recording(truthful_detect, FlatWorld)),
-    )
-    parser = argparse.ArgumentParser()
-    demo_command.configure_demo(parser)
-    args = parser.parse_args(["--world", "flat", "--seed", "2", "--out", str(tmp_path)])
+    args = _flat_demo_args(truthful_detect, monkeypatch, "--seed", "2", "--out", str(tmp_path))
     assert demo_command.run_demo(args) == 0
     out = capsys.readouterr().out
     assert out.startswith("flat pile, seed 2:") and "step 1: detected:" in out
@@ -165,14 +171,9 @@ def test_run_demo_prints_the_steps_the_outcome_and_the_files(
 
 def test_run_demo_takes_the_careful_policy(truthful_detect, monkeypatch, tmp_path, capsys):
     """`demo --policy careful` tells its episode; with a perfect detector it retrieves the tape."""
-    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
-    monkeypatch.setattr(
-        "relgraph_vision.sim.episodes.world_factory",
-        lambda world: ("flat", _recording(truthful_detect, FlatWorld)),
+    args = _flat_demo_args(
+        truthful_detect, monkeypatch, "--policy", "careful", "--out", str(tmp_path)
     )
-    parser = argparse.ArgumentParser()
-    demo_command.configure_demo(parser)
-    args = parser.parse_args(["--world", "flat", "--policy", "careful", "--out", str(tmp_path)])
     assert args.score_threshold is None  # the policy's own: 0.05
     assert demo_command.run_demo(args) == 0
     out = capsys.readouterr().out

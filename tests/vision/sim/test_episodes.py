@@ -314,6 +314,20 @@ def test_summary_means_of_looks_and_displacement(fake_detect):
     assert "looks" in header and "moved cm" in header
 
 
+def _observation(fill=0, depth=0.5, view=0):
+    """A 32 x 32 RGB-D observation: every pixel ``fill``, every depth ``depth`` metres."""
+    from relgraph_vision.sim import Observation
+
+    return Observation(
+        rgb=np.full((32, 32, 3), fill, np.uint8),
+        depth=np.full((32, 32), depth, np.float32),
+        segmentation=np.zeros((32, 32), np.int32),
+        intrinsics=(40.0, 40.0, 16.0, 15.0),
+        table_plane=(0.0, 0.0, -1.0, 0.5),
+        view=view,
+    )
+
+
 class DepthWorld(ScriptedWorld):
     """A scripted world with a depth camera."""
 
@@ -322,16 +336,8 @@ class DepthWorld(ScriptedWorld):
         self.rgbd = 0
 
     def observe_rgbd(self):
-        from relgraph_vision.sim import Observation
-
         self.rgbd += 1
-        return Observation(
-            rgb=np.zeros((32, 32, 3), np.uint8),
-            depth=np.full((32, 32), 0.5, np.float32),
-            segmentation=np.zeros((32, 32), np.int32),
-            intrinsics=(40.0, 40.0, 16.0, 15.0),
-            table_plane=(0.0, 0.0, -1.0, 0.5),
-        )
+        return _observation()
 
 
 class _Config:
@@ -540,17 +546,8 @@ class LookWorld(ScriptedWorld):
         self.centres, self.views = [], []
 
     def look(self, u, v, *, view=None, distance=None):
-        from relgraph_vision.sim import Observation
-
         self.centres.append((u, v))
-        return Observation(
-            rgb=np.ones((32, 32, 3), np.uint8),
-            depth=np.full((32, 32), 0.4, np.float32),
-            segmentation=np.zeros((32, 32), np.int32),
-            intrinsics=(40.0, 40.0, 16.0, 15.0),
-            table_plane=(0.0, 0.0, -1.0, 0.5),
-            view=len(self.centres),
-        )
+        return _observation(fill=1, depth=0.4, view=len(self.centres))
 
     def pick(self, obj, view=None):
         self.views.append(view)
