@@ -447,6 +447,12 @@ class CarefulPolicy(_Detecting):
         Closer looks per episode, so that an episode takes at most this many.
     look_value : float, default :data:`CAREFUL_LOOK_VALUE` (0.05)
         The value of a pair on the plan (``UncertainPair.value``) worth a look.
+
+    Examples
+    --------
+    >>> policy = CarefulPolicy()
+    >>> policy.floor, policy.score_threshold, policy.max_looks, policy.look_budget
+    (0.9, 0.05, 1, 2)
     """
 
     name = "careful"
@@ -505,15 +511,16 @@ class CarefulPolicy(_Detecting):
         return None, ""
 
     def _closer(
-        self, world: World, at: tuple[float, float], image: np.ndarray
+        self, world: World, at: tuple[float, float], image: np.ndarray, view: int | None
     ) -> tuple[Any, relgraph.Scene] | None:
-        """A closer look centred on pixel ``at`` of the first view, and its detections; None in
-        a world that cannot look (remembered for the episode)."""
+        """A closer look centred on pixel ``at`` of ``view`` (None: the world camera's), whose
+        image is ``image``, and its detections; None in a world that cannot look (remembered
+        for the episode)."""
         height, width = image.shape[:2]
         u = min(max(at[0], 0.0), width - 1.0)
         v = min(max(at[1], 0.0), height - 1.0)
         try:
-            seen = world.look(u, v)  # type: ignore[attr-defined]
+            seen = world.look(u, v, view=view)  # type: ignore[attr-defined]
         except LookNotSupportedError:
             self._can_look = False
             return None
@@ -536,7 +543,7 @@ class CarefulPolicy(_Detecting):
             at, why = self._spot(scene, goal, plan)
             if at is None:
                 break
-            closer = self._closer(world, at, image)
+            closer = self._closer(world, at, image, view)
             if closer is None:
                 break
             looks += 1

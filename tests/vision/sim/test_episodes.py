@@ -543,10 +543,11 @@ class LookWorld(ScriptedWorld):
 
     def __init__(self, results):
         super().__init__(results)
-        self.centres, self.views = [], []
+        self.centres, self.views, self.from_views = [], [], []
 
     def look(self, u, v, *, view=None, distance=None):
         self.centres.append((u, v))
+        self.from_views.append(view)
         return _observation(fill=1, depth=0.4, view=len(self.centres))
 
     def pick(self, obj, view=None):
@@ -632,6 +633,9 @@ def test_careful_looks_at_most_its_budget_per_decision_and_episode(two_views):
     looks = [policy.decide(world).looks for _ in range(3)]
     assert looks == [2, 2, 1] and len(world.centres) == 2
     assert _careful(LookWorld([MISS]), max_looks=0).looks == 1
+    world = LookWorld([MISS])
+    assert _careful(world, max_looks=3, look_budget=3).looks == 4
+    assert world.from_views == [None, 1, 2]  # each look centred in the view before it
     with pytest.raises(ValueError, match="max_looks"):
         CarefulPolicy(max_looks=-1)
 
