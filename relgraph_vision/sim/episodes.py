@@ -421,14 +421,16 @@ class CarefulPolicy(_Detecting):
        made the policy look. Objects that the closer view cuts off are left out of its plan;
        what rests on the target lies at the target, in the middle of that view.
     3. **A pick it can stand behind.** When the plan reaches the floor it picks the plan's
-       first step. When not, even after its looks, it removes the safest non-target object
-       (the lowest risk 1 − Π (1 − score_k · P(k on x))): clearing the pile uncovers the
-       target and changes what the next look sees. It never takes a pick whose own risk
-       exceeds 1 − floor while a safer one exists: when the target itself is safer than
-       every other object and that object's risk exceeds 1 − floor, it picks the target.
+       first step. When not, even after its looks, it removes a safe non-target object (risk
+       1 − Π (1 − score_k · P(k on x)) at most 1 − floor): of those, the likeliest clean
+       removal, the highest score × (1 − risk), since a detection of nothing removes nothing
+       and a failed grasp brings the episode's end nearer; clearing the pile uncovers the
+       target and changes what the next look sees. When no other object is that safe it
+       takes the safest one, or the target when the target is safer still: it never takes a
+       pick whose own risk exceeds 1 − floor while a safer one exists.
 
-    Without the target detected it removes the safest object (as ``closed`` does, each risk
-    weighed by existence); it takes no closer look, having nothing to centre it on.
+    Without the target detected it removes an object by the same rule; it takes no closer
+    look, having nothing to centre it on.
 
     Parameters
     ----------
@@ -532,10 +534,9 @@ class CarefulPolicy(_Detecting):
         looks, view, notes = 1, None, []
         goal = _first_with_label(scene, self.target)
         if goal is None:
-            obj = _safest(scene, existence=True)
-            if obj is None:
-                return Decision(None, scene, None, "nothing detected", image, looks=looks)
-            return Decision(obj, scene, None, f"no {self.target} seen: safest", image, looks=looks)
+            obj, why = self._removal(scene, None)
+            note = why if obj is None else f"no {self.target} seen: {why}"
+            return Decision(obj, scene, None, note, image, looks=looks)
         plan = self._plan(scene, goal)
         for _ in range(self.max_looks):
             if not self._can_look or self._looked >= self.look_budget:
@@ -560,17 +561,40 @@ class CarefulPolicy(_Detecting):
             obj = scene.get(plan.steps[0].object_id)
             note = f"{head}plan step 1 of {len(plan.steps)}"
             return Decision(obj, scene, plan, note, image, looks=looks, view=view)
-        obj = _safest(scene, existence=True, skip=goal.id)
-        risk = _risks(scene, existence=True)
-        ids = scene.ids
-        if obj is None or (
-            risk[ids.index(obj.id)] > 1.0 - self.floor
-            and risk[ids.index(goal.id)] < risk[ids.index(obj.id)]
-        ):
-            obj, why = goal, f"below floor {self.floor:g}: {self.target} is the safest pick"
-        else:
-            why = f"below floor {self.floor:g}: safest other object"
-        return Decision(obj, scene, plan, head + why, image, looks=looks, view=view)
+        obj, why = self._removal(scene, goal)
+        return Decision(
+            obj,
+            scene,
+            plan,
+            f"{head}below floor {self.floor:g}: {why}",
+            image,
+            looks=looks,
+            view=view,
+        )
+
+    def _removal(
+        self, scene: relgraph.Scene, goal: relgraph.SceneObject | None
+    ) -> tuple[relgraph.SceneObject | None, str]:
+        """The pick when no plan to ``goal`` (None: the target unseen) reaches the floor, and why.
+
+        Among the other objects whose risk is at most 1 - floor, the likeliest clean removal:
+        the highest score x (1 - risk), since a detection that is not there removes nothing and
+        a failed grasp counts towards the episode's end; when none is that safe, the safest
+        (lowest risk), or the target itself when it is safer than that one."""
+        others = [x for x, o in enumerate(scene.objects) if goal is None or o.id != goal.id]
+        risk = _risks(scene, existence=True) if scene.objects else np.zeros(0)
+        safe = [x for x in others if risk[x] <= 1.0 - self.floor]
+        if safe:
+            score = [o.score for o in scene.objects]
+            best = max(safe, key=lambda x: (score[x] * (1.0 - risk[x]), -x))
+            return scene.objects[best], "likeliest clean removal"
+        if others:
+            best = min(others, key=lambda x: (risk[x], -scene.objects[x].score, x))
+            if goal is None or risk[best] <= risk[scene.ids.index(goal.id)]:
+                return scene.objects[best], "safest other object"
+        if goal is None:
+            return None, "nothing detected"
+        return goal, f"{self.target} is the safest pick"
 
 
 _POLICY_CLASSES: dict[str, type] = {

@@ -646,8 +646,19 @@ def test_careful_removes_the_safest_other_object_when_no_plan_reaches_the_floor(
     world = NoLookWorld([MISS])
     decision = _careful(world)
     assert not decision.plan.min_success_met and decision.plan.steps[0].object_id == "box-far"
-    assert decision.obj.id == "cup-far" and "safest other object" in decision.note
+    assert decision.obj.id == "cup-far" and "likeliest clean removal" in decision.note
     assert decision.looks == 1 and decision.view is None and world.tries == 1
+
+
+def test_careful_prefers_a_safe_object_that_is_there_to_a_ghost(two_views):
+    """Of the safe removals it takes the one likeliest to exist: a knife (0.9) that a 0.06
+    ghost may lie on, not the ghost that nothing lies on."""
+    labels = ("tape", "box", "cup", "knife")
+    on = {(1, 0): 0.5, (0, 1): 0.4, (2, 3): 0.5}
+    boxes = [*FAR_BOXES, (40, 40, 50, 50)]
+    two_views[1]["far"] = _unsure(on, (0.9, 0.9, 0.06, 0.9), boxes, labels=labels)
+    decision = _careful(NoLookWorld([MISS]))
+    assert decision.obj.id == "knife-far" and "likeliest clean removal" in decision.note
 
 
 def test_careful_never_takes_a_risky_pick_while_a_safer_exists(two_views):
