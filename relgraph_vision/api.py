@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,7 +21,7 @@ import relgraph
 from relgraph.guard import InputError, check_output_path
 from relgraph_vision.forward import check_resizable, model_device, resolve_model, to_tensor
 from relgraph_vision.images import ImageLike, check_depth, describe, load_depth, load_image
-from relgraph_vision.scenes import check_score_threshold, result_to_scene
+from relgraph_vision.scenes import check_score_threshold, result_to_scene, warn_ignored_depth
 
 if TYPE_CHECKING:
     import torch
@@ -53,15 +52,10 @@ def _ignore_unused_depth(
 
     As ``relate``: the warning shows once per calling line (Python's default filter).
     """
-    given = any(d is not None for d in depths)
-    if given and not uses:
-        warnings.warn(
-            "this model takes no depth input: the depth image is checked and ignored",
-            UserWarning,
-            stacklevel=stacklevel,  # the caller of detect / detect_batch
-        )
-        return False
-    return given
+    given = next((d for d in depths if d is not None), None)
+    # one frame deeper than this function: the caller of detect / detect_batch
+    warn_ignored_depth(given, uses, stacklevel=stacklevel + 1)
+    return given is not None and uses
 
 
 @contextlib.contextmanager

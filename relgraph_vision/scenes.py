@@ -399,14 +399,15 @@ def check_depth(depth: Any, image_shape: Sequence[int]) -> np.ndarray | None:
         raise BoxError(str(err)) from err
 
 
-def warn_ignored_depth(depth: np.ndarray | None, uses_depth: bool) -> None:
-    """Warn (``UserWarning``, at the caller of ``relate``) that a model without a depth input
-    ignores the given ``depth``; nothing when ``depth`` is None or the model uses it."""
+def warn_ignored_depth(depth: np.ndarray | None, uses_depth: bool, *, stacklevel: int = 4) -> None:
+    """Warn (``UserWarning``, by default at the caller of ``relate``) that a model without a
+    depth input ignores the given ``depth``; nothing when ``depth`` is None or the model uses
+    it. ``stacklevel`` counts from this function, as :func:`warnings.warn`'s does."""
     if depth is not None and not uses_depth:
         warnings.warn(
             "this model takes no depth input: the depth image is checked and ignored",
             UserWarning,
-            stacklevel=4,  # the caller of relate
+            stacklevel=stacklevel,
         )
 
 
