@@ -43,6 +43,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "detect and plan on a synthetic scene, write the pictures",
     ),
     "ablation": ("relgraph_vision.commands.train", "train and evaluate the paper's ablation table"),
+    "train-pair": (
+        "relgraph_vision.commands.train_pair",
+        "train a model's pair network alone on ground-truth pair crops",
+    ),
     "task": (
         "relgraph_vision.commands.task",
         "run task episodes in a simulated world: retrieve a covered target, count collapses",
@@ -76,11 +80,11 @@ def _load(command: str, function: str):
             f"subcommand '{command}' is not available: cannot import {module_name} ({err})"
         ) from err
     try:
-        return getattr(module, f"{function}_{command}")
+        return getattr(module, f"{function}_{command.replace('-', '_')}")
     except AttributeError as err:
         raise _Unavailable(
             f"subcommand '{command}' is not available: {module_name} defines no "
-            f"{function}_{command}()"
+            f"{function}_{command.replace('-', '_')}()"
         ) from err
 
 

@@ -91,6 +91,10 @@ class ModelConfig(BaseModel):
     relation_predicted_mask_prob: float = Field(0.5, ge=0.0, le=1.0)
     relation_depth_dropout: float = Field(0.3, ge=0.0, le=1.0)
     relation_contact_skip: bool = False
+    # How the pair network's answer meets the pooled-feature head's: "sum" adds their logits (a
+    # product of experts, trained jointly); "pair" answers with the pair network alone (the
+    # pooled-feature branches are not run; ``relgraph-vision train-pair`` trains it so).
+    relation_fusion: Literal["sum", "pair"] = "sum"
 
     # Mask branch (visible instance masks; off in every model before v4).
     mask_head: bool = False
@@ -167,6 +171,11 @@ class ModelConfig(BaseModel):
             raise ValueError(f"min_size {self.min_size} is larger than max_size {self.max_size}")
         if not self.anchor_sizes or not self.aspect_ratios:
             raise ValueError("anchor_sizes and aspect_ratios must not be empty")
+        if self.relation_fusion == "pair" and self.relation_input == "paper":
+            raise ValueError(
+                "relation_fusion 'pair' answers with the pair network: it needs relation_input "
+                "'masks' or 'masks+depth'"
+            )
         if self.relation_input != "paper":
             if not self.mask_head:
                 raise ValueError(
@@ -393,6 +402,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         norm=config.relation_norm,
         pair_head=pair_head,
         contact_skip=config.relation_contact_skip,
+        fusion=config.relation_fusion,
     )
     model = RelGraphNet(
         backbone,

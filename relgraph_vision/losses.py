@@ -133,7 +133,9 @@ def relation_loss(
     return F.cross_entropy(logits, targets, weight=weight)
 
 
-def relation_pair_loss(related: Tensor, direction: Tensor, targets: Tensor) -> Tensor:
+def relation_pair_loss(
+    related: Tensor, direction: Tensor, targets: Tensor, related_weight: float | None = None
+) -> Tensor:
     """The pair network's own terms: related or not for every pair, direction for related ones.
 
     Binary cross-entropy of the relatedness logit r against "the pair is related" (on or
@@ -147,6 +149,10 @@ def relation_pair_loss(related: Tensor, direction: Tensor, targets: Tensor) -> T
         float [M] logits of ordered pairs (i, j).
     targets : Tensor
         int64 [M] classes: 0 = i on j, 1 = i under j, 2 = none.
+    related_weight : float, optional
+        Weight of the related pairs in the relatedness term (``pos_weight`` of
+        ``binary_cross_entropy_with_logits``): above 1 a missed support costs more than a
+        false one. None: 1.
 
     Returns
     -------
@@ -165,7 +171,10 @@ def relation_pair_loss(related: Tensor, direction: Tensor, targets: Tensor) -> T
     if related.shape[0] == 0:
         return zero
     is_related = targets != 2
-    loss = F.binary_cross_entropy_with_logits(related, is_related.to(related.dtype))
+    weight = None if related_weight is None else related.new_tensor(related_weight)
+    loss = F.binary_cross_entropy_with_logits(
+        related, is_related.to(related.dtype), pos_weight=weight
+    )
     if is_related.any():
         on = (targets[is_related] == 0).to(direction.dtype)
         loss = loss + F.binary_cross_entropy_with_logits(direction[is_related], on)

@@ -614,6 +614,99 @@ class RelGraphNet(nn.Module):
             out.append({"pairs": p, "logits_ij": l_ij, "logits_ji": l_ji, "cells_per_pixel": scale})
         return out
 
+    def relation_crops(
+        self,
+        image: Tensor,
+        boxes: Tensor,
+        *,
+        depth: Tensor | None = None,
+        masks: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """The pair network's crops of the pairs of given boxes (e.g. the ground truth).
+
+        The pairs are those the relation head considers at inference
+        (``RelationHead.candidate_pairs``, before any ``contact_skip``). The crops carry the
+        mask branch's masks of the boxes, and, with ``masks``, a second set carries the true
+        ones: the examples of :func:`relgraph_vision.train.pair.collect_pair_examples`.
+
+        Parameters
+        ----------
+        image : Tensor
+            float [3, H, W] RGB in [0, 1].
+        boxes : Tensor
+            float [K, 4] boxes (x1, y1, x2, y2) in the image's pixels.
+        depth : Tensor, optional
+            float [1, H, W] (or [H, W]) metres, 0 = no reading; the depth channels are 0
+            without it.
+        masks : Tensor, optional
+            uint8 or float [K, H, W] the boxes' visible masks.
+
+        Returns
+        -------
+        dict of Tensor
+            ``pairs`` int64 [M, 2] (i < j), ``predicted`` float [M, C, S, S] crops
+            (``pair_head.pair_crops``' channels) with the predicted masks and, with ``masks``,
+            ``truth`` the same with the true masks.
+
+        Raises
+        ------
+        ValueError
+            If the network has no pair network, or boxes, depth or masks do not fit the image.
+
+        Examples
+        --------
+        >>> from relgraph_vision import ModelConfig, build_model
+        >>> net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64)).eval()
+        >>> boxes = torch.tensor([[0.0, 0, 30, 30], [20, 20, 50, 60]])
+        >>> masks = torch.zeros(2, 64, 64, dtype=torch.uint8)
+        >>> with torch.no_grad():
+        ...     out = net.relation_crops(torch.rand(3, 64, 64), boxes, masks=masks)
+        >>> out["pairs"].tolist(), tuple(out["predicted"].shape), float(out["truth"][:, 5:7].sum())
+        ([[0, 1]], (1, 9, 32, 32), 0.0)
+        """
+        head = self.relation_head.pair_head
+        if head is None or self.mask_head is None:
+            raise ValueError("this network has no pair network (relation_input 'paper')")
+        if boxes.ndim != 2 or boxes.shape[-1] != 4:
+            raise ValueError(f"boxes has shape {tuple(boxes.shape)}, expected [K, 4]")
+        if masks is not None and (
+            masks.ndim != 3 or len(masks) != len(boxes) or masks.shape[-2:] != image.shape[-2:]
+        ):
+            raise ValueError(
+                f"masks has shape {tuple(masks.shape)}, expected [{len(boxes)}, "
+                f"{image.shape[-2]}, {image.shape[-1]}]"
+            )
+        _check_depths(None if depth is None else [depth], [image])
+        original = tuple(image.shape[-2:])
+        image_list, _ = self.transform([image])
+        batch = image_list.tensors
+        features = self.backbone(batch)
+        resized = resize_boxes(
+            boxes.to(batch.device, torch.float32), original, image_list.image_sizes[0]
+        )
+        pairs = self.relation_head.candidate_pairs(resized)
+        head_input = {"0": features[self.detector_stage]}
+        depth_planes = self._depth_planes(None if depth is None else [depth], image_list)
+        sets = {
+            "predicted": self._predicted_box_masks(head_input, [resized], image_list.image_sizes)
+        }
+        if masks is not None:
+            owners = torch.arange(len(boxes), device=batch.device)
+            sets["truth"] = [
+                box_masks_from_targets(
+                    masks.to(batch.device),
+                    boxes.to(batch.device, torch.float32),
+                    owners,
+                    self.mask_head.resolution,
+                )
+            ]
+        out = {"pairs": pairs}
+        for key, box_masks in sets.items():
+            out[key] = self.relation_head.crops(
+                [resized], [pairs], PairInputs(batch, box_masks, depth_planes)
+            )
+        return out
+
     def suppress_across_labels(self, detection: dict[str, Tensor]) -> dict[str, Tensor]:
         """Class-agnostic NMS of one image's detections (``agnostic_nms_thresh``), by score.
 

@@ -19,12 +19,16 @@ from ._boxes import intersection_boxes, union_boxes
 from .pair_head import PairHead, PairInputs, masks_touch, pair_crops, pair_log_probs
 
 __all__ = [
+    "FUSIONS",
     "RelationHead",
     "average_orders",
     "check_temperature",
     "pair_probabilities",
     "relation_matrix",
 ]
+
+#: How a pair network's answer meets the pooled-feature head's (``RelationHead(fusion=...)``).
+FUSIONS = ("sum", "pair")
 
 
 def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
@@ -212,6 +216,10 @@ class RelationHead(nn.Module):
         log-probabilities (:func:`~relgraph_vision.pair_head.pair_log_probs`) added to the
         pooled-feature logits of both orders (a product of the two experts); the head then
         needs ``pair_inputs``. None: the paper's head.
+    fusion : {"sum", "pair"}
+        With a ``pair_head``: "sum" adds its log-probabilities to the pooled-feature logits;
+        "pair" answers with the pair network alone (the pooled-feature branches are not run,
+        and their weights are not trained by :func:`relgraph_vision.train.pair.train_pair_head`).
     contact_skip : bool
         With a ``pair_head``, at inference answer pairs whose visible masks do not touch
         (:func:`~relgraph_vision.pair_head.masks_touch`) with no_rel 1.0 without running the
@@ -241,8 +249,14 @@ class RelationHead(nn.Module):
         same_object_iou: float | None = None,
         pair_head: PairHead | None = None,
         contact_skip: bool = False,
+        fusion: str = "sum",
     ) -> None:
         super().__init__()
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}; got {fusion!r}")
+        if fusion == "pair" and pair_head is None:
+            raise ValueError("fusion 'pair' answers with the pair network: pass a pair_head")
+        self.fusion = fusion
         self.temperature = check_temperature(temperature)
         self.pool_size = pool_size
         self.sampling_ratio = sampling_ratio
@@ -324,6 +338,8 @@ class RelationHead(nn.Module):
             With a ``pair_head`` and no ``pair_inputs``, or box masks that do not match the
             boxes.
         """
+        if self.fusion == "pair":
+            return self._pair_only_outputs(boxes, pairs, pair_inputs)
         reduced = self.reduce(feature)
         device = feature.device
         batch = torch.cat(
@@ -366,6 +382,30 @@ class RelationHead(nn.Module):
         out["related"], out["direction"] = related, direction
         return out
 
+    def _pair_only_outputs(self, boxes, pairs, pair_inputs) -> dict[str, Tensor]:
+        """:meth:`pair_outputs` of ``fusion="pair"``: the pair network's log-probabilities."""
+        device = boxes[0].device
+        all_boxes = torch.cat([b.to(torch.float32) for b in boxes])
+        starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]], device=device), 0)
+        first = torch.cat([p[:, 0] + starts[k] for k, p in enumerate(pairs)])
+        second = torch.cat([p[:, 1] + starts[k] for k, p in enumerate(pairs)])
+        pair_batch = torch.cat(
+            [
+                torch.full((len(p), 1), k, dtype=torch.float32, device=device)
+                for k, p in enumerate(pairs)
+            ]
+        )
+        related, direction = self._pair_head_logits(
+            all_boxes, first, second, pair_batch, boxes, pair_inputs
+        )
+        log_probs = pair_log_probs(related, direction)
+        return {
+            "logits_ij": log_probs,
+            "logits_ji": log_probs[:, [1, 0, 2]],
+            "related": related,
+            "direction": direction,
+        }
+
     def _pair_head_logits(self, all_boxes, first, second, pair_batch, boxes, pair_inputs):
         """The pair network's r and d for the pairs (first[m], second[m]) of the batch."""
         if pair_inputs is None:
@@ -392,9 +432,28 @@ class RelationHead(nn.Module):
         )
         return head(crops)
 
-    def _crops_of(self, boxes, pairs, pair_inputs) -> Tensor:
-        """The pair network's crops (without depth) of the given per-image index pairs."""
-        all_boxes = torch.cat(list(boxes))
+    def crops(
+        self, boxes: Sequence[Tensor], pairs: Sequence[Tensor], pair_inputs: PairInputs
+    ) -> Tensor:
+        """The pair network's crops (depth channels as it reads them) of per-image index pairs.
+
+        Parameters
+        ----------
+        boxes : sequence of Tensor
+            Per image float [K_b, 4] boxes in the batch's pixels.
+        pairs : sequence of Tensor
+            Per image int64 [M_b, 2] index pairs (i, j) into that image's boxes.
+        pair_inputs : PairInputs
+            Image batch, box masks and depth planes.
+
+        Returns
+        -------
+        Tensor
+            float [sum M_b, C, S, S] (:func:`~relgraph_vision.pair_head.pair_crops`).
+        """
+        if self.pair_head is None:
+            raise ValueError("this relation head has no pair network")
+        all_boxes = torch.cat([b.to(torch.float32) for b in boxes])
         starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]]), 0).tolist()
         first = torch.cat([p[:, 0] + s for p, s in zip(pairs, starts, strict=True)])
         second = torch.cat([p[:, 1] + s for p, s in zip(pairs, starts, strict=True)])
@@ -407,10 +466,14 @@ class RelationHead(nn.Module):
             masks[second],
             image.to(all_boxes.device),
             pair_inputs.image,
-            None,
+            pair_inputs.depth,
             self.pair_head.crop_size,
-            False,
+            self.pair_head.use_depth,
         )
+
+    def _crops_of(self, boxes, pairs, pair_inputs) -> Tensor:
+        """:meth:`crops` without depth (what ``contact_skip`` reads: the masks)."""
+        return self.crops(boxes, pairs, PairInputs(pair_inputs.image, pair_inputs.box_masks))
 
     def scored_pairs(
         self, boxes: Sequence[Tensor], pair_inputs: PairInputs | None = None

@@ -1,0 +1,246 @@
+"""Tests of the pair network trained alone: fusion "pair", crops of given boxes, the training
+loop and the ``train-pair`` command."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from relgraph_vision import ModelConfig, build_model, io
+from relgraph_vision.pair_head import PairHead, pair_log_probs
+from relgraph_vision.relation_head import RelationHead
+from relgraph_vision.train.pair import (
+    PairExamples,
+    collect_pair_examples,
+    pair_accuracy,
+    train_pair_head,
+)
+
+RGBD = ModelConfig.preset("cpu-rgbd", min_size=96, max_size=96)
+
+
+def test_pair_fusion_needs_a_pair_network():
+    """relation_fusion 'pair' with the paper's head, or an unknown fusion, is refused by name."""
+    with pytest.raises(ValueError, match="relation_fusion 'pair'.*needs relation_input"):
+        ModelConfig.preset("cpu", relation_fusion="pair")
+    with pytest.raises(ValueError, match="fusion must be one of sum, pair"):
+        RelationHead(16, fusion="product")
+    with pytest.raises(ValueError, match="pass a pair_head"):
+        RelationHead(16, fusion="pair")
+
+
+def test_pair_fusion_answers_with_the_pair_network_alone():
+    """With fusion 'pair' the logits are the pair network's log-probabilities, whatever the
+    pooled-feature branches hold; with 'sum' they change when those branches do."""
+    torch.manual_seed(0)
+    crops_head = PairHead(use_depth=True, crop_size=16, channels=(4, 8), hidden=8)
+    torch.nn.init.normal_(crops_head.fc[-1].weight)
+    heads = {
+        f: RelationHead(16, channels=8, hidden=16, pair_head=crops_head, fusion=f).eval()
+        for f in ("sum", "pair")
+    }
+    from relgraph_vision.pair_head import PairInputs
+
+    boxes = [torch.tensor([[0.0, 0, 20, 20], [10.0, 10, 40, 40]])]
+    pairs = [torch.tensor([[0, 1]])]
+    inputs = PairInputs(torch.rand(1, 3, 48, 48), [torch.rand(2, 14, 14)], None)
+    feature = torch.rand(1, 16, 6, 6)
+    with torch.no_grad():
+        out = {f: h.pair_outputs(feature, boxes, pairs, 1 / 8, inputs) for f, h in heads.items()}
+        expected = pair_log_probs(out["pair"]["related"], out["pair"]["direction"])
+        assert torch.allclose(out["pair"]["logits_ij"], expected)
+        assert torch.allclose(out["pair"]["logits_ji"], expected[:, [1, 0, 2]])
+        for h in heads.values():
+            torch.nn.init.normal_(h.fc[-1].weight)
+        again = {f: h.pair_outputs(feature, boxes, pairs, 1 / 8, inputs) for f, h in heads.items()}
+    assert torch.equal(again["pair"]["logits_ij"], out["pair"]["logits_ij"])
+    assert not torch.allclose(again["sum"]["logits_ij"], out["sum"]["logits_ij"])
+
+
+def test_relation_crops_carry_the_true_masks_and_refuse_a_paper_head():
+    """relation_crops gives the candidate pairs' crops with predicted and true masks; the true
+    masks' channels are the given masks; a paper-head network or masks of the wrong shape are
+    refused by name."""
+    torch.manual_seed(0)
+    net = build_model(RGBD).eval()
+    boxes = torch.tensor([[0.0, 0, 40, 40], [20, 20, 60, 60], [70, 70, 90, 90]])
+    masks = torch.zeros(3, 96, 96, dtype=torch.uint8)
+    masks[0, :40, :40] = 1
+    masks[1, 20:60, 20:60] = 1
+    with torch.no_grad():
+        out = net.relation_crops(torch.rand(3, 96, 96), boxes, masks=masks)
+    assert out["pairs"].tolist() == [[0, 1]]  # box 2 overlaps neither
+    assert out["predicted"].shape == out["truth"].shape == (1, 9, 32, 32)
+    truth = out["truth"][0]
+    assert float(truth[5].max()) == pytest.approx(1.0) and float(truth[6].max()) == pytest.approx(
+        1.0
+    )
+    assert float(truth[5:7].min()) == 0.0  # the masks do not fill the crop's margin
+    with pytest.raises(ValueError, match=r"masks has shape \(2, 96, 96\), expected \[3, 96, 96\]"):
+        net.relation_crops(torch.rand(3, 96, 96), boxes, masks=masks[:2])
+    paper = build_model(ModelConfig.preset("cpu", min_size=64, max_size=64)).eval()
+    with pytest.raises(ValueError, match="no pair network"):
+        paper.relation_crops(torch.rand(3, 64, 64), boxes)
+
+
+def _separable(n: int, seed: int) -> PairExamples:
+    """Crops whose label is written in them: mask a the left half, mask b the right half;
+    a's side nearer in depth = a on b, b's side nearer = under, mask b empty = none."""
+    g = torch.Generator().manual_seed(seed)
+    labels = torch.randint(0, 3, (n,), generator=g)
+    crops = torch.rand(n, 9, 8, 8, generator=g) * 0.1
+    crops[:, 5:7] = 0.0
+    crops[:, 5, :, :4] = 1.0
+    crops[labels < 2, 6, :, 4:] = 1.0
+    crops[labels == 0, 7, :, :4] = -1.0
+    crops[labels == 1, 7, :, 4:] = -1.0
+    crops[:, 8] = 1.0
+    half = crops.half()
+    return PairExamples(half, half, labels, n)
+
+
+def test_training_learns_what_the_crops_say():
+    """On crops that encode their relation, training takes the pair network from chance to
+    above 90 % on held-out crops, and the loss falls."""
+    torch.manual_seed(0)
+    head = PairHead(use_depth=True, crop_size=8, channels=(8,), hidden=16)
+    train, held = _separable(256, 0), _separable(128, 1)
+    before = pair_accuracy(head, held)
+    losses = train_pair_head(head, train, epochs=15, batch_size=32, depth_dropout=0.0)
+    after = pair_accuracy(head, held)
+    assert losses[-1] < losses[0]
+    assert before["three_way"] < 0.5 and after["three_way"] > 0.9
+    assert after["on_under"] > 0.9
+
+
+def test_training_refuses_bad_settings():
+    """No examples, a share outside [0, 1] or zero epochs are refused by name."""
+    head = PairHead(use_depth=True, crop_size=8, channels=(4,), hidden=4)
+    empty = PairExamples(torch.zeros(0, 9, 8, 8), torch.zeros(0, 9, 8, 8), torch.zeros(0), 0)
+    with pytest.raises(ValueError, match="no pair examples"):
+        train_pair_head(head, empty)
+    with pytest.raises(ValueError, match="predicted_share must be in"):
+        train_pair_head(head, _separable(4, 0), predicted_share=1.5)
+    with pytest.raises(ValueError, match="must be positive"):
+        train_pair_head(head, _separable(4, 0), epochs=0)
+    with pytest.raises(ValueError, match="masks must be"):
+        pair_accuracy(head, _separable(4, 0), masks="amodal")
+
+
+def test_examples_round_trip_and_a_foreign_file_is_refused(tmp_path):
+    """PairExamples.save / load keep every tensor; a file of something else is refused."""
+    ex = _separable(5, 2)
+    ex.save(tmp_path / "ex.pt")
+    back = PairExamples.load(tmp_path / "ex.pt")
+    assert torch.equal(back.predicted, ex.predicted) and torch.equal(back.labels, ex.labels)
+    assert back.images == 5
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="does not hold pair examples"):
+        PairExamples.load(tmp_path / "other.pt")
+
+
+@pytest.fixture(scope="module")
+def mask_data(tmp_path_factory):
+    """Four 96 px synthetic scenes with depth/ and masks/ (box rectangles, later objects in
+    front), and a model file with a pair network."""
+    from relgraph_vision.datasets import VMRD, generate_synthetic, records
+
+    root = generate_synthetic(
+        tmp_path_factory.mktemp("pairs") / "synth", 4, seed=3, size=96, progress=False
+    )
+    data = VMRD(root, split="all")
+    for i in range(len(data)):
+        rec = data.record(i)
+        depth = np.full((rec.height, rec.width), 0.8)
+        visible = np.zeros((rec.height, rec.width), np.uint16)
+        for k, box in enumerate(rec.boxes.tolist()):
+            x1, y1, x2, y2 = (int(round(v)) for v in box)
+            depth[y1:y2, x1:x2] -= 0.02
+            visible[y1:y2, x1:x2] = k + 1
+        records.write_depth(root, rec.image_id, depth)
+        records.write_masks(root, rec.image_id, visible)
+    torch.manual_seed(0)
+    model = io.save_model(build_model(RGBD), tmp_path_factory.mktemp("m") / "rgbd.pt")
+    return root, model
+
+
+def test_collect_reads_every_image_with_masks(mask_data):
+    """collect_pair_examples crops the overlapping ground-truth pairs of each image, labels
+    from the annotation, and refuses a dataset without masks."""
+    from relgraph_vision.datasets import VMRD
+
+    root, model_file = mask_data
+    model = io.load_model(model_file)
+    data = VMRD(root, split="all")
+    ex = collect_pair_examples(model, data)
+    assert ex.images == len(data) and len(ex) > 0
+    assert ex.predicted.dtype == torch.float16 and ex.predicted.shape[1:] == (9, 32, 32)
+    expected = []
+    for i in range(len(data)):
+        rel = data.target(i)["relations"]
+        pairs = model.relation_head.candidate_pairs(data.target(i)["boxes"].float())
+        expected += rel[pairs[:, 0], pairs[:, 1]].tolist()
+    assert ex.labels.tolist() == expected
+
+    class NoMasks:
+        def __len__(self):
+            return 1
+
+        def load_masks(self, i):
+            return None
+
+    with pytest.raises(ValueError, match="no image of .* has visible masks"):
+        collect_pair_examples(model, NoMasks())
+
+
+def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, capsys):
+    """train-pair writes a model that answers with the pair network, temperatures reset, and a
+    crop cache that a second run reads instead of cropping again."""
+    from relgraph_vision.cli import main
+
+    root, model_file = mask_data
+    out, cache = tmp_path / "pair.pt", tmp_path / "ex.pt"
+    args = ["train-pair", "--data", str(root), "--model", str(model_file), "--no-progress"]
+    assert main([*args, "--out", str(out), "--examples", str(cache), "--epochs", "2"]) == 0
+    model = io.load_model(out)
+    assert model.config.relation_fusion == "pair" and model.relation_head.fusion == "pair"
+    assert io.relation_temperature(model, "rgb") == io.relation_temperature(model, "rgbd") == 1.0
+    assert cache.exists()
+    capsys.readouterr()
+    again = tmp_path / "again.pt"
+    assert main([*args, "--out", str(again), "--examples", str(cache), "--epochs", "1"]) == 0
+    assert f"read {len(PairExamples.load(cache))} pairs" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--epochs", "0"], "--epochs 0: must be 1 to 1000"),
+        (["--jitter", "0.9"], "--jitter 0.9: must be 0 to 0.5"),
+        (["--lr", "-1"], "--lr -1.0: must be above 0"),
+    ],
+)
+def test_train_pair_command_refuses_bad_options(mask_data, tmp_path, capsys, extra, words):
+    """Bad numbers exit 2 with one line naming the option, before any work."""
+    from relgraph_vision.cli import main
+
+    root, model_file = mask_data
+    base = ["train-pair", "--data", str(root), "--model", str(model_file)]
+    assert main([*base, "--out", str(tmp_path / "o.pt"), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0]
+    assert not (tmp_path / "o.pt").exists()
+
+
+def test_train_pair_command_refuses_a_paper_head_model(mask_data, tmp_path, capsys):
+    """A model without a pair network exits 2 saying so."""
+    from relgraph_vision.cli import main
+
+    root, _ = mask_data
+    paper = io.save_model(
+        build_model(ModelConfig.preset("cpu", min_size=64, max_size=96)), tmp_path / "paper.pt"
+    )
+    args = ["train-pair", "--data", str(root), "--model", str(paper)]
+    assert main([*args, "--out", str(tmp_path / "o.pt")]) == 2
+    assert "has no pair network" in capsys.readouterr().err
