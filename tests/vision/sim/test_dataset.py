@@ -92,3 +92,18 @@ def test_vmrd_items_carry_masks_and_depth_aligned_through_a_flip(exact):
     assert np.array_equal(t["depth"].numpy(), depth.numpy()[..., ::-1])
     ys, xs = np.nonzero(t["masks"][0].numpy())
     assert xs.min() == round(float(t["boxes"][0, 0]))
+
+
+def test_writing_a_dataset_does_not_import_torch():
+    """A synth worker's modules (the physics scene maker and the writer) load without torch,
+    so each worker process starts in a fraction of the time."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import relgraph_vision.sim.dataset, relgraph_vision.datasets.writer\n"
+        "assert 'torch' not in sys.modules, sorted(m for m in sys.modules if 'torch' in m)[:5]\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
