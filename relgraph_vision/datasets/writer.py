@@ -233,7 +233,7 @@ def _write_all(
         with multiprocessing.get_context("spawn").Pool(
             int(jobs), initializer=cv2.setNumThreads, initargs=(1,)
         ) as pool:
-            for item in pool.imap(_write_one, work, chunksize=8):
+            for item in pool.imap(_write_one, work):
                 stats.append(item)
                 bar.update()
     bar.close()
