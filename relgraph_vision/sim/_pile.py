@@ -12,7 +12,7 @@ import numpy as np
 from relgraph_vision.datasets.tabletop import MAX_OCCLUSION, SYNTHETIC_CLASSES
 from relgraph_vision.sim._bodies import body_mesh, make_body
 from relgraph_vision.sim._camera import Camera, draw_camera
-from relgraph_vision.sim._truth import FAR, angle, min_area, silhouette_area
+from relgraph_vision.sim._truth import FAR, angle, min_area, silhouette_area, support_pairs
 from relgraph_vision.sim._world import DISTURB_DEGREES, DISTURB_METRES
 
 __all__ = [
@@ -125,20 +125,26 @@ def generate(world, rng: np.random.Generator, n: int | None, mode: str, under: s
     world._aim(rng)
     if any(world._lost(b) for b in world._bodies):
         return False
-    world._ensure_truth()
-    least = min_area(world._hw)
-    if any(occ > MAX_OCCLUSION or area < least for occ, area in world._occlusion.values()):
-        return False
+    # The physics tests in the order they always ran: each puts every body back where it was,
+    # but not every bit of the physics state (a rest test run after the removal test can
+    # decide otherwise than one run before it). Only for a pile that passes them (most
+    # rejects still creep) the image and the rest of the truth: rendering moves nothing, so
+    # drawing it last changes no outcome and spares the image of every rejected pile.
+    pairs = support_pairs(pb, c, world._bodies)
     if under is not None:
         ids = [b.id for b in world._bodies if b.spec.label == under]
-        if len(ids) != 1 or not any(r.object == ids[0] for r in world._scene.relations):
+        if len(ids) != 1 or not any(world._bodies[j].id == ids[0] for _, j in pairs):
             return False
-    return unloads_cleanly(world)
+    if not unloads_cleanly(world, sorted({world._bodies[i].id for i, _ in pairs}, key=int)):
+        return False
+    world._ensure_truth(pairs)
+    least = min_area(world._hw)
+    return not any(occ > MAX_OCCLUSION or area < least for occ, area in world._occlusion.values())
 
 
-def unloads_cleanly(world) -> bool:
-    """True when the pile is at rest and lifting any object that rests on another disturbs
-    nothing else.
+def unloads_cleanly(world, loads: list[str]) -> bool:
+    """True when the pile is at rest and lifting each object of ``loads`` (truth ids of the
+    objects that rest on another, in order) disturbs nothing else.
 
     A pile that still creeps (a wallet slowly rolling the pen it lies on) would "disturb"
     objects during any later pick. A support held in place only by its load (a screwdriver
@@ -147,8 +153,10 @@ def unloads_cleanly(world) -> bool:
     so. Such piles are drawn again.
     """
     pb, c = world._pb, world._client
-    loaded: list[str | None] = [None]  # first: nothing lifted, the pile must stay put
-    loaded += sorted({r.subject for r in world._scene.relations}, key=int)
+    # First nothing lifted: the pile must stay put. One snapshot for every trial, taken once:
+    # the physics after a restore keeps a trace of what ran before it, so each trial must
+    # follow the same trials, from the same snapshot, as it always has.
+    loaded: list[str | None] = [None, *loads]
     state = pb.saveState(physicsClientId=c)
     try:
         for oid in loaded:
@@ -189,7 +197,9 @@ def visible_enough(world, camera: Camera, least: float) -> bool:
     counts = np.bincount(seg[seg >= 0].reshape(-1), minlength=1)
     for b in world._bodies:
         visible = int(counts[b.uid]) if b.uid < len(counts) else 0
+        if visible < least:  # too few pixels: no need to draw the whole silhouette
+            return False
         full = silhouette_area(world._pb, world._client, b, camera)
-        if visible < least or 1.0 - visible / max(full, 1) > MAX_OCCLUSION:
+        if 1.0 - visible / max(full, 1) > MAX_OCCLUSION:
             return False
     return True

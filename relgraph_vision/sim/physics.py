@@ -803,7 +803,9 @@ class PhysicsWorld:
         depth = camera.depth(np.asarray(buffer, np.float32).reshape(hw))
         return np.ascontiguousarray(rgb), depth, np.asarray(seg, np.int64).reshape(hw)
 
-    def _ensure_truth(self) -> None:
+    def _ensure_truth(self, on_pairs: list[tuple[int, int]] | None = None) -> None:
+        """Render the pile and work out its truth, unless cached; ``on_pairs`` gives the
+        removal test's result when the caller has it already (a new pile's checks)."""
         if getattr(self, "_client", None) is None:
             raise WorldClosedError("this PhysicsWorld is closed; build a new one")
         if self._scene is not None:
@@ -811,7 +813,8 @@ class PhysicsWorld:
         rgb, depth, seg = self._render(self._camera)
         self._rgb, self._depth, self._seg = rgb, depth, seg
         self._occlusion = occlusion(self._pb, self._client, self._bodies, self._camera, seg)
-        on_pairs = support_pairs(self._pb, self._client, self._bodies)
+        if on_pairs is None:
+            on_pairs = support_pairs(self._pb, self._client, self._bodies)
         rng = np.random.default_rng([*self._seed, self._picks, 7])
         uids = self._uids
         least = min_area(self._hw)
