@@ -63,7 +63,7 @@ def throughput(args: argparse.Namespace) -> None:
 
 def phases(n: int, size: int) -> None:
     """Print the share of one process's time that each stage of a physics scene takes."""
-    profile = cProfile.Profile()
+    profile = cProfile.Profile(time.process_time)  # CPU time: shares that hold under load
     with tempfile.TemporaryDirectory() as tmp:
         start = time.process_time()
         profile.runcall(generate_dataset, "physics", tmp, n, 0, size=size, progress=False)
