@@ -272,7 +272,8 @@ def export_onnx(
     Raises
     ------
     ValueError
-        If ``size`` or ``max_boxes`` is out of range, or ``opset`` is below 17.
+        If ``size`` or ``max_boxes`` is out of range, ``opset`` is below 17, or the model's
+        relation head has a pair network (masks and depth: v4), which is not exported yet.
     relgraph.guard.InputError
         If ``path``'s folder does not exist or is not writable.
     """
@@ -290,6 +291,12 @@ def export_onnx(
         )
     if int(opset) < ONNX_OPSET:
         raise ValueError(f"opset must be at least {ONNX_OPSET}; got {opset}")
+    if getattr(model.relation_head, "pair_head", None) is not None:
+        raise ValueError(
+            "the ONNX export covers the paper's relation head; this model's reads masks"
+            f"{' and depth' if model.relation_head.pair_head.use_depth else ''} "
+            f"(relation_input {model.config.relation_input!r}), which it does not export yet"
+        )
     out = check_output_path(path, "path")
     net = copy.deepcopy(model).float().eval()
     graph = OnnxGraph(net, height, width, int(max_boxes)).eval()

@@ -149,6 +149,17 @@ def test_untrained_network_exports_and_matches(tmp_path, one_thread):
     _assert_same_scene(detect(image, net), detect(image, path))
 
 
+def test_a_model_reading_masks_and_depth_is_refused_by_name(tmp_path):
+    """A v4-style network (pair network on masks and depth) is refused before any tracing,
+    naming what the export does not cover, and nothing is written."""
+    from relgraph_vision import ModelConfig, build_model, export_onnx
+
+    net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64)).eval()
+    with pytest.raises(ValueError, match="reads masks and depth .relation_input 'masks.depth'"):
+        export_onnx(net, tmp_path / "v4.onnx", size=(64, 64))
+    assert not (tmp_path / "v4.onnx").exists()
+
+
 def test_onnx_blank_image_has_no_objects(onnx_path):
     """A blank image gives an empty scene (the graph copes with no detections)."""
     assert detect(np.zeros((320, 320, 3), np.uint8), model=onnx_path).objects == ()
