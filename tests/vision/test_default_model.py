@@ -23,18 +23,22 @@ V2_LINEAGE = ["default-model-train.json"] + [
     f"default-model-finetune-{k}.json" for k in range(1, 7)
 ]
 LINEAGE = V2_LINEAGE + ["default-model-v3-1.json", "default-model-v3-2.json"]
-#: The v4 runs, in training order: not shipped yet, each starts from the shipped file of its time.
+#: The v4 runs, in training order, from v3's file: run 1 (stage 2 with the mask branch and the
+#: pair network); then ``train-pair`` (the pair network alone, no config file) and calibration.
 V4_RUNS = ["default-model-v4-1.json"]
+#: What v4 adds to v3's network; ``train-pair`` then sets the fusion.
+V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
-#: (seed 100) nor for the model card's held-out set (seed 101).
+#: (seeds 100 and 200) nor for the model card's held-out sets (seeds 101 and 201).
 SEED, COUNT = 103, 48
 
-#: Measured on these 48 scenes when the model shipped (v3, calibrated, float16): mAP 0.741,
-#: OR 0.396, OP 0.368, mAP_G 0.326 (docs/model-history.md); each floor sits 0.046 to 0.068 below
-#: that. The previous default, v2, scores mAP 0.469, OR 0.182, OP 0.146, mAP_G 0.191 here and
-#: fails all four; an untrained network scores near 0 on every one.
-FLOORS = {"mAP": 0.68, "OR": 0.33, "OP": 0.30, "mAP_G": 0.28}
+#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v4, calibrated,
+#: float16): mAP 0.773, OR 0.460, OP 0.395, mAP_G 0.338 (docs/model-history.md); each floor
+#: sits 0.048 to 0.060 below that. The previous default, v3, scores mAP 0.741, OR 0.396,
+#: OP 0.368, mAP_G 0.326 here and fails the OR floor; an untrained network scores near 0 on
+#: every one.
+FLOORS = {"mAP": 0.72, "OR": 0.40, "OP": 0.34, "mAP_G": 0.29}
 
 
 class _Rendered:
@@ -86,7 +90,7 @@ def test_default_model_scores_above_its_floor(model, one_thread):
 
 def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     """Every run config of the model card validates; each run starts from the one before it,
-    and the last one's network is the shipped model's.
+    and v3's last one builds the shipped network less what v4 added.
 
     v2's runs chain through their run folders (``runs/default...``); each v3 run starts from the
     package's default file of its time (v2, then the first v3 run's calibrated file).
@@ -98,14 +102,17 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
         assert config.init is not None and config.init.startswith("runs/default")
     for config in configs[len(V2_LINEAGE) :]:
         assert config.init == "relgraph_vision/weights/default.pt"
-    assert configs[-1].resolved_model() == model.config
+    v3 = {"mask_head": False, "relation_input": "paper", "relation_fusion": "sum"}
+    assert configs[-1].resolved_model() == model.config.model_copy(update=v3)
     assert all(config.data.startswith("data/") for config in configs)
 
 
-def test_v4_config_is_the_shipped_network_with_masks_and_depth(model):
-    """The v4 run config starts from the shipped file and builds its network plus the mask
-    branch and the relation head that reads masks and depth, so every shipped weight fits."""
+def test_v4_config_and_train_pair_give_the_shipped_network(model):
+    """The v4 run config starts from the package's file of its time (v3) and builds v3's
+    network plus the mask branch and the relation head that reads masks and depth; after
+    ``train-pair`` (fusion "pair") that is the shipped network, so every shipped weight fits."""
     (config,) = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V4_RUNS]
     assert config.init == "relgraph_vision/weights/default.pt" and config.data.startswith("data/")
-    new = {"mask_head": True, "relation_input": "masks+depth"}
-    assert config.resolved_model() == model.config.model_copy(update=new)
+    assert config.resolved_model().model_copy(update={"relation_fusion": "pair"}) == model.config
+    assert {k: getattr(model.config, k) for k in V4_ADDS} == V4_ADDS
+    assert model.relation_head.fusion == "pair" and model.relation_temperature_rgbd is not None

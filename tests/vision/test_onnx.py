@@ -30,17 +30,43 @@ ROOT = Path(__file__).resolve().parents[2]
 SEED, COUNT = 104, 3
 
 
-@pytest.fixture(scope="module")
-def onnx_path(tmp_path_factory) -> Path:
-    """The shipped model exported by `relgraph-vision export` for 320 x 320 images."""
-    path = tmp_path_factory.mktemp("onnx") / "model.onnx"
-    assert main(["export", "--format", "onnx", "--out", str(path)]) == 0
-    return path
+def _paper_head(model):
+    """The network with the paper's relation head only: the shipped model itself, or, for one
+    whose relation head reads masks and depth (which the export refuses), the same trained
+    detector, grasp head and pooled-feature relation branches without the mask branch and the
+    pair network (``relation_fusion`` "sum")."""
+    from relgraph_vision import build_model
+
+    if model.relation_head.pair_head is None:
+        return model
+    update = {"relation_input": "paper", "mask_head": False, "relation_fusion": "sum"}
+    net = build_model(model.config.model_copy(update=update)).eval()
+    state = net.state_dict()
+    net.load_state_dict({k: v for k, v in model.state_dict().items() if k in state})
+    net.relation_head.temperature = model.relation_head.temperature
+    return net
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    return load_model()
+    """The shipped model's paper-head network (:func:`_paper_head`)."""
+    return _paper_head(load_model())
+
+
+@pytest.fixture(scope="module")
+def onnx_path(tmp_path_factory, shipped) -> Path:
+    """That network exported by `relgraph-vision export` for 320 x 320 images."""
+    from relgraph_vision.io import save_model
+
+    folder = tmp_path_factory.mktemp("onnx")
+    path = folder / "model.onnx"
+    argv = ["export", "--format", "onnx", "--out", str(path)]
+    if (
+        shipped.config != load_model().config
+    ):  # the shipped model reads masks: export its paper head
+        argv += ["--model", str(save_model(shipped, folder / "paper-head.pt"))]
+    assert main(argv) == 0
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +88,7 @@ def _assert_same_scene(torch_scene: relgraph.Scene, onnx_scene: relgraph.Scene) 
         for g, h in zip(a.grasps, b.grasps, strict=True):
             assert max(abs(g.x - h.x), abs(g.y - h.y), abs(g.w - h.w), abs(g.h - h.h)) <= 2.0
             assert abs(g.theta - h.theta) <= 1e-3
-    assert np.abs(onnx_scene.to_matrix() - torch_scene.to_matrix()).max() <= 0.02
+    assert np.abs(onnx_scene.to_matrix() - torch_scene.to_matrix()).max(initial=0.0) <= 0.02
 
 
 def test_export_writes_a_relgraph_graph(onnx_path):
@@ -141,6 +167,9 @@ def test_untrained_network_exports_and_matches(tmp_path, one_thread):
     relate and detect match the torch network's: no branch of the trace is baked in empty."""
     from relgraph_vision import ModelConfig, build_model, export_onnx
 
+    import torch
+
+    torch.manual_seed(0)  # its weights, not whatever the tests before it drew
     net = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
     path = export_onnx(net, tmp_path / "tiny.onnx", size=(64, 64))
     image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
