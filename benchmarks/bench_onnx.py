@@ -1,8 +1,9 @@
 """Per-image latency of the ONNX export under onnxruntime against the torch network, 1 and 2 threads.
 
 Run: ``python benchmarks/bench_onnx.py [--model PATH] [--onnx PATH] [--images 4] [--repeats 5]
-[--world physics|flat]``. Exports ``--model`` (default: the shipped model) for 320 x 320 images
-unless ``--onnx`` names an export, renders held-out scenes at 320 px (physics seed 104 or flat seed
+[--world physics|flat]``. Exports ``--model`` (default: the shipped model; its paper-head
+network, ``export.paper_head_network``, when it reads masks) for 320 x 320 images unless
+``--onnx`` names an export, renders held-out scenes at 320 px (physics seed 104 or flat seed
 7), and times ``detect`` and ``relate`` (on ``detect``'s boxes) both ways, interleaved (torch,
 onnxruntime, torch, ...) so load drift hits both alike. Each figure is the median over images of
 the best of ``--repeats`` runs. Also prints the largest box and relation-probability differences.
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 
 from relgraph_vision import detect, export_onnx, load_model, load_onnx, relate
+from relgraph_vision.export import paper_head_network
 
 
 def _images(world: str, count: int) -> list[np.ndarray]:
@@ -96,7 +98,7 @@ def main() -> None:
     parser.add_argument("--world", choices=["physics", "flat"], default="physics")
     args = parser.parse_args()
 
-    model = load_model(args.model)
+    model = paper_head_network(load_model(args.model))  # the export covers the paper's head
     images = _images(args.world, args.images)
     with tempfile.TemporaryDirectory() as tmp:
         onnx_path = Path(args.onnx) if args.onnx else Path(tmp) / "model.onnx"

@@ -24,7 +24,14 @@ from ._boxes import intersection_boxes, rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
 from .relation_head import pair_probabilities, relation_matrix
 
-__all__ = ["ONNX_INPUTS", "ONNX_OPSET", "ONNX_OUTPUTS", "OnnxGraph", "export_onnx"]
+__all__ = [
+    "ONNX_INPUTS",
+    "ONNX_OPSET",
+    "ONNX_OUTPUTS",
+    "OnnxGraph",
+    "export_onnx",
+    "paper_head_network",
+]
 
 #: The opset the export targets.
 ONNX_OPSET = 17
@@ -235,6 +242,36 @@ def _hypot(g, x, y):
 _SYMBOLICS = {"aten::deg2rad": _deg2rad, "aten::hypot": _hypot}
 
 
+def paper_head_network(model: nn.Module) -> nn.Module:
+    """``model`` with the paper's relation head only, which :func:`export_onnx` covers.
+
+    A network whose relation head reads masks (v4) keeps its trained detector, grasp head,
+    MSFA and pooled-feature relation branches, without the mask branch and the pair network
+    (``relation_fusion`` "sum"; the rgb temperature kept); its relations are then the
+    pooled-feature head's, not the pair network's. A paper-head network is returned as it is.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> v4 = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64))
+    >>> net = paper_head_network(v4)
+    >>> net.relation_head.pair_head is None, net.mask_head is None, net.config.relation_input
+    (True, True, 'paper')
+    >>> paper_head_network(net) is net
+    True
+    """
+    from relgraph_vision.config import build_model
+
+    if getattr(model.relation_head, "pair_head", None) is None:
+        return model
+    update = {"relation_input": "paper", "mask_head": False, "relation_fusion": "sum"}
+    net = build_model(model.config.model_copy(update=update))
+    keep = net.state_dict()
+    net.load_state_dict({k: v for k, v in model.state_dict().items() if k in keep})
+    net.relation_head.temperature = model.relation_head.temperature
+    return net.train(model.training)
+
+
 def export_onnx(
     model: nn.Module,
     path: str | os.PathLike,
@@ -295,7 +332,8 @@ def export_onnx(
         raise ValueError(
             "the ONNX export covers the paper's relation head; this model's reads masks"
             f"{' and depth' if model.relation_head.pair_head.use_depth else ''} "
-            f"(relation_input {model.config.relation_input!r}), which it does not export yet"
+            f"(relation_input {model.config.relation_input!r}), which it does not export yet; "
+            "paper_head_network(model) gives its paper-head network"
         )
     out = check_output_path(path, "path")
     net = copy.deepcopy(model).float().eval()

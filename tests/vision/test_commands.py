@@ -22,8 +22,9 @@ def test_every_subcommand_has_its_module_in_commands():
     for name, (module_name, _) in cli.COMMANDS.items():
         assert module_name.startswith("relgraph_vision.commands.")
         module = importlib.import_module(module_name)
-        assert callable(getattr(module, f"configure_{name}"))
-        assert callable(getattr(module, f"run_{name}"))
+        function = name.replace("-", "_")  # train-pair -> configure_train_pair
+        assert callable(getattr(module, f"configure_{function}"))
+        assert callable(getattr(module, f"run_{function}"))
 
 
 def test_usage_error_is_one_class_everywhere():

@@ -30,27 +30,13 @@ ROOT = Path(__file__).resolve().parents[2]
 SEED, COUNT = 104, 3
 
 
-def _paper_head(model):
-    """The network with the paper's relation head only: the shipped model itself, or, for one
-    whose relation head reads masks and depth (which the export refuses), the same trained
-    detector, grasp head and pooled-feature relation branches without the mask branch and the
-    pair network (``relation_fusion`` "sum")."""
-    from relgraph_vision import build_model
-
-    if model.relation_head.pair_head is None:
-        return model
-    update = {"relation_input": "paper", "mask_head": False, "relation_fusion": "sum"}
-    net = build_model(model.config.model_copy(update=update)).eval()
-    state = net.state_dict()
-    net.load_state_dict({k: v for k, v in model.state_dict().items() if k in state})
-    net.relation_head.temperature = model.relation_head.temperature
-    return net
-
-
 @pytest.fixture(scope="module")
 def shipped():
-    """The shipped model's paper-head network (:func:`_paper_head`)."""
-    return _paper_head(load_model())
+    """The shipped model's paper-head network (``paper_head_network``: the shipped v4 reads
+    masks, which the export does not cover)."""
+    from relgraph_vision.export import paper_head_network
+
+    return paper_head_network(load_model())
 
 
 @pytest.fixture(scope="module")
@@ -165,9 +151,9 @@ def test_onnx_relate_with_unknown_labels_and_no_boxes(onnx_path, images, shipped
 def test_untrained_network_exports_and_matches(tmp_path, one_thread):
     """A network with no grasp above its threshold (untrained) still exports a graph whose
     relate and detect match the torch network's: no branch of the trace is baked in empty."""
-    from relgraph_vision import ModelConfig, build_model, export_onnx
-
     import torch
+
+    from relgraph_vision import ModelConfig, build_model, export_onnx
 
     torch.manual_seed(0)  # its weights, not whatever the tests before it drew
     net = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
