@@ -77,7 +77,17 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
     add_sensor_option(
         parser, default="rgbd in the physics world, rgb in the flat world (no depth camera)"
     )
+    parser.add_argument(
+        "--max-looks",
+        type=int,
+        metavar="N",
+        help="closer looks per decision of --policy careful (default 1; 0: none)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+#: The most closer looks per decision ``--max-looks`` takes.
+MAX_LOOKS = 10
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -95,6 +105,11 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--objects {args.objects}: must be in [2, 15]")
     check_score_threshold(args)
     check_min_success(args)
+    if args.max_looks is not None:
+        if args.policy != "careful":
+            raise UsageError(f"--max-looks is an option of --policy careful, not {args.policy}")
+        if not 0 <= args.max_looks <= MAX_LOOKS:
+            raise UsageError(f"--max-looks {args.max_looks}: must be 0 to {MAX_LOOKS}")
     if args.json is not None:  # every episode would run, then the results be lost
         check_output_path(args.json, "--json")
     check_model(args)
@@ -120,6 +135,7 @@ def run_task(args: argparse.Namespace) -> int:
         score_threshold=args.score_threshold,
         progress=not args.no_progress,
         sensor=args.sensor,
+        max_looks=args.max_looks,
     )
     summary["model"] = args.model if args.policy != "oracle" else None
     print(summary_table([summary]))

@@ -613,15 +613,23 @@ def make_policy(
     min_success: float | None = None,
     score_threshold: float | None = None,
     sensor: str | None = None,
+    max_looks: int | None = None,
 ) -> Policy:
     """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
     :data:`SENSORS`, None = the world's default) and ``score_threshold`` (None = the policy's
-    default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies.
+    default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies,
+    ``max_looks`` (None = its default, 1; 0 = no closer look) for ``careful`` alone.
 
     Examples
     --------
     >>> make_policy("oracle").needs_model
     False
+    >>> make_policy("careful", max_looks=0).max_looks
+    0
+    >>> make_policy("closed", max_looks=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: max_looks is an option of the careful policy, not of 'closed'
     >>> make_policy("greedy")
     Traceback (most recent call last):
     ...
@@ -630,11 +638,15 @@ def make_policy(
     if name not in _POLICY_CLASSES:
         raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
     check_sensor(sensor)
+    if max_looks is not None and name != "careful":
+        raise ValueError(f"max_looks is an option of the careful policy, not of {name!r}")
     if name == "oracle":
         return OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"model": model, "min_success": min_success, "sensor": sensor}
     if score_threshold is not None:
         options["score_threshold"] = score_threshold
+    if max_looks is not None:
+        options["max_looks"] = max_looks
     return _POLICY_CLASSES[name](**options)
 
 
@@ -902,6 +914,7 @@ def run_episodes(
     progress: bool = True,
     on_episode: Callable[[int, Episode], None] | None = None,
     sensor: str | None = None,
+    max_looks: int | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` task episodes of ``policy`` and summarise them.
 
@@ -942,6 +955,9 @@ def run_episodes(
     sensor : {"rgb", "rgbd"}, optional
         What the detecting policies look with; default :func:`default_sensor` of the world
         (``rgbd`` for physics, ``rgb`` for flat, which has no depth camera).
+    max_looks : int, optional
+        Closer looks per decision of ``careful`` (None: its default, 1; 0: none); refused for
+        the other policies.
 
     Returns
     -------
@@ -987,7 +1003,12 @@ def run_episodes(
         raise ValueError(f"sensor='rgbd': the {world_name} world has no depth camera; use 'rgb'")
     net = _load(model) if policy != "oracle" else None
     chosen = make_policy(
-        policy, model=net, min_success=min_success, score_threshold=score_threshold, sensor=sensor
+        policy,
+        model=net,
+        min_success=min_success,
+        score_threshold=score_threshold,
+        sensor=sensor,
+        max_looks=max_looks,
     )
     oracle = OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"mode": "stack", "size": size, "n_objects": n_objects}

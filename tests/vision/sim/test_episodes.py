@@ -473,6 +473,9 @@ def _one_line(capsys, *words):
         (["--bogus"], ["--bogus"]),
         (["--sensor", "lidar"], ["--sensor", "lidar"]),
         (["--world", "flat", "--sensor", "rgbd"], ["--sensor rgbd", "no depth camera"]),
+        (["--max-looks", "0"], ["--max-looks", "--policy careful", "not closed"]),
+        (["--policy", "careful", "--max-looks", "-1"], ["--max-looks -1", "0 to 10"]),
+        (["--policy", "careful", "--max-looks", "11"], ["--max-looks 11", "0 to 10"]),
     ],
 )
 def test_task_bad_arguments_exit_2_with_one_line(argv, words, capsys):
@@ -693,3 +696,24 @@ def test_task_runs_the_careful_policy(two_views, monkeypatch, capsys):
     assert set(two_views[0]) == {0.05}
     assert main([*argv, "--target", "tape", "--no-progress", "--score-threshold", "0.3"]) == 0
     assert two_views[0][-1] == 0.3
+
+
+def test_task_max_looks_reaches_the_careful_policy(two_views, monkeypatch, capsys):
+    """`task --policy careful --max-looks 0` builds its careful policy with no closer looks;
+    without the option the policy keeps its default of one."""
+    import relgraph_vision.sim.episodes as ep
+
+    made = []
+    real = ep.make_policy
+
+    def spy(name, **options):
+        policy = real(name, **options)
+        made.append(policy.max_looks)
+        return policy
+
+    monkeypatch.setattr(ep, "make_policy", spy)
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    argv = ["task", "--world", "flat", "--policy", "careful", "--episodes", "1", "--size", "96"]
+    assert main([*argv, "--target", "tape", "--no-progress", "--max-looks", "0"]) == 0
+    assert main([*argv, "--target", "tape", "--no-progress"]) == 0
+    assert made == [0, 1]
