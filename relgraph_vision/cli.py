@@ -79,12 +79,12 @@ def _load(command: str, function: str):
         raise _Unavailable(
             f"subcommand '{command}' is not available: cannot import {module_name} ({err})"
         ) from err
+    name = f"{function}_{command.replace('-', '_')}"  # train-pair -> run_train_pair
     try:
-        return getattr(module, f"{function}_{command.replace('-', '_')}")
+        return getattr(module, name)
     except AttributeError as err:
         raise _Unavailable(
-            f"subcommand '{command}' is not available: {module_name} defines no "
-            f"{function}_{command.replace('-', '_')}()"
+            f"subcommand '{command}' is not available: {module_name} defines no {name}()"
         ) from err
 
 

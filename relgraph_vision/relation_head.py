@@ -373,9 +373,7 @@ class RelationHead(nn.Module):
         out = {"logits_ij": logits_ij, "logits_ji": logits_ji}
         if self.pair_head is None:
             return out
-        related, direction = self._pair_head_logits(
-            all_boxes, first, second, pair_batch, boxes, pair_inputs
-        )
+        related, direction = self._pair_head_logits(boxes, pairs, pair_inputs)
         log_probs = pair_log_probs(related, direction).to(logits_ij.dtype)
         out["logits_ij"] = logits_ij + log_probs
         out["logits_ji"] = logits_ji + log_probs[:, [1, 0, 2]]
@@ -384,20 +382,7 @@ class RelationHead(nn.Module):
 
     def _pair_only_outputs(self, boxes, pairs, pair_inputs) -> dict[str, Tensor]:
         """:meth:`pair_outputs` of ``fusion="pair"``: the pair network's log-probabilities."""
-        device = boxes[0].device
-        all_boxes = torch.cat([b.to(torch.float32) for b in boxes])
-        starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]], device=device), 0)
-        first = torch.cat([p[:, 0] + starts[k] for k, p in enumerate(pairs)])
-        second = torch.cat([p[:, 1] + starts[k] for k, p in enumerate(pairs)])
-        pair_batch = torch.cat(
-            [
-                torch.full((len(p), 1), k, dtype=torch.float32, device=device)
-                for k, p in enumerate(pairs)
-            ]
-        )
-        related, direction = self._pair_head_logits(
-            all_boxes, first, second, pair_batch, boxes, pair_inputs
-        )
+        related, direction = self._pair_head_logits(boxes, pairs, pair_inputs)
         log_probs = pair_log_probs(related, direction)
         return {
             "logits_ij": log_probs,
@@ -406,8 +391,8 @@ class RelationHead(nn.Module):
             "direction": direction,
         }
 
-    def _pair_head_logits(self, all_boxes, first, second, pair_batch, boxes, pair_inputs):
-        """The pair network's r and d for the pairs (first[m], second[m]) of the batch."""
+    def _pair_head_logits(self, boxes, pairs, pair_inputs) -> tuple[Tensor, Tensor]:
+        """The pair network's r and d for the given per-image index pairs."""
         if pair_inputs is None:
             raise ValueError(
                 "this relation head reads the pairs' masks: pass pair_inputs (image batch, "
@@ -417,20 +402,7 @@ class RelationHead(nn.Module):
         got = [len(m) for m in pair_inputs.box_masks]
         if got != counts:
             raise ValueError(f"box masks per image {got} do not match the boxes {counts}")
-        masks = torch.cat(list(pair_inputs.box_masks))
-        head = self.pair_head
-        crops = pair_crops(
-            all_boxes[first],
-            all_boxes[second],
-            masks[first],
-            masks[second],
-            pair_batch[:, 0],
-            pair_inputs.image,
-            pair_inputs.depth,
-            head.crop_size,
-            head.use_depth,
-        )
-        return head(crops)
+        return self.pair_head(self.crops(boxes, pairs, pair_inputs))
 
     def crops(
         self, boxes: Sequence[Tensor], pairs: Sequence[Tensor], pair_inputs: PairInputs

@@ -77,10 +77,9 @@ def _check(args: argparse.Namespace) -> None:
         raise UsageError(f"--jitter {args.jitter}: must be 0 to 0.5")
 
 
-def _scores_row(name: str, scores: dict[str, float]) -> list[str]:
-    return [name] + [
-        percent(scores[k]) for k in ("on_under", "three_way", "missed", "false_related")
-    ]
+def _percents(scores: dict[str, float]) -> list[str]:
+    """``pair_accuracy``'s four figures as table cells."""
+    return [percent(scores[k]) for k in ("on_under", "three_way", "missed", "false_related")]
 
 
 def run_train_pair(args: argparse.Namespace) -> int:
@@ -142,7 +141,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
     def report(epoch: int, loss: float) -> None:
         row = [str(epoch), f"{loss:.3f}"]
         if heldout is not None:
-            row += _scores_row("", pair_accuracy(head, heldout))[1:]
+            row += _percents(pair_accuracy(head, heldout))
         rows.append(row)
         print(" | ".join(row), flush=True)
 
@@ -164,10 +163,8 @@ def run_train_pair(args: argparse.Namespace) -> int:
     if heldout is not None:
         print("\n".join(markdown_table(header, rows)))
         final = [
-            _scores_row(
-                f"{masks} masks, {'rgbd' if depth else 'rgb'}",
-                pair_accuracy(head, heldout, masks=masks, depth=depth),
-            )
+            [f"{masks} masks, {'rgbd' if depth else 'rgb'}"]
+            + _percents(pair_accuracy(head, heldout, masks=masks, depth=depth))
             for masks in ("predicted", "truth")
             for depth in ((True, False) if head.use_depth else (False,))
         ]

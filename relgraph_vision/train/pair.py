@@ -30,7 +30,7 @@ __all__ = [
     "train_pair_head",
 ]
 
-#: First channel of the depth planes in the crops (``pair_head.pair_crops``).
+#: The crops' two depth channels (``pair_head.pair_crops``: relative depth, validity).
 _DEPTH_CHANNELS = slice(7, 9)
 
 
