@@ -62,6 +62,13 @@ def configure_train_pair(parser: argparse.ArgumentParser) -> None:
         default=0.03,
         help="box noise as a share of the box size when cropping (default 0.03)",
     )
+    parser.add_argument(
+        "--crop-size",
+        type=int,
+        metavar="PX",
+        help="crop side of the pair network (default: the model's); another size keeps every "
+        "weight but the pair network's first fully connected layer",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and shuffling")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -75,6 +82,8 @@ def _check(args: argparse.Namespace) -> None:
         raise UsageError(f"--lr {args.lr}: must be above 0 and at most 1")
     if not 0.0 <= args.jitter <= 0.5:
         raise UsageError(f"--jitter {args.jitter}: must be 0 to 0.5")
+    if args.crop_size is not None and not 8 <= args.crop_size <= 256:
+        raise UsageError(f"--crop-size {args.crop_size}: must be 8 to 256 pixels")
 
 
 def _percents(scores: dict[str, float]) -> list[str]:
@@ -105,20 +114,35 @@ def run_train_pair(args: argparse.Namespace) -> int:
         PairExamples,
         collect_pair_examples,
         pair_accuracy,
+        resize_pair_head,
         train_pair_head,
     )
 
     model = load_model(args.model)
-    head = model.relation_head.pair_head
-    if head is None:
+    if model.relation_head.pair_head is None:
         raise UsageError(
             f"--model {args.model}: its relation head has no pair network (relation_input "
             "'paper'); train one with relation_input 'masks+depth' first"
         )
     progress = not args.no_progress
     torch.manual_seed(args.seed)
+    if args.crop_size is not None and args.crop_size != model.config.relation_crop_size:
+        try:
+            model = resize_pair_head(model, args.crop_size)
+        except ValueError as err:
+            stages = len(model.config.relation_pair_channels)
+            raise UsageError(
+                f"--crop-size {args.crop_size}: must be a multiple of {2**stages} for the "
+                f"model's {stages} conv stages"
+            ) from err
+    head = model.relation_head.pair_head
     if args.examples is not None and os.path.exists(args.examples):
         examples = PairExamples.load(args.examples)
+        if examples.predicted.shape[-1] != head.crop_size:
+            raise UsageError(
+                f"--examples {args.examples}: crops of {examples.predicted.shape[-1]} pixels, "
+                f"the pair network reads {head.crop_size} (--crop-size)"
+            )
         print(f"read {len(examples)} pairs of {examples.images} images from {args.examples}")
     else:
         parts = [

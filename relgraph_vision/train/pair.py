@@ -27,6 +27,7 @@ __all__ = [
     "PairExamples",
     "collect_pair_examples",
     "pair_accuracy",
+    "resize_pair_head",
     "train_pair_head",
 ]
 
@@ -88,6 +89,59 @@ class PairExamples:
             torch.cat([p.labels for p in parts]),
             sum(p.images for p in parts),
         )
+
+
+def resize_pair_head(model: Any, crop_size: int) -> Any:
+    """A copy of ``model`` whose pair network reads crops of ``crop_size`` pixels.
+
+    Every weight keeps its value where its shape allows: the whole network but the pair
+    network's first fully connected layer, whose input grows with the crop (it starts afresh,
+    seeded by torch's global generator). ``model`` itself is left as it was.
+
+    Parameters
+    ----------
+    model : RelGraphNet
+        A network with a pair network (``relation_input`` "masks" or "masks+depth").
+    crop_size : int
+        The new crop side; a multiple of ``2 ** len(relation_pair_channels)``.
+
+    Returns
+    -------
+    RelGraphNet
+        In eval mode, on ``model``'s device.
+
+    Raises
+    ------
+    ValueError
+        If ``model`` has no pair network, or the crop size does not suit its conv stages.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64))
+    >>> wider = resize_pair_head(net, 64)
+    >>> wider.config.relation_crop_size, wider.relation_head.pair_head.crop_size
+    (64, 64)
+    >>> net.relation_head.pair_head.crop_size
+    32
+    """
+    from relgraph_vision.config import ModelConfig, build_model
+
+    if model.relation_head.pair_head is None:
+        raise ValueError("the model's relation head has no pair network (relation_input 'paper')")
+    config = ModelConfig.model_validate(
+        {**model.config.model_dump(), "relation_crop_size": int(crop_size)}
+    )
+    resized = build_model(config)
+    state = resized.state_dict()
+    for name, value in model.state_dict().items():
+        if name in state and state[name].shape == value.shape:
+            state[name] = value.detach().clone()
+    resized.load_state_dict(state)
+    for name in ("relation_temperature", "relation_temperature_rgbd"):
+        if hasattr(model, name):
+            setattr(resized, name, getattr(model, name))
+    return resized.to(next(model.parameters()).device).eval()
 
 
 def collect_pair_examples(

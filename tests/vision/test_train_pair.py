@@ -14,6 +14,7 @@ from relgraph_vision.train.pair import (
     PairExamples,
     collect_pair_examples,
     pair_accuracy,
+    resize_pair_head,
     train_pair_head,
 )
 
@@ -213,12 +214,58 @@ def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, caps
     assert f"read {len(PairExamples.load(cache))} pairs" in capsys.readouterr().out
 
 
+def test_resize_keeps_every_weight_but_the_first_fc_layer():
+    """A pair network resized to 64-pixel crops keeps the convs and everything outside it;
+    only its first FC layer (input 32 x 8 x 8 + evidence instead of 32 x 4 x 4 + evidence)
+    is new; the model given is unchanged, and a size the conv stages cannot take is refused."""
+    torch.manual_seed(0)
+    net = build_model(RGBD).eval()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    wide = resize_pair_head(net, 64)
+    old, new = net.state_dict(), wide.state_dict()
+    changed = [k for k in old if old[k].shape != new[k].shape or not torch.equal(old[k], new[k])]
+    assert changed == ["relation_head.pair_head.fc.0.weight"]
+    assert new[changed[0]].shape[1] == 32 * 8 * 8 + 6 and old[changed[0]].shape[1] == 32 * 4 * 4 + 6
+    assert wide.config.relation_crop_size == 64 and wide.relation_head.pair_head.crop_size == 64
+    assert all(torch.equal(v, before[k]) for k, v in net.state_dict().items())
+    with torch.no_grad():
+        out = wide.relation_crops(
+            torch.rand(3, 96, 96), torch.tensor([[0.0, 0, 40, 40], [20, 20, 60, 60]])
+        )
+    assert out["predicted"].shape == (1, 9, 64, 64)
+    with pytest.raises(ValueError, match="multiple of"):
+        resize_pair_head(net, 60)
+
+
+def test_train_pair_command_resizes_the_crops(mask_data, tmp_path, capsys):
+    """--crop-size writes a model whose pair network reads crops of that size; a crop cache of
+    another size is refused in one line before any training."""
+    from relgraph_vision.cli import main
+
+    root, model_file = mask_data
+    cache = tmp_path / "ex.pt"
+    args = ["train-pair", "--data", str(root), "--model", str(model_file), "--no-progress"]
+    out = tmp_path / "wide.pt"
+    argv = [*args, "--out", str(out), "--examples", str(cache), "--epochs", "1"]
+    assert main([*argv, "--crop-size", "64"]) == 0
+    assert io.load_model(out).config.relation_crop_size == 64
+    assert PairExamples.load(cache).predicted.shape[-1] == 64
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "o.pt"), "--examples", str(cache)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "crops of 64 pixels, the pair network reads 32" in err[0]
+    assert main([*args, "--out", str(tmp_path / "o.pt"), "--crop-size", "60"]) == 2
+    assert "must be a multiple of 8" in capsys.readouterr().err
+    assert not (tmp_path / "o.pt").exists()
+
+
 @pytest.mark.parametrize(
     ("extra", "words"),
     [
         (["--epochs", "0"], "--epochs 0: must be 1 to 1000"),
         (["--jitter", "0.9"], "--jitter 0.9: must be 0 to 0.5"),
         (["--lr", "-1"], "--lr -1.0: must be above 0"),
+        (["--crop-size", "4"], "--crop-size 4: must be 8 to 256 pixels"),
     ],
 )
 def test_train_pair_command_refuses_bad_options(mask_data, tmp_path, capsys, extra, words):
