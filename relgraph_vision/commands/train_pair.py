@@ -125,8 +125,8 @@ def run_train_pair(args: argparse.Namespace) -> int:
             "'paper'); train one with relation_input 'masks+depth' first"
         )
     progress = not args.no_progress
-    torch.manual_seed(args.seed)
     if args.crop_size is not None and args.crop_size != model.config.relation_crop_size:
+        torch.manual_seed(args.seed)  # the fresh FC layer's draw
         try:
             model = resize_pair_head(model, args.crop_size)
         except ValueError as err:
@@ -135,6 +135,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
                 f"--crop-size {args.crop_size}: must be a multiple of {2**stages} for the "
                 f"model's {stages} conv stages"
             ) from err
+    torch.manual_seed(args.seed)
     head = model.relation_head.pair_head
     if args.examples is not None and os.path.exists(args.examples):
         examples = PairExamples.load(args.examples)
