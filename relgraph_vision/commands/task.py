@@ -83,6 +83,13 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="closer looks per decision of --policy careful (default 1; 0: none)",
     )
+    parser.add_argument(
+        "--existence",
+        choices=("score", "none"),
+        help="--policy careful: plan with each detection's score as the probability that it "
+        "exists (score, the default), or every detection certain as closed does (none; "
+        "detections then from 0.5 unless --score-threshold says otherwise)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -110,6 +117,8 @@ def _check_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--max-looks is an option of --policy careful, not {args.policy}")
         if not 0 <= args.max_looks <= MAX_LOOKS:
             raise UsageError(f"--max-looks {args.max_looks}: must be 0 to {MAX_LOOKS}")
+    if args.existence is not None and args.policy != "careful":
+        raise UsageError(f"--existence is an option of --policy careful, not {args.policy}")
     if args.json is not None:  # every episode would run, then the results be lost
         check_output_path(args.json, "--json")
     check_model(args)
@@ -136,6 +145,7 @@ def run_task(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         sensor=args.sensor,
         max_looks=args.max_looks,
+        existence=None if args.existence is None else args.existence == "score",
     )
     summary["model"] = args.model if args.policy != "oracle" else None
     print(summary_table([summary]))

@@ -438,8 +438,9 @@ class CarefulPolicy(_Detecting):
         The network; default the shipped model.
     min_success : float, optional
         The floor; default :data:`CAREFUL_FLOOR` (0.9).
-    score_threshold : float, default :data:`CAREFUL_THRESHOLD` (0.05)
-        Minimum detection score.
+    score_threshold : float, optional
+        Minimum detection score; default :data:`CAREFUL_THRESHOLD` (0.05), or 0.5 without
+        ``existence``.
     sensor : {"rgb", "rgbd"}, optional
         As :class:`ClosedLoopPolicy`; a closer look's depth goes to ``detect`` like the first
         view's.
@@ -449,6 +450,11 @@ class CarefulPolicy(_Detecting):
         Closer looks per episode, so that an episode takes at most this many.
     look_value : float, default :data:`CAREFUL_LOOK_VALUE` (0.05)
         The value of a pair on the plan (``UncertainPair.value``) worth a look.
+    existence : bool, default True
+        Plan with each detection's score as the probability that it exists
+        (``existence="score"``). False plans as ``closed`` does, every detection above the
+        threshold certain (``existence=None``), its closer looks and removal rule unchanged:
+        the closer looks measured without the existence probabilities.
 
     Examples
     --------
@@ -464,15 +470,21 @@ class CarefulPolicy(_Detecting):
         *,
         model: Any = None,
         min_success: float | None = None,
-        score_threshold: float = CAREFUL_THRESHOLD,
+        score_threshold: float | None = None,
         sensor: str | None = None,
         max_looks: int = 1,
         look_budget: int = 2,
         look_value: float = CAREFUL_LOOK_VALUE,
+        existence: bool = True,
     ) -> None:
+        if not isinstance(existence, bool):
+            raise ValueError(f"existence must be True or False; got {existence!r}")
+        if score_threshold is None:
+            score_threshold = CAREFUL_THRESHOLD if existence else 0.5
         super().__init__(
             model=model, min_success=min_success, score_threshold=score_threshold, sensor=sensor
         )
+        self.existence = existence
         for label, value in (("max_looks", max_looks), ("look_budget", look_budget)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"{label} must be an int >= 0; got {value!r}")
@@ -490,7 +502,14 @@ class CarefulPolicy(_Detecting):
         self._can_look = callable(getattr(world, "look", None))
 
     def _plan(self, scene: relgraph.Scene, goal: relgraph.SceneObject) -> relgraph.Plan:
-        return relgraph.plan(scene, target=goal.id, min_success=self.floor, existence="score")
+        return relgraph.plan(
+            scene, target=goal.id, min_success=self.floor, existence=self._existence
+        )
+
+    @property
+    def _existence(self) -> str | None:
+        """The ``existence`` keyword of ``relgraph.plan`` and ``uncertain_pairs``."""
+        return "score" if self.existence else None
 
     def _spot(
         self, scene: relgraph.Scene, goal: relgraph.SceneObject, plan: relgraph.Plan
@@ -502,7 +521,7 @@ class CarefulPolicy(_Detecting):
             return _centre(goal), f"plan {plan.success_probability:.2f} < floor {self.floor:g}"
         on_plan = set(plan.order)
         pairs = relgraph.uncertain_pairs(
-            scene, target=goal.id, min_success=self.floor, existence="score"
+            scene, target=goal.id, min_success=self.floor, existence=self._existence
         )
         for pair in pairs:
             if pair.value < self.look_value:
@@ -582,7 +601,7 @@ class CarefulPolicy(_Detecting):
         a failed grasp counts towards the episode's end; when none is that safe, the safest
         (lowest risk), or the target itself when it is safer than that one."""
         others = [x for x, o in enumerate(scene.objects) if goal is None or o.id != goal.id]
-        risk = _risks(scene, existence=True) if scene.objects else np.zeros(0)
+        risk = _risks(scene, existence=self.existence) if scene.objects else np.zeros(0)
         safe = [x for x in others if risk[x] <= 1.0 - self.floor]
         if safe:
             score = [o.score for o in scene.objects]
@@ -614,11 +633,13 @@ def make_policy(
     score_threshold: float | None = None,
     sensor: str | None = None,
     max_looks: int | None = None,
+    existence: bool | None = None,
 ) -> Policy:
     """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
     :data:`SENSORS`, None = the world's default) and ``score_threshold`` (None = the policy's
     default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies,
-    ``max_looks`` (None = its default, 1; 0 = no closer look) for ``careful`` alone.
+    ``max_looks`` (None = its default, 1; 0 = no closer look) and ``existence`` (None = its
+    default, True) for ``careful`` alone.
 
     Examples
     --------
@@ -638,8 +659,9 @@ def make_policy(
     if name not in _POLICY_CLASSES:
         raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
     check_sensor(sensor)
-    if max_looks is not None and name != "careful":
-        raise ValueError(f"max_looks is an option of the careful policy, not of {name!r}")
+    for option, value in (("max_looks", max_looks), ("existence", existence)):
+        if value is not None and name != "careful":
+            raise ValueError(f"{option} is an option of the careful policy, not of {name!r}")
     if name == "oracle":
         return OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"model": model, "min_success": min_success, "sensor": sensor}
@@ -647,6 +669,8 @@ def make_policy(
         options["score_threshold"] = score_threshold
     if max_looks is not None:
         options["max_looks"] = max_looks
+    if existence is not None:
+        options["existence"] = existence
     return _POLICY_CLASSES[name](**options)
 
 
@@ -915,6 +939,7 @@ def run_episodes(
     on_episode: Callable[[int, Episode], None] | None = None,
     sensor: str | None = None,
     max_looks: int | None = None,
+    existence: bool | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` task episodes of ``policy`` and summarise them.
 
@@ -958,6 +983,9 @@ def run_episodes(
     max_looks : int, optional
         Closer looks per decision of ``careful`` (None: its default, 1; 0: none); refused for
         the other policies.
+    existence : bool, optional
+        Whether ``careful`` plans with the scores as existence probabilities (None: its
+        default, True); refused for the other policies.
 
     Returns
     -------
@@ -1009,6 +1037,7 @@ def run_episodes(
         score_threshold=score_threshold,
         sensor=sensor,
         max_looks=max_looks,
+        existence=existence,
     )
     oracle = OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"mode": "stack", "size": size, "n_objects": n_objects}

@@ -476,6 +476,8 @@ def _one_line(capsys, *words):
         (["--max-looks", "0"], ["--max-looks", "--policy careful", "not closed"]),
         (["--policy", "careful", "--max-looks", "-1"], ["--max-looks -1", "0 to 10"]),
         (["--policy", "careful", "--max-looks", "11"], ["--max-looks 11", "0 to 10"]),
+        (["--existence", "none"], ["--existence", "--policy careful", "not closed"]),
+        (["--policy", "careful", "--existence", "maybe"], ["--existence", "maybe"]),
     ],
 )
 def test_task_bad_arguments_exit_2_with_one_line(argv, words, capsys):
@@ -717,3 +719,35 @@ def test_task_max_looks_reaches_the_careful_policy(two_views, monkeypatch, capsy
     assert main([*argv, "--target", "tape", "--no-progress", "--max-looks", "0"]) == 0
     assert main([*argv, "--target", "tape", "--no-progress"]) == 0
     assert made == [0, 1]
+
+
+def test_careful_without_existence_plans_as_closed_does(two_views, monkeypatch):
+    """existence=False detects at 0.5 and counts every detection as certain: a 0.2-scored box
+    that may rest on the tape weighs fully, so the plan takes it off first; with existence
+    the box weighs a fifth and the tape alone (success 1 - 0.2 x 0.5) reaches the floor.
+    `task --existence none` reaches the policy."""
+    two_views[1]["far"] = _unsure({(1, 0): 0.5}, (0.9, 0.2, 0.9), FAR_BOXES)
+    unsure = _careful(NoLookWorld([MISS]))
+    certain = _careful(NoLookWorld([MISS]), existence=False)
+    assert two_views[0] == [0.05, 0.5]
+    assert [s.object_id for s in unsure.plan.steps] == ["tape-far"]
+    assert unsure.plan.success_probability == pytest.approx(0.9)
+    assert [s.object_id for s in certain.plan.steps] == ["box-far", "tape-far"]
+    assert certain.obj.id == "box-far"
+    with pytest.raises(ValueError, match="existence must be True or False"):
+        CarefulPolicy(existence="score")
+    with pytest.raises(ValueError, match="existence is an option of the careful policy"):
+        make_policy("closed", existence=False)
+    import relgraph_vision.sim.episodes as ep
+
+    made, real = [], ep.make_policy
+    monkeypatch.setattr(
+        ep,
+        "make_policy",
+        lambda name, **o: made.append(real(name, **o).existence) or real(name, **o),
+    )
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    argv = ["task", "--world", "flat", "--policy", "careful", "--episodes", "1", "--size", "96"]
+    assert main([*argv, "--target", "tape", "--no-progress", "--existence", "none"]) == 0
+    assert main([*argv, "--target", "tape", "--no-progress"]) == 0
+    assert made == [False, True]
