@@ -81,7 +81,8 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
         "--max-looks",
         type=int,
         metavar="N",
-        help="closer looks per decision of --policy careful (default 1; 0: none)",
+        help="closer looks per decision of --policy careful (default 0: none; they were "
+        "measured to cost success, docs/sim.md)",
     )
     parser.add_argument(
         "--existence",

@@ -404,7 +404,8 @@ class CarefulPolicy(_Detecting):
     score is the probability that it exists, so an object the detector is unsure of still
     counts, weighed by its score. Then:
 
-    1. **A closer look** when the plan's success probability is below the floor, or when
+    1. **A closer look**, when ``max_looks`` allows one (the default allows none, see 2), when
+       the plan's success probability is below the floor, or when
        ``relgraph.uncertain_pairs`` gives a pair with an object on the plan a value of at least
        ``look_value``: the camera comes closer (``world.look``), centred on the target's box
        (below the floor) or on that pair's boxes, and the policy detects in that view. At most
@@ -414,12 +415,13 @@ class CarefulPolicy(_Detecting):
     2. **How the views combine: the later view replaces the earlier.** When the closer view
        detects the target, the policy plans on that view's detections alone and picks through
        it (``pick(obj, view=...)``); otherwise it keeps the first view's. Nothing moved
-       between the two images (a view lasts until the next pick), so where they disagree on
-       whether an object is there or what rests on what, they disagree about the same pile,
-       and the closer view, with each object twice as large in the image, is the better
-       reading; averaging in the coarser view would only pull it back towards the error that
-       made the policy look. Objects that the closer view cuts off are left out of its plan;
-       what rests on the target lies at the target, in the middle of that view.
+       between the two images (a view lasts until the next pick), so where they disagree they
+       disagree about the same pile, and the closer view, each object twice as large, was
+       taken for the better reading. Measured, it is not: with the shipped models the looks
+       cost 8 points of success (v4) and 5 (v3) on 199 piles, the closer view reading more
+       objects twice (a second, lower-scored detection of one object), which is why
+       ``max_looks`` defaults to 0. Objects that the closer view cuts off are left out of its
+       plan; what rests on the target lies at the target, in the middle of that view.
     3. **A pick it can stand behind.** When the plan reaches the floor it picks the plan's
        first step. When not, even after its looks, it removes a safe non-target object (risk
        1 − Π (1 − score_k · P(k on x)) at most 1 − floor): of those, the likeliest clean
@@ -444,8 +446,9 @@ class CarefulPolicy(_Detecting):
     sensor : {"rgb", "rgbd"}, optional
         As :class:`ClosedLoopPolicy`; a closer look's depth goes to ``detect`` like the first
         view's.
-    max_looks : int, default 1
-        Closer looks per decision (0: none).
+    max_looks : int, default 0
+        Closer looks per decision; 0, none, is the default since they were measured to cost
+        success with the existence probabilities (docs/sim.md, "Results").
     look_budget : int, default 2
         Closer looks per episode, so that an episode takes at most this many.
     look_value : float, default :data:`CAREFUL_LOOK_VALUE` (0.05)
@@ -460,7 +463,7 @@ class CarefulPolicy(_Detecting):
     --------
     >>> policy = CarefulPolicy()
     >>> policy.floor, policy.score_threshold, policy.max_looks, policy.look_budget
-    (0.9, 0.05, 1, 2)
+    (0.9, 0.05, 0, 2)
     """
 
     name = "careful"
@@ -472,7 +475,7 @@ class CarefulPolicy(_Detecting):
         min_success: float | None = None,
         score_threshold: float | None = None,
         sensor: str | None = None,
-        max_looks: int = 1,
+        max_looks: int = 0,
         look_budget: int = 2,
         look_value: float = CAREFUL_LOOK_VALUE,
         existence: bool = True,
@@ -638,15 +641,15 @@ def make_policy(
     """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
     :data:`SENSORS`, None = the world's default) and ``score_threshold`` (None = the policy's
     default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies,
-    ``max_looks`` (None = its default, 1; 0 = no closer look) and ``existence`` (None = its
+    ``max_looks`` (None = its default, 0: no closer look) and ``existence`` (None = its
     default, True) for ``careful`` alone.
 
     Examples
     --------
     >>> make_policy("oracle").needs_model
     False
-    >>> make_policy("careful", max_looks=0).max_looks
-    0
+    >>> make_policy("careful", max_looks=1).max_looks
+    1
     >>> make_policy("closed", max_looks=0)
     Traceback (most recent call last):
     ...
@@ -981,8 +984,8 @@ def run_episodes(
         What the detecting policies look with; default :func:`default_sensor` of the world
         (``rgbd`` for physics, ``rgb`` for flat, which has no depth camera).
     max_looks : int, optional
-        Closer looks per decision of ``careful`` (None: its default, 1; 0: none); refused for
-        the other policies.
+        Closer looks per decision of ``careful`` (None: its default, 0, none); refused for the
+        other policies.
     existence : bool, optional
         Whether ``careful`` plans with the scores as existence probabilities (None: its
         default, True); refused for the other policies.

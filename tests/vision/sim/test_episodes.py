@@ -589,7 +589,8 @@ def two_views(monkeypatch):
 
 
 def _careful(world, **options):
-    policy = CarefulPolicy(**options)
+    """One decision of a careful policy that may take one closer look (unless told otherwise)."""
+    policy = CarefulPolicy(**{"max_looks": 1, **options})
     policy.reset(world, "tape")
     return policy.decide(world)
 
@@ -602,7 +603,8 @@ def test_careful_looks_closer_below_its_floor_and_picks_through_that_view(two_vi
     assert world.centres == [(5.0, 5.0)] and two_views[0] == [0.05, 0.05]
     assert decision.looks == 2 and decision.view == 1 and decision.obj.id == "box-near"
     assert decision.plan.min_success_met and "looked closer" in decision.note
-    episode = run_episode(LookWorld([PickResult("2"), PickResult("1")]), "careful", target="tape")
+    looking = make_policy("careful", max_looks=1)
+    episode = run_episode(LookWorld([PickResult("2"), PickResult("1")]), looking, target="tape")
     assert episode.success and episode.steps[0]["view"] == 1
 
 
@@ -630,14 +632,19 @@ def test_careful_keeps_the_first_view_when_the_closer_one_misses_the_target(two_
 
 
 def test_careful_looks_at_most_its_budget_per_decision_and_episode(two_views):
-    """One closer look per decision by default, two per episode; max_looks=0 takes none."""
+    """max_looks=1: one closer look per decision, two per episode (the budget); the default,
+    max_looks=0, takes none."""
     two_views[1]["near"] = FAR  # the closer view is no better: the plan stays below the floor
     world = LookWorld([MISS])
-    policy = make_policy("careful")
+    policy = make_policy("careful", max_looks=1)
     policy.reset(world, "tape")
     looks = [policy.decide(world).looks for _ in range(3)]
     assert looks == [2, 2, 1] and len(world.centres) == 2
     assert _careful(LookWorld([MISS]), max_looks=0).looks == 1
+    world = LookWorld([MISS])
+    policy = make_policy("careful")
+    policy.reset(world, "tape")
+    assert policy.decide(world).looks == 1 and world.centres == []
     world = LookWorld([MISS])
     assert _careful(world, max_looks=3, look_budget=3).looks == 4
     assert world.from_views == [None, 1, 2]  # each look centred in the view before it
@@ -701,8 +708,8 @@ def test_task_runs_the_careful_policy(two_views, monkeypatch, capsys):
 
 
 def test_task_max_looks_reaches_the_careful_policy(two_views, monkeypatch, capsys):
-    """`task --policy careful --max-looks 0` builds its careful policy with no closer looks;
-    without the option the policy keeps its default of one."""
+    """`task --policy careful --max-looks 1` builds its careful policy with one closer look per
+    decision; without the option the policy keeps its default, none."""
     import relgraph_vision.sim.episodes as ep
 
     made = []
@@ -716,9 +723,9 @@ def test_task_max_looks_reaches_the_careful_policy(two_views, monkeypatch, capsy
     monkeypatch.setattr(ep, "make_policy", spy)
     monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
     argv = ["task", "--world", "flat", "--policy", "careful", "--episodes", "1", "--size", "96"]
-    assert main([*argv, "--target", "tape", "--no-progress", "--max-looks", "0"]) == 0
+    assert main([*argv, "--target", "tape", "--no-progress", "--max-looks", "1"]) == 0
     assert main([*argv, "--target", "tape", "--no-progress"]) == 0
-    assert made == [0, 1]
+    assert made == [1, 0]
 
 
 def test_careful_without_existence_plans_as_closed_does(two_views, monkeypatch):
