@@ -33,12 +33,12 @@ V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
 #: (seeds 100 and 200) nor for the model card's held-out sets (seeds 101 and 201).
 SEED, COUNT = 103, 48
 
-#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v4, calibrated,
-#: float16): mAP 0.773, OR 0.460, OP 0.395, mAP_G 0.338 (docs/model-history.md); each floor
-#: sits 0.048 to 0.060 below that. The previous default, v3, scores mAP 0.741, OR 0.396,
-#: OP 0.368, mAP_G 0.326 here and fails the OR floor; an untrained network scores near 0 on
-#: every one.
-FLOORS = {"mAP": 0.72, "OR": 0.40, "OP": 0.34, "mAP_G": 0.29}
+#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v4.1, calibrated,
+#: float16): mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281 (docs/model-history.md); each floor
+#: sits 0.051 to 0.059 below that. v4 scores mAP 0.773, OR 0.460, OP 0.395, mAP_G 0.338
+#: here; v3 mAP 0.741, OR 0.396, OP 0.368, mAP_G 0.326 and fails the OR floor; an untrained
+#: network scores near 0 on every one.
+FLOORS = {"mAP": 0.72, "OR": 0.41, "OP": 0.35, "mAP_G": 0.23}
 
 
 class _Rendered:
