@@ -417,8 +417,8 @@ class CarefulPolicy(_Detecting):
        it (``pick(obj, view=...)``); otherwise it keeps the first view's. Nothing moved
        between the two images (a view lasts until the next pick), so where they disagree they
        disagree about the same pile, and the closer view, each object twice as large, was
-       taken for the better reading. Measured, it is not: with the shipped models the looks
-       cost 8 points of success (v4) and 5 (v3) on 199 piles, the closer view reading more
+       taken for the better reading. Measured, it is not: the looks cost 6 points of success
+       with v4.1, 8 with v4 and 5 with v3 on 199 piles, the closer view reading more
        objects twice (a second, lower-scored detection of one object), which is why
        ``max_looks`` defaults to 0. Objects that the closer view cuts off are left out of its
        plan; what rests on the target lies at the target, in the middle of that view.
