@@ -260,15 +260,11 @@ def paper_head_network(model: nn.Module) -> nn.Module:
     >>> paper_head_network(net) is net
     True
     """
-    from relgraph_vision.config import build_model
+    from relgraph_vision.io import rebuild_model
 
     if getattr(model.relation_head, "pair_head", None) is None:
         return model
-    update = {"relation_input": "paper", "mask_head": False, "relation_fusion": "sum"}
-    net = build_model(model.config.model_copy(update=update))
-    keep = net.state_dict()
-    net.load_state_dict({k: v for k, v in model.state_dict().items() if k in keep})
-    net.relation_head.temperature = model.relation_head.temperature
+    net = rebuild_model(model, relation_input="paper", mask_head=False, relation_fusion="sum")
     return net.train(model.training)
 
 

@@ -48,6 +48,7 @@ __all__ = [
     "load_failure",
     "load_model",
     "load_weights",
+    "rebuild_model",
     "relation_temperature",
     "save_model",
     "set_relation_temperature",
@@ -483,11 +484,49 @@ def load_weights(
     if strict:
         check_state(path, model, state)
     expected = model.state_dict()
-    matching = {k: v for k, v in state.items() if k in expected and v.shape == expected[k].shape}
+    matching = _fitting(state, expected)
     if not matching:
         raise ModelFileError(f"'{path}': none of its weights fit this network (names or shapes)")
     model.load_state_dict(matching, strict=False)
     return [k for k in expected if k not in matching]
+
+
+def _fitting(state: dict[str, torch.Tensor], expected: dict[str, torch.Tensor]) -> dict:
+    """The entries of ``state`` whose name and shape ``expected`` (a state dict) has."""
+    return {k: v for k, v in state.items() if k in expected and v.shape == expected[k].shape}
+
+
+def rebuild_model(model: nn.Module, **update: Any) -> nn.Module:
+    """``model``'s network rebuilt from its config with ``update``, keeping what still fits.
+
+    Every weight whose name and shape the new network has is copied (as
+    :func:`load_weights` with ``strict=False``); the rest start afresh from torch's global
+    generator. The relation temperatures come along: the colour one always, the depth one
+    where the new network reads depth. ``model`` itself is left as it was.
+
+    Raises
+    ------
+    pydantic.ValidationError
+        (a ``ValueError``) If the updated config is not valid.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64))
+    >>> set_relation_temperature(net, "rgb", 1.5)
+    >>> wide = rebuild_model(net, relation_crop_size=64)
+    >>> wide.config.relation_crop_size, relation_temperature(wide, "rgb")
+    (64, 1.5)
+    """
+    from relgraph_vision.config import ModelConfig, build_model
+
+    config = ModelConfig.model_validate({**model.config.model_dump(), **update})
+    rebuilt = build_model(config)
+    rebuilt.load_state_dict(_fitting(model.state_dict(), rebuilt.state_dict()), strict=False)
+    rebuilt.relation_head.temperature = model.relation_head.temperature
+    if uses_depth(rebuilt):
+        rebuilt.relation_temperature_rgbd = getattr(model, "relation_temperature_rgbd", None)
+    return rebuilt
 
 
 def _check_sensor(sensor: str) -> str:

@@ -96,7 +96,8 @@ def resize_pair_head(model: Any, crop_size: int) -> Any:
 
     Every weight keeps its value where its shape allows: the whole network but the pair
     network's first fully connected layer, whose input grows with the crop (it starts afresh,
-    seeded by torch's global generator). ``model`` itself is left as it was.
+    seeded by torch's global generator); the temperatures too
+    (:func:`~relgraph_vision.io.rebuild_model`). ``model`` itself is left as it was.
 
     Parameters
     ----------
@@ -125,22 +126,11 @@ def resize_pair_head(model: Any, crop_size: int) -> Any:
     >>> net.relation_head.pair_head.crop_size
     32
     """
-    from relgraph_vision.config import ModelConfig, build_model
+    from relgraph_vision.io import rebuild_model
 
     if model.relation_head.pair_head is None:
         raise ValueError("the model's relation head has no pair network (relation_input 'paper')")
-    config = ModelConfig.model_validate(
-        {**model.config.model_dump(), "relation_crop_size": int(crop_size)}
-    )
-    resized = build_model(config)
-    state = resized.state_dict()
-    for name, value in model.state_dict().items():
-        if name in state and state[name].shape == value.shape:
-            state[name] = value.detach().clone()
-    resized.load_state_dict(state)
-    for name in ("relation_temperature", "relation_temperature_rgbd"):
-        if hasattr(model, name):
-            setattr(resized, name, getattr(model, name))
+    resized = rebuild_model(model, relation_crop_size=int(crop_size))
     return resized.to(next(model.parameters()).device).eval()
 
 
