@@ -38,6 +38,12 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         default="flat",
         help="flat drawings (default) or PyBullet piles (needs the 'sim' extra)",
     )
+    parser.add_argument(
+        "--at-rest",
+        action="store_true",
+        help="--world physics: keep the task worlds' 3-s at-rest check of each pile (about "
+        "twice the time; the scenes of PHYSICS_VERSION 1.1, which the v4 data used)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -50,11 +56,14 @@ def run_synth(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs {args.jobs}: must be 1 to {max_jobs()} (4 per CPU core)")
     if args.n < 1:
         raise UsageError(f"--n {args.n}: must be at least 1")
+    if args.at_rest and args.world != "physics":
+        raise UsageError(f"--at-rest is an option of --world physics, not {args.world}")
     check_folder_option(args.out)
     try:
         check_dataset_folder(args.out, replace=args.force)
     except OSError as err:
         raise UsageError(f"--out {err}") from err
+    options = {"at_rest": True} if args.at_rest else {}
     root = generate_dataset(
         args.world,
         args.out,
@@ -65,6 +74,7 @@ def run_synth(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         progress=not args.no_progress,
         replace=args.force,
+        **options,
     )
     meta = json.loads((root / "synthetic.json").read_text())
     print(f"wrote {meta['n']} scenes ({meta['trainval']} trainval, {meta['test']} test) to {root}")

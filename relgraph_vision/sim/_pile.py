@@ -46,8 +46,16 @@ def yaw_quat(deg: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(t), math.cos(t))
 
 
-def generate(world, rng: np.random.Generator, n: int | None, mode: str, under: str | None) -> bool:
-    """Try one pile; True when it meets the request (else the caller tries again)."""
+def generate(
+    world,
+    rng: np.random.Generator,
+    n: int | None,
+    mode: str,
+    under: str | None,
+    at_rest: bool = True,
+) -> bool:
+    """Try one pile; True when it meets the request (else the caller tries again).
+    ``at_rest=False`` leaves out the 3-s at-rest trial of :func:`unloads_cleanly`."""
     pb, c = world._pb, world._client
     world._reset(rng)
     n = int(rng.integers(2, 6)) if n is None else int(n)
@@ -135,16 +143,18 @@ def generate(world, rng: np.random.Generator, n: int | None, mode: str, under: s
         ids = [b.id for b in world._bodies if b.spec.label == under]
         if len(ids) != 1 or not any(world._bodies[j].id == ids[0] for _, j in pairs):
             return False
-    if not unloads_cleanly(world, sorted({world._bodies[i].id for i, _ in pairs}, key=int)):
+    loads = sorted({world._bodies[i].id for i, _ in pairs}, key=int)
+    if not unloads_cleanly(world, loads, at_rest=at_rest):
         return False
     world._ensure_truth(pairs)
     least = min_area(world._hw)
     return not any(occ > MAX_OCCLUSION or area < least for occ, area in world._occlusion.values())
 
 
-def unloads_cleanly(world, loads: list[str]) -> bool:
+def unloads_cleanly(world, loads: list[str], at_rest: bool = True) -> bool:
     """True when the pile is at rest and lifting each object of ``loads`` (truth ids of the
-    objects that rest on another, in order) disturbs nothing else.
+    objects that rest on another, in order) disturbs nothing else; ``at_rest=False`` leaves
+    the at-rest trial out (a still image's truth does not need it, a pick does).
 
     A pile that still creeps (a wallet slowly rolling the pen it lies on) would "disturb"
     objects during any later pick. A support held in place only by its load (a screwdriver
@@ -156,7 +166,7 @@ def unloads_cleanly(world, loads: list[str]) -> bool:
     # First nothing lifted: the pile must stay put. One snapshot for every trial, taken once:
     # the physics after a restore keeps a trace of what ran before it, so each trial must
     # follow the same trials, from the same snapshot, as it always has.
-    loaded: list[str | None] = [None, *loads]
+    loaded: list[str | None] = [None, *loads] if at_rest else list(loads)
     state = pb.saveState(physicsClientId=c)
     try:
         for oid in loaded:

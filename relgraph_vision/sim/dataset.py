@@ -24,10 +24,13 @@ def physics_files(
     size: tuple[int, int],
     image_id: str,
     depth_noise: DepthNoise | None = D435,
+    at_rest: bool = False,
 ) -> SceneFiles:
     """Image ``index`` of physics dataset ``seed``: RGB, annotations, depth and instance masks.
 
-    Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects. The depth holds
+    Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects, built without
+    the at-rest trial unless ``at_rest`` (``PhysicsWorld(..., at_rest=at_rest)``: True gives
+    ``PHYSICS_VERSION`` 1.1's scenes). The depth holds
     ``depth_noise`` (``None``: exact); ``info`` holds the camera's ``table_plane``.
 
     Examples
@@ -37,7 +40,7 @@ def physics_files(
     ((64, 64), dtype('uint16'), True)
     """
     mode = "stack" if index % 2 == 0 else "pile"
-    with PhysicsWorld(seed, index, mode=mode, size=size) as world:
+    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=at_rest) as world:
         look = world.observe_rgbd(depth_noise)
         return SceneFiles(
             image=look.rgb,
@@ -59,10 +62,12 @@ def generate_physics(
     progress: bool = True,
     replace: bool = False,
     depth_noise: DepthNoise | None = D435,
+    at_rest: bool = False,
 ) -> Path:
     """Write ``n`` PyBullet scenes under ``out``: the VMRD layout plus ``depth/`` and ``masks/``.
 
-    Scene ``i`` is ``PhysicsWorld(seed, i)`` (even ``i`` stacked, odd dropped), the same files
+    Scene ``i`` is ``PhysicsWorld(seed, i, at_rest=at_rest)`` (even ``i`` stacked, odd
+    dropped), the same files
     whatever ``jobs`` is on one machine (PyBullet is deterministic there). Per image:
     ``JPEGImages/``, ``Annotations/``, ``Grasps/``, ``depth/NNNNNN.png`` (16-bit millimetres,
     0 = no reading, ``depth_noise`` applied) and ``masks/NNNNNN.png`` (16-bit, ``k + 1`` where
@@ -77,6 +82,10 @@ def generate_physics(
     depth_noise : DepthNoise or None
         The depth camera's noise (default :data:`relgraph_vision.sim.depth.D435`); None
         writes exact depth.
+    at_rest : bool, default False
+        Keep the task worlds' 3-s at-rest trial (about twice the time per scene): the scenes
+        of ``PHYSICS_VERSION`` 1.1, which wrote every dataset this way. Recorded in
+        ``synthetic.json``.
 
     Returns
     -------
@@ -94,12 +103,15 @@ def generate_physics(
     from relgraph_vision.sim._camera import Camera
 
     load_pybullet()
+    if not isinstance(at_rest, bool):
+        raise ValueError(f"at_rest must be True or False; got {at_rest!r}")
     h, w = check_size(size)
     intrinsics = Camera((0.0, 0.0, 0.0), 1.0, 60.0, 0.0, h, w).intrinsics
     meta = {
         "generator": "relgraph_vision.sim.physics",
         "generator_version": PHYSICS_VERSION,
         "world": "physics",
+        "at_rest": at_rest,
         "intrinsics": dict(intrinsics._asdict()),
         "depth_units": "millimetres, 0 = no reading",
         "depth_noise": None if depth_noise is None else asdict(depth_noise),
@@ -107,7 +119,7 @@ def generate_physics(
     return write_dataset(
         out,
         n,
-        partial(physics_files, depth_noise=depth_noise),
+        partial(physics_files, depth_noise=depth_noise, at_rest=at_rest),
         seed=seed,
         size=size,
         test_fraction=test_fraction,

@@ -80,8 +80,10 @@ __all__ = [
     "physics_scene",
 ]
 
-#: Bumped whenever the same seed would build a different pile; in ``synthetic.json``.
-PHYSICS_VERSION = "1.1"
+#: Bumped whenever the same seed would build a different pile or dataset scene; in
+#: ``synthetic.json``. 1.2: dataset scenes leave out the 3-s at-rest trial
+#: (``PhysicsWorld(..., at_rest=False)``); worlds built for picks keep it and build 1.1's piles.
+PHYSICS_VERSION = "1.2"
 
 _SOLVER_ITERATIONS = 15  # PyBullet's default 50 costs 1.6x the time for resting piles
 _SETTLE_CHECK = 12  # steps between rest checks
@@ -149,6 +151,12 @@ class PhysicsWorld:
         object; it is unique in the pile. Piles are redrawn (deterministically) until it holds.
     size : int or (int, int)
         Image size, square or ``(height, width)``, each 64 to 4096 (as ``render_scene``).
+    at_rest : bool, default True
+        Redraw a pile that does not stay within 1 mm and 2 degrees for 3 s with nothing
+        lifted (``_pile.REST_STEPS``): a pile that creeps would be "disturbed" during any pick,
+        which lasts that long. False leaves the trial out, as the datasets do (a still
+        image's truth does not need it, and it is half the cost of a scene); the other
+        checks (visibility, unloading, the ``under`` request) stay.
 
     Raises
     ------
@@ -184,14 +192,17 @@ class PhysicsWorld:
         mode: str = "stack",
         under: str | None = None,
         size: int | tuple[int, int] = 320,
+        at_rest: bool = True,
     ) -> None:
         check_pile_arguments(seed, index, n_objects, mode, under, SYNTHETIC_CLASSES)
+        if not isinstance(at_rest, bool):
+            raise ValueError(f"at_rest must be True or False; got {at_rest!r}")
         self._open(size)
         self._seed = (int(seed), int(index))
         try:
             rng = scene_rng(seed, index)
             for _ in range(TRIES):
-                if _pile.generate(self, rng, n_objects, mode, under):
+                if _pile.generate(self, rng, n_objects, mode, under, at_rest):
                     break
             else:
                 raise PileError(
@@ -967,5 +978,5 @@ def physics_scene(
     ((64, 64, 3), True)
     """
     mode = "stack" if index % 2 == 0 else "pile"
-    with PhysicsWorld(seed, index, mode=mode, size=size) as world:
+    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=False) as world:
         return world.observe(), world.record(image_id)

@@ -77,7 +77,8 @@ def generate_dataset(world: str, out: str | Path, n: int, seed: int = 0, **optio
     """Write ``n`` scenes of ``world`` under ``out`` in the VMRD layout (``synth --world``).
 
     ``options`` go to the world's writer (:func:`dataset_writer`): ``size``, ``test_fraction``,
-    ``jobs``, ``progress``, ``replace``, and for ``physics`` also ``depth_noise``.
+    ``jobs``, ``progress``, ``replace``, and for ``physics`` also ``depth_noise`` and
+    ``at_rest``.
 
     Examples
     --------

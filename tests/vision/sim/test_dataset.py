@@ -26,7 +26,8 @@ def exact(tmp_path_factory):
 
 
 def _world(index: int) -> PhysicsWorld:
-    return PhysicsWorld(SEED, index, mode="stack" if index % 2 == 0 else "pile", size=SIZE)
+    mode = "stack" if index % 2 == 0 else "pile"
+    return PhysicsWorld(SEED, index, mode=mode, size=SIZE, at_rest=False)
 
 
 def test_masks_equal_the_worlds_segmentation_for_the_xml_objects(exact):
@@ -94,29 +95,29 @@ def test_vmrd_items_carry_masks_and_depth_aligned_through_a_flip(exact):
     assert xs.min() == round(float(t["boxes"][0, 0]))
 
 
-# Every file of generate_physics(root, 2, 3, size=64) under PHYSICS_VERSION 1.1 (the first 16
+# Every file of generate_physics(root, 2, 3, size=64) under PHYSICS_VERSION 1.2 (the first 16
 # hex digits of its SHA-256), written where these packages were: PyBullet's results, OpenCV's
 # JPEG and PNG encoders and NumPy's random streams may differ in other versions.
 GOLDEN_VERSIONS = {"pybullet": "3.2.7", "numpy": "2.4.6", "opencv-python-headless": "5.1.0.95"}
 GOLDEN_FILES = {
     "Annotations/000000.xml": "fd4599a8660af604",
-    "Annotations/000001.xml": "4648ab4585f60671",
+    "Annotations/000001.xml": "41e10f7ff000b852",
     "Grasps/000000.txt": "9b0c993485a7d77c",
-    "Grasps/000001.txt": "e4019230c97be650",
+    "Grasps/000001.txt": "7e9d5a820954f980",
     "ImageSets/Main/test.txt": "2f901bcafc034167",
     "ImageSets/Main/trainval.txt": "2f1ab4cf0adb400e",
     "JPEGImages/000000.jpg": "c20acf56372d3e80",
-    "JPEGImages/000001.jpg": "14c34c6d2b705aab",
+    "JPEGImages/000001.jpg": "0eb597dea3b68bca",
     "depth/000000.png": "4e640517a0360dd4",
-    "depth/000001.png": "2b575af33a40fb0c",
+    "depth/000001.png": "56d423dd3e7e7741",
     "masks/000000.png": "b39f7b499e213fb2",
-    "masks/000001.png": "8997667e4c612567",
-    "synthetic.json": "41521e044e8b6b8e",
+    "masks/000001.png": "b27d2e528d2df1b5",
+    "synthetic.json": "c1201c97a709da35",
 }
 
 
 def test_generator_output_is_pinned_for_its_version(tmp_path):
-    """Under PHYSICS_VERSION 1.1 a seed's dataset is the same, file for file, byte for byte:
+    """Under PHYSICS_VERSION 1.2 a seed's dataset is the same, file for file, byte for byte:
     a change of output needs a new version (models train on data written by this one)."""
     import hashlib
     import importlib.metadata
@@ -132,7 +133,7 @@ def test_generator_output_is_pinned_for_its_version(tmp_path):
             found[name] = None
     if found != GOLDEN_VERSIONS or platform.machine() != "x86_64":
         pytest.skip(f"the digests were written with {GOLDEN_VERSIONS} on x86_64; here {found}")
-    if PHYSICS_VERSION != "1.1":
+    if PHYSICS_VERSION != "1.2":
         pytest.fail(f"PHYSICS_VERSION is {PHYSICS_VERSION}: write this test's digests anew")
     root = generate_physics(tmp_path / "d", 2, 3, size=64, progress=False)
     digests = {

@@ -171,6 +171,7 @@ def test_bad_arguments_name_the_argument():
         ({"mode": "heap"}, "mode"),
         ({"under": "tpae"}, "tpae"),
         ({"size": 10}, "size"),
+        ({"at_rest": 1}, "at_rest"),
     ):
         with pytest.raises(ValueError, match=word):
             PhysicsWorld(0, **kwargs)
@@ -178,6 +179,18 @@ def test_bad_arguments_name_the_argument():
         PhysicsWorld(-1)
     with pytest.raises(ValueError, match="unknown class"):
         PhysicsWorld.from_placements([Placement("sofa")])
+
+
+def test_a_dataset_world_keeps_a_pile_that_creeps():
+    """at_rest=False (the datasets') keeps a dropped pile that creeps within 3 s with nothing
+    lifted; the default world, built for picks, redraws it and stays at rest."""
+    from relgraph_vision.sim import _pile
+
+    with PhysicsWorld(1, 3, mode="pile", size=64, at_rest=False) as loose:
+        assert not _pile.unloads_cleanly(loose, [], at_rest=True)
+        assert _pile.unloads_cleanly(loose, [], at_rest=False)
+    with PhysicsWorld(1, 3, mode="pile", size=64) as strict:
+        assert _pile.unloads_cleanly(strict, [], at_rest=True)
 
 
 def test_every_class_builds_within_its_size_range():
@@ -224,11 +237,40 @@ def test_vmrd_round_trip_of_physics_scenes(physics_dataset):
     for i in range(4):
         _, record = physics_scene(2, i, SIZE)
         assert data.scene(i) == record.to_scene()
-    with PhysicsWorld(2, 0, mode="stack", size=SIZE) as world:
+    with PhysicsWorld(2, 0, mode="stack", size=SIZE, at_rest=False) as world:
         assert data.scene(0) == world.truth()
     meta = json.loads((physics_dataset / "synthetic.json").read_text())
     assert meta["world"] == "physics" and meta["generator_version"] == PHYSICS_VERSION
-    assert meta["trainval"] + meta["test"] == 4
+    assert meta["trainval"] + meta["test"] == 4 and meta["at_rest"] is False
+
+
+def test_synth_at_rest_writes_the_task_worlds_piles(tmp_path, capsys):
+    """`synth --world physics --at-rest` keeps the 3-s at-rest trial: its scene 3 of seed 1 is
+    the pile a task world builds (1.1's), not the creeping one a plain dataset keeps; the
+    flat world refuses the option in one line."""
+    import json
+
+    from relgraph_vision.cli import main
+    from relgraph_vision.datasets import VMRD
+
+    out = tmp_path / "d"
+    argv = ["synth", "--world", "physics", "--n", "4", "--seed", "1", "--size", "64"]
+    assert main([*argv, "--out", str(out), "--at-rest", "--no-progress"]) == 0
+    assert json.loads((out / "synthetic.json").read_text())["at_rest"] is True
+    scene = VMRD(out, split="all").scene(3)
+    with PhysicsWorld(1, 3, mode="pile", size=64) as strict:
+        assert scene == strict.truth()
+    with PhysicsWorld(1, 3, mode="pile", size=64, at_rest=False) as loose:
+        assert scene != loose.truth()
+    capsys.readouterr()
+    flat = ["synth", "--out", str(tmp_path / "f"), "--n", "1", "--at-rest"]
+    assert main(flat) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "relgraph-vision synth: error: --at-rest is an option of --world physics, not flat"
+    ]
+    with pytest.raises(ValueError, match="at_rest must be True or False"):
+        generate_physics(tmp_path / "g", 1, 0, size=64, at_rest="yes", progress=False)
 
 
 @pytest.mark.slow
