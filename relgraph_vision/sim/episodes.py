@@ -995,7 +995,9 @@ def run_episodes(
     dict
         ``world``, ``policy``, ``sensor``, ``episodes`` (episodes run), ``no_pile`` (indices
         of the piles that could not be built), ``seed``, ``target``, ``size``,
-        ``min_success``,
+        ``min_success``, ``options`` (the policy's settings, its defaults included:
+        ``score_threshold``, ``sensor``, and for ``careful`` ``floor``, ``max_looks``,
+        ``look_budget``, ``look_value``, ``existence``),
         ``success_rate`` (target picked, no collapse), ``collapse_rate``, ``failed_grasp_rate``
         (failed grasps / attempted picks), ``mean_picks``, ``mean_picks_oracle`` (the oracle on
         the same piles), ``mean_looks`` (images a policy took per episode),
@@ -1086,6 +1088,7 @@ def run_episodes(
         "target": target,
         "size": size if isinstance(size, int) else list(size),
         "min_success": min_success,
+        "options": _settings(chosen),
         "success_rate": _mean([r["success"] for r in records]),
         "collapse_rate": _mean([r["collapse"] for r in records]),
         "failed_grasp_rate": sum(r["failed_grasps"] for r in records) / picks if picks else 0.0,
@@ -1097,6 +1100,13 @@ def run_episodes(
         "outcomes": {o: sum(r["outcome"] == o for r in records) for o in OUTCOMES},
         "records": records,
     }
+
+
+def _settings(policy: Policy) -> dict[str, Any]:
+    """The settings a policy ran with, defaults included, for a table's JSON."""
+    names = ("score_threshold", "sensor", "floor", "max_looks", "look_budget", "look_value",
+             "existence")  # fmt: skip
+    return {k: getattr(policy, k) for k in names if hasattr(policy, k)}
 
 
 _COLUMNS = (

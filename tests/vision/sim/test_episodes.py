@@ -28,6 +28,7 @@ SUMMARY_KEYS = {
     "world",
     "policy",
     "episodes",
+    "options",
     "success_rate",
     "collapse_rate",
     "failed_grasp_rate",
@@ -758,3 +759,23 @@ def test_careful_without_existence_plans_as_closed_does(two_views, monkeypatch):
     assert main([*argv, "--target", "tape", "--no-progress", "--existence", "none"]) == 0
     assert main([*argv, "--target", "tape", "--no-progress"]) == 0
     assert made == [False, True]
+
+
+def test_task_json_records_the_policys_settings(two_views, monkeypatch):
+    """A summary names the settings its policy ran with, defaults included, so that a table's
+    JSON says which careful variant it measured; the oracle has none."""
+    monkeypatch.setattr("relgraph_vision.io.load_model", lambda path=None: object())
+    options = {"size": 96, "target": "tape", "progress": False}
+    careful = run_episodes("flat", "careful", 1, 0, max_looks=1, existence=False, **options)
+    assert careful["options"] == {
+        "score_threshold": 0.5,
+        "sensor": "rgb",
+        "floor": 0.9,
+        "max_looks": 1,
+        "look_budget": 2,
+        "look_value": 0.05,
+        "existence": False,
+    }
+    closed = run_episodes("flat", "closed", 1, 0, score_threshold=0.3, **options)
+    assert closed["options"] == {"score_threshold": 0.3, "sensor": "rgb"}
+    assert run_episodes("flat", "oracle", 1, 0, **options)["options"] == {}
