@@ -25,7 +25,11 @@ PHASES = (
     ("settle after each placement", "sim/physics.py", "_settle"),
     ("visibility check per placement (small render)", "sim/_pile.py", "visible_enough"),
     ("removal test (on truth)", "sim/_truth.py", "support_pairs"),
-    ("rest and unload tests (3 s at rest, lift each load)", "sim/_pile.py", "unloads_cleanly"),
+    (
+        "unload tests (lift each load; datasets skip the 3-s at-rest trial)",
+        "sim/_pile.py",
+        "unloads_cleanly",
+    ),
     ("image and truth (render, masks, grasps)", "sim/physics.py", "_ensure_truth"),
     ("depth noise", "sim/depth.py", "apply"),
     ("JPEG, XML and grasps file", "datasets/records.py", "write_record"),
