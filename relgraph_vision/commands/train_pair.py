@@ -69,6 +69,13 @@ def configure_train_pair(parser: argparse.ArgumentParser) -> None:
         help="crop side of the pair network (default: the model's); another size keeps every "
         "weight but the pair network's first fully connected layer",
     )
+    parser.add_argument(
+        "--relation-input",
+        choices=("masks", "masks+depth"),
+        help="what the pair network reads besides the colour crop and the two boxes: the two "
+        "visible masks, or the masks and depth (default: the model's); another choice "
+        "keeps every weight but the pair network's first convolution",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and shuffling")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -110,6 +117,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
 
     from relgraph_vision.datasets import VMRD
     from relgraph_vision.io import load_model, save_model, set_relation_temperature
+    from relgraph_vision.pair_head import crop_channels
     from relgraph_vision.train.pair import (
         PairExamples,
         collect_pair_examples,
@@ -135,6 +143,11 @@ def run_train_pair(args: argparse.Namespace) -> int:
                 f"--crop-size {args.crop_size}: must be a multiple of {2**stages} for the "
                 f"model's {stages} conv stages"
             ) from err
+    if args.relation_input is not None and args.relation_input != model.config.relation_input:
+        from relgraph_vision.io import rebuild_model
+
+        torch.manual_seed(args.seed)  # the fresh convolution's draw
+        model = rebuild_model(model, relation_input=args.relation_input)
     torch.manual_seed(args.seed)
     head = model.relation_head.pair_head
     if args.examples is not None and os.path.exists(args.examples):
@@ -145,6 +158,10 @@ def run_train_pair(args: argparse.Namespace) -> int:
                 f"the pair network reads {head.crop_size} (--crop-size)"
             )
         print(f"read {len(examples)} pairs of {examples.images} images from {args.examples}")
+        try:
+            examples = examples.channels(crop_channels(head.use_depth))
+        except ValueError as err:
+            raise UsageError(f"--examples {args.examples}: {err} (--relation-input)") from err
     else:
         parts = [
             collect_pair_examples(

@@ -80,6 +80,22 @@ class PairExamples:
             raise ValueError(f"{path} does not hold pair examples (PairExamples.save)")
         return cls(**data)
 
+    def channels(self, n: int) -> PairExamples:
+        """The same pairs with their first ``n`` crop channels: 7 drops the depth channels
+        (a cache collected for a network with depth, read by one without).
+
+        Raises
+        ------
+        ValueError
+            If the crops have fewer than ``n`` channels.
+        """
+        have = int(self.predicted.shape[1])
+        if n == have:
+            return self
+        if n > have:
+            raise ValueError(f"the crops hold {have} channels; the pair network reads {n}")
+        return PairExamples(self.predicted[:, :n], self.truth[:, :n], self.labels, self.images)
+
     @classmethod
     def concatenate(cls, parts: Sequence[PairExamples]) -> PairExamples:
         """The examples of several sets as one."""

@@ -291,3 +291,42 @@ def test_train_pair_command_refuses_a_paper_head_model(mask_data, tmp_path, caps
     args = ["train-pair", "--data", str(root), "--model", str(paper)]
     assert main([*args, "--out", str(tmp_path / "o.pt")]) == 2
     assert "has no pair network" in capsys.readouterr().err
+
+
+def test_train_pair_command_trains_a_pair_network_without_depth(mask_data, tmp_path, capsys):
+    """--relation-input masks writes a model whose pair network reads the colour crop, boxes
+    and masks alone (7 channels), from a crop cache collected with depth (its depth channels
+    dropped); such a 7-channel cache is refused, in one line, for a network that reads depth.
+    Every weight outside the pair network is the input model's (as train-pair saves it)."""
+    from relgraph_vision.cli import main
+
+    root, model_file = mask_data
+    cache = tmp_path / "ex.pt"
+    args = ["train-pair", "--data", str(root), "--model", str(model_file), "--no-progress"]
+    assert (
+        main([*args, "--out", str(tmp_path / "d.pt"), "--examples", str(cache), "--epochs", "1"])
+        == 0
+    )
+    out = tmp_path / "masks.pt"
+    argv = [*args, "--out", str(out), "--examples", str(cache), "--epochs", "1"]
+    assert main([*argv, "--relation-input", "masks"]) == 0
+    model, start = io.load_model(out), io.load_model(tmp_path / "d.pt")  # both saved as halves
+    assert model.config.relation_input == "masks" and not model.relation_head.pair_head.use_depth
+    assert model.relation_head.pair_head.convs[0].in_channels == 7
+    old, new = start.state_dict(), model.state_dict()
+    changed = [k for k, v in new.items() if old[k].shape != v.shape or not torch.equal(old[k], v)]
+    assert "relation_head.pair_head.convs.0.weight" in changed
+    assert all(".pair_head." in k for k in changed)
+    with torch.no_grad():
+        crops = model.relation_crops(
+            torch.rand(3, 96, 96), torch.tensor([[0.0, 0, 40, 40], [20, 20, 60, 60]])
+        )
+    assert crops["predicted"].shape[1] == 7
+    seven = PairExamples.load(cache).channels(7)
+    seven.save(tmp_path / "seven.pt")
+    capsys.readouterr()
+    argv = [*args, "--out", str(tmp_path / "o.pt"), "--examples", str(tmp_path / "seven.pt")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the crops hold 7 channels; the pair network reads 9" in err[0]
+    assert not (tmp_path / "o.pt").exists()
