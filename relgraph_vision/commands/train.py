@@ -200,12 +200,22 @@ def configure_ablation(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--eval-images", type=int, metavar="N", help="final evaluation on at most N images"
     )
+    parser.add_argument(
+        "--table",
+        choices=("msfa", "inputs"),
+        default="msfa",
+        help="msfa: the paper's Table I, MSFA x intersection feature (default); inputs: the "
+        "relation head reading the paper's pooled features, + the visible masks, + masks and "
+        "depth (data with masks/, as synth --world physics writes)",
+    )
 
 
 def run_ablation(args: argparse.Namespace) -> int:
-    """Run ``relgraph-vision ablation``: train the four variants and print Table I."""
+    """Run ``relgraph-vision ablation``: train a table's variants and print the table."""
     check_folder_option(args.out)
     config = config_from_args(args)
-    rows = ablation(config, args.out, resume=args.resume, eval_max_images=args.eval_images)
+    rows = ablation(
+        config, args.out, resume=args.resume, eval_max_images=args.eval_images, table=args.table
+    )
     print(format_ablation(rows))
     return 0

@@ -480,6 +480,39 @@ def test_ablation_runs_four_variants(tmp_path: Path, config: TrainConfig) -> Non
     assert model.stat().st_mtime_ns == stamp
 
 
+@pytest.mark.slow
+def test_ablation_inputs_table_trains_three_relation_inputs(tmp_path: Path, config: TrainConfig):
+    """table="inputs": one stage 1, then the relation head reading the paper's features, + the
+    masks, + masks and depth, each with the mask branch; a dataset without masks is refused
+    before any training, and the CLI prints the table."""
+    from relgraph_vision.cli import main
+
+    with pytest.raises(ValueError, match="needs visible masks"):
+        ablation(config, tmp_path / "none", table="inputs")
+    assert not (tmp_path / "none").exists()
+    data = _add_masks_and_depth(shutil.copytree(config.data, tmp_path / "rgbd"))
+    short = config.model_copy(
+        update={"data": str(data), "stage1_iters": 1, "stage2_iters": 1, "eval_every": 0}
+    )
+    rows = ablation(short, tmp_path / "abl", eval_max_images=1, table="inputs")
+    assert [(r["variant"], r["relation_input"], r["mask_head"]) for r in rows] == [
+        ("paper", "paper", True),
+        ("masks", "masks", True),
+        ("masks+depth", "masks+depth", True),
+    ]
+    weights = [_weights(tmp_path / "abl" / r["variant"] / "model.pt") for r in rows]
+    detector = [k for k in weights[0] if k.startswith(DETECTOR)]
+    assert all(torch.equal(w[k], weights[0][k]) for w in weights for k in detector)
+    assert "relation_head.pair_head.convs.0.weight" not in weights[0]
+    assert [w["relation_head.pair_head.convs.0.weight"].shape[1] for w in weights[1:]] == [7, 9]
+    table = format_ablation(rows).splitlines()
+    assert table[0].split()[:2] == ["Relation", "input"] and table[3].split()[0] == "masks+depth"
+    with pytest.raises(ValueError, match="unknown ablation table 'paper'"):
+        ablation(short, tmp_path / "x", table="paper")
+    argv = ["ablation", "--data", str(data), "--out", str(tmp_path / "abl"), "--resume"]
+    assert main([*argv, "--table", "inputs", "--eval-images", "1", "--stage1-iters", "1"]) == 0
+
+
 def _add_masks_and_depth(root: Path) -> Path:
     """Give every scene of a synthetic dataset masks/ (its boxes, drawn in order) and depth/."""
     import numpy as np
