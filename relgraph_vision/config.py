@@ -93,8 +93,9 @@ class ModelConfig(BaseModel):
     relation_contact_skip: bool = False
     # How the pair network's answer meets the pooled-feature head's: "sum" adds their logits (a
     # product of experts, trained jointly); "pair" answers with the pair network alone (the
-    # pooled-feature branches are not run; ``relgraph-vision train-pair`` trains it so).
-    relation_fusion: Literal["sum", "pair"] = "sum"
+    # pooled-feature branches are not run; ``relgraph-vision train-pair`` trains it so); "mean"
+    # averages the two experts' probabilities (v4.2).
+    relation_fusion: Literal["sum", "pair", "mean"] = "sum"
 
     # Mask branch (visible instance masks; off in every model before v4).
     mask_head: bool = False
@@ -171,10 +172,10 @@ class ModelConfig(BaseModel):
             raise ValueError(f"min_size {self.min_size} is larger than max_size {self.max_size}")
         if not self.anchor_sizes or not self.aspect_ratios:
             raise ValueError("anchor_sizes and aspect_ratios must not be empty")
-        if self.relation_fusion == "pair" and self.relation_input == "paper":
+        if self.relation_fusion in ("pair", "mean") and self.relation_input == "paper":
             raise ValueError(
-                "relation_fusion 'pair' answers with the pair network: it needs relation_input "
-                "'masks' or 'masks+depth'"
+                f"relation_fusion {self.relation_fusion!r} reads the pair network: it needs "
+                "relation_input 'masks' or 'masks+depth'"
             )
         if self.relation_input != "paper":
             if not self.mask_head:

@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 #: How a pair network's answer meets the pooled-feature head's (``RelationHead(fusion=...)``).
-FUSIONS = ("sum", "pair")
+FUSIONS = ("sum", "pair", "mean")
 
 
 def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
@@ -216,10 +216,13 @@ class RelationHead(nn.Module):
         log-probabilities (:func:`~relgraph_vision.pair_head.pair_log_probs`) added to the
         pooled-feature logits of both orders (a product of the two experts); the head then
         needs ``pair_inputs``. None: the paper's head.
-    fusion : {"sum", "pair"}
+    fusion : {"sum", "pair", "mean"}
         With a ``pair_head``: "sum" adds its log-probabilities to the pooled-feature logits;
         "pair" answers with the pair network alone (the pooled-feature branches are not run,
-        and their weights are not trained by :func:`relgraph_vision.train.pair.train_pair_head`).
+        and their weights are not trained by :func:`relgraph_vision.train.pair.train_pair_head`);
+        "mean" answers with the mean of the two experts' probabilities (the pooled-feature
+        softmax and the pair network's), as log-probabilities: the pooled head finds more of
+        the supports and invents more relations, the pair network the other way round.
     contact_skip : bool
         With a ``pair_head``, at inference answer pairs whose visible masks do not touch
         (:func:`~relgraph_vision.pair_head.masks_touch`) with no_rel 1.0 without running the
@@ -254,8 +257,8 @@ class RelationHead(nn.Module):
         super().__init__()
         if fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}; got {fusion!r}")
-        if fusion == "pair" and pair_head is None:
-            raise ValueError("fusion 'pair' answers with the pair network: pass a pair_head")
+        if fusion in ("pair", "mean") and pair_head is None:
+            raise ValueError(f"fusion {fusion!r} reads the pair network: pass a pair_head")
         self.fusion = fusion
         self.temperature = check_temperature(temperature)
         self.pool_size = pool_size
@@ -375,8 +378,14 @@ class RelationHead(nn.Module):
             return out
         related, direction = self._pair_head_logits(boxes, pairs, pair_inputs)
         log_probs = pair_log_probs(related, direction).to(logits_ij.dtype)
-        out["logits_ij"] = logits_ij + log_probs
-        out["logits_ji"] = logits_ji + log_probs[:, [1, 0, 2]]
+        if self.fusion == "mean":  # log((softmax(pooled) + pair probabilities) / 2)
+            half = math.log(2.0)
+            out["logits_ij"] = torch.logaddexp(logits_ij.log_softmax(1), log_probs) - half
+            mirrored = log_probs[:, [1, 0, 2]]
+            out["logits_ji"] = torch.logaddexp(logits_ji.log_softmax(1), mirrored) - half
+        else:
+            out["logits_ij"] = logits_ij + log_probs
+            out["logits_ji"] = logits_ji + log_probs[:, [1, 0, 2]]
         out["related"], out["direction"] = related, direction
         return out
 

@@ -1,6 +1,7 @@
 """``relgraph-vision train-pair``: train a model's pair network alone on ground-truth pair crops.
 
-Writes a model that answers relations with the pair network alone (``relation_fusion="pair"``),
+Writes a model that answers relations with the pair network alone (``relation_fusion="pair"``)
+or, with ``--fusion mean``, with the mean of its and the pooled-feature head's probabilities;
 its temperatures reset to 1 (run ``calibrate`` per sensor next).
 """
 
@@ -75,6 +76,13 @@ def configure_train_pair(parser: argparse.ArgumentParser) -> None:
         help="what the pair network reads besides the colour crop and the two boxes: the two "
         "visible masks, or the masks and depth (default: the model's); another choice "
         "keeps every weight but the pair network's first convolution",
+    )
+    parser.add_argument(
+        "--fusion",
+        choices=("pair", "mean"),
+        default="pair",
+        help="what the written model answers relations with: the pair network alone (pair, "
+        "the default) or the mean of its probabilities and the pooled-feature head's (mean)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and shuffling")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -215,11 +223,11 @@ def run_train_pair(args: argparse.Namespace) -> int:
                 markdown_table(["held out", "on/under", "3-way", "missed", "false related"], final)
             )
         )
-    model.config = model.config.model_copy(update={"relation_fusion": "pair"})
-    model.relation_head.fusion = "pair"
+    model.config = model.config.model_copy(update={"relation_fusion": args.fusion})
+    model.relation_head.fusion = args.fusion
     set_relation_temperature(model, "rgb", 1.0)
     if head.use_depth:
         set_relation_temperature(model, "rgbd", 1.0)
     save_model(model, out, half=True)
-    print(f"wrote {out} (relation_fusion 'pair', temperatures 1: run calibrate next)")
+    print(f"wrote {out} (relation_fusion {args.fusion!r}, temperatures 1: run calibrate next)")
     return 0

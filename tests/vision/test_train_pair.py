@@ -23,7 +23,7 @@ RGBD = ModelConfig.preset("cpu-rgbd", min_size=96, max_size=96)
 
 def test_pair_fusion_needs_a_pair_network():
     """relation_fusion 'pair' with the paper's head, or an unknown fusion, is refused by name."""
-    with pytest.raises(ValueError, match="relation_fusion 'pair'.*needs relation_input"):
+    with pytest.raises(ValueError, match="relation_fusion 'pair' reads the pair network.*needs"):
         ModelConfig.preset("cpu", relation_fusion="pair")
     with pytest.raises(ValueError, match="fusion must be one of sum, pair"):
         RelationHead(16, fusion="product")
@@ -57,6 +57,37 @@ def test_pair_fusion_answers_with_the_pair_network_alone():
         again = {f: h.pair_outputs(feature, boxes, pairs, 1 / 8, inputs) for f, h in heads.items()}
     assert torch.equal(again["pair"]["logits_ij"], out["pair"]["logits_ij"])
     assert not torch.allclose(again["sum"]["logits_ij"], out["sum"]["logits_ij"])
+
+
+def test_mean_fusion_averages_the_two_experts_probabilities():
+    """fusion 'mean' answers log((softmax(pooled) + pair probabilities) / 2) for both orders:
+    the pooled logits are those 'sum' adds the pair network's log-probabilities to; it needs a
+    pair network, and a config with the paper's head refuses it by name."""
+    from relgraph_vision.pair_head import PairInputs
+
+    torch.manual_seed(0)
+    crops_head = PairHead(use_depth=True, crop_size=16, channels=(4, 8), hidden=8)
+    torch.nn.init.normal_(crops_head.fc[-1].weight)
+    summed = RelationHead(16, channels=8, hidden=16, pair_head=crops_head, fusion="sum").eval()
+    mean = RelationHead(16, channels=8, hidden=16, pair_head=crops_head, fusion="mean").eval()
+    mean.load_state_dict(summed.state_dict())
+    boxes = [torch.tensor([[0.0, 0, 20, 20], [10.0, 10, 40, 40], [5.0, 5, 30, 25]])]
+    pairs = [torch.tensor([[0, 1], [0, 2], [1, 2]])]
+    inputs = PairInputs(torch.rand(1, 3, 48, 48), [torch.rand(3, 14, 14)], None)
+    feature = torch.rand(1, 16, 6, 6)
+    with torch.no_grad():
+        a = summed.pair_outputs(feature, boxes, pairs, 1 / 8, inputs)
+        b = mean.pair_outputs(feature, boxes, pairs, 1 / 8, inputs)
+    lp = pair_log_probs(a["related"], a["direction"])
+    for key, own in (("logits_ij", lp), ("logits_ji", lp[:, [1, 0, 2]])):
+        pooled = a[key] - own
+        expected = ((pooled.softmax(1) + own.exp()) / 2).log()
+        assert torch.allclose(b[key], expected, atol=1e-6)
+        assert torch.allclose(b[key].exp().sum(1), torch.ones(3))
+    with pytest.raises(ValueError, match="fusion 'mean' reads the pair network"):
+        RelationHead(16, fusion="mean")
+    with pytest.raises(ValueError, match="relation_fusion 'mean' reads the pair network"):
+        ModelConfig.preset("cpu", relation_fusion="mean")
 
 
 def test_relation_crops_carry_the_true_masks_and_refuse_a_paper_head():
@@ -212,6 +243,12 @@ def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, caps
     again = tmp_path / "again.pt"
     assert main([*args, "--out", str(again), "--examples", str(cache), "--epochs", "1"]) == 0
     assert f"read {len(PairExamples.load(cache))} pairs" in capsys.readouterr().out
+    mean = tmp_path / "mean.pt"
+    argv = [*args, "--out", str(mean), "--examples", str(cache), "--epochs", "1"]
+    assert main([*argv, "--fusion", "mean"]) == 0
+    both = io.load_model(mean)
+    assert both.config.relation_fusion == "mean" and both.relation_head.fusion == "mean"
+    assert "relation_fusion 'mean'" in capsys.readouterr().out
 
 
 def test_resize_keeps_every_weight_but_the_first_fc_layer():
