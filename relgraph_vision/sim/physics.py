@@ -958,9 +958,15 @@ def _seen_point(camera: Camera, depth: np.ndarray, u: float, v: float) -> np.nda
 
 
 def physics_scene(
-    seed: int, index: int, size: int | tuple[int, int] = 320, image_id: str = "000000"
+    seed: int,
+    index: int,
+    size: int | tuple[int, int] = 320,
+    image_id: str = "000000",
+    *,
+    at_rest: bool = False,
 ) -> tuple[np.ndarray, ImageRecord]:
-    """Scene ``index`` of dataset ``seed`` as ``synth --world physics`` writes it.
+    """Scene ``index`` of dataset ``seed`` as ``synth --world physics`` writes it
+    (``at_rest=True``: as ``synth --at-rest`` and ``PHYSICS_VERSION`` 1.1 wrote it).
 
     Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects.
 
@@ -978,5 +984,5 @@ def physics_scene(
     ((64, 64, 3), True)
     """
     mode = "stack" if index % 2 == 0 else "pile"
-    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=False) as world:
+    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=at_rest) as world:
         return world.observe(), world.record(image_id)

@@ -47,7 +47,8 @@ class _Rendered:
     def __init__(self, seed: int, n: int, size: int) -> None:
         from relgraph_vision.sim.physics import physics_scene
 
-        self.items = [physics_scene(seed, i, size) for i in range(n)]
+        # the scenes the floors were measured on (PHYSICS_VERSION 1.1's, checked at rest)
+        self.items = [physics_scene(seed, i, size, at_rest=True) for i in range(n)]
 
     def __len__(self) -> int:
         return len(self.items)
