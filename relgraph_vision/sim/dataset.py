@@ -13,7 +13,7 @@ from pathlib import Path
 from relgraph_vision.datasets.writer import SceneFiles, write_dataset
 from relgraph_vision.sim._pybullet import load_pybullet
 from relgraph_vision.sim.depth import D435, DepthNoise
-from relgraph_vision.sim.physics import PHYSICS_VERSION, PhysicsWorld
+from relgraph_vision.sim.physics import PHYSICS_VERSION, dataset_world
 
 __all__ = ["generate_physics", "physics_files"]
 
@@ -29,8 +29,8 @@ def physics_files(
     """Image ``index`` of physics dataset ``seed``: RGB, annotations, depth and instance masks.
 
     Even indices are ``stack`` piles, odd ones ``pile`` piles, of 2-5 objects, built without
-    the at-rest trial unless ``at_rest`` (``PhysicsWorld(..., at_rest=at_rest)``: True gives
-    ``PHYSICS_VERSION`` 1.1's scenes). The depth holds
+    the at-rest trial unless ``at_rest`` (:func:`~relgraph_vision.sim.physics.dataset_world`:
+    True gives ``PHYSICS_VERSION`` 1.1's scenes). The depth holds
     ``depth_noise`` (``None``: exact); ``info`` holds the camera's ``table_plane``.
 
     Examples
@@ -39,8 +39,7 @@ def physics_files(
     >>> files.depth.shape, files.masks.dtype, int(files.masks.max()) == len(files.record.names)
     ((64, 64), dtype('uint16'), True)
     """
-    mode = "stack" if index % 2 == 0 else "pile"
-    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=at_rest) as world:
+    with dataset_world(seed, index, size, at_rest=at_rest) as world:
         look = world.observe_rgbd(depth_noise)
         return SceneFiles(
             image=look.rgb,
@@ -66,8 +65,8 @@ def generate_physics(
 ) -> Path:
     """Write ``n`` PyBullet scenes under ``out``: the VMRD layout plus ``depth/`` and ``masks/``.
 
-    Scene ``i`` is ``PhysicsWorld(seed, i, at_rest=at_rest)`` (even ``i`` stacked, odd
-    dropped), the same files
+    Scene ``i`` is ``dataset_world(seed, i, size, at_rest=at_rest)`` (even ``i`` stacked,
+    odd dropped), the same files
     whatever ``jobs`` is on one machine (PyBullet is deterministic there). Per image:
     ``JPEGImages/``, ``Annotations/``, ``Grasps/``, ``depth/NNNNNN.png`` (16-bit millimetres,
     0 = no reading, ``depth_noise`` applied) and ``masks/NNNNNN.png`` (16-bit, ``k + 1`` where

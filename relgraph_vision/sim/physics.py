@@ -77,6 +77,7 @@ __all__ = [
     "PhysicsWorld",
     "PileError",
     "Placement",
+    "dataset_world",
     "physics_scene",
 ]
 
@@ -957,6 +958,17 @@ def _seen_point(camera: Camera, depth: np.ndarray, u: float, v: float) -> np.nda
     return np.asarray(camera.target, np.float64)
 
 
+def dataset_world(
+    seed: int, index: int, size: int | tuple[int, int] = 320, *, at_rest: bool = False
+) -> PhysicsWorld:
+    """The world of scene ``index`` of physics dataset ``seed``: a ``stack`` pile for even
+    indices, a ``pile`` pile for odd ones, of 2-5 objects, without the at-rest trial unless
+    ``at_rest`` (``PHYSICS_VERSION`` 1.1's scenes). What :func:`physics_scene` and
+    ``synth --world physics`` render."""
+    mode = "stack" if index % 2 == 0 else "pile"
+    return PhysicsWorld(seed, index, mode=mode, size=size, at_rest=at_rest)
+
+
 def physics_scene(
     seed: int,
     index: int,
@@ -983,6 +995,5 @@ def physics_scene(
     >>> image.shape, len(record.names) == len(record.boxes) >= 2
     ((64, 64, 3), True)
     """
-    mode = "stack" if index % 2 == 0 else "pile"
-    with PhysicsWorld(seed, index, mode=mode, size=size, at_rest=at_rest) as world:
+    with dataset_world(seed, index, size, at_rest=at_rest) as world:
         return world.observe(), world.record(image_id)

@@ -13,6 +13,7 @@ pytest.importorskip("pybullet")
 from relgraph_vision.datasets import VMRD, RandomHorizontalFlip  # noqa: E402
 from relgraph_vision.datasets.records import read_depth, read_masks  # noqa: E402
 from relgraph_vision.sim import PhysicsWorld, generate_physics  # noqa: E402
+from relgraph_vision.sim.physics import dataset_world  # noqa: E402
 
 SIZE = 96
 SEED = 4
@@ -26,8 +27,7 @@ def exact(tmp_path_factory):
 
 
 def _world(index: int) -> PhysicsWorld:
-    mode = "stack" if index % 2 == 0 else "pile"
-    return PhysicsWorld(SEED, index, mode=mode, size=SIZE, at_rest=False)
+    return dataset_world(SEED, index, SIZE)
 
 
 def test_masks_equal_the_worlds_segmentation_for_the_xml_objects(exact):
