@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -37,6 +38,13 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 @pytest.fixture(autouse=True)
 def _doctests_run_from_the_root(request: pytest.FixtureRequest) -> None:
-    """Doctests read repository files by relative path (``examples/tape.json``)."""
+    """Doctests read repository files by relative path (``examples/tape.json``).
+
+    Their ``tempfile.mkdtemp()`` lands in the doctest's own ``tmp_path``, which pytest removes
+    once the test passes (``tmp_path_retention_policy`` in pyproject): a trained model's
+    folder is 140 MB, and a run used to leave a dozen in the system's temporary directory.
+    """
     if getattr(request.node, "dtest", None) is not None:
-        request.getfixturevalue("monkeypatch").chdir(ROOT)
+        monkeypatch = request.getfixturevalue("monkeypatch")
+        monkeypatch.chdir(ROOT)
+        monkeypatch.setattr(tempfile, "tempdir", str(request.getfixturevalue("tmp_path")))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -36,9 +37,13 @@ def test_docs_are_found() -> None:
 
 
 @pytest.mark.parametrize("path", DOC_FILES, ids=lambda p: p.relative_to(ROOT).as_posix())
-def test_python_blocks_run(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Each ```python block of the file runs without error, sharing one namespace per file."""
+def test_python_blocks_run(path: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Each ```python block of the file runs without error, sharing one namespace per file.
+
+    The blocks' ``tempfile.mkdtemp()`` folders land in ``tmp_path`` (removed once it passes).
+    """
     monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     namespace: dict[str, object] = {"__name__": f"docs_{path.stem}"}
     for line, code in python_blocks(path.read_text(encoding="utf-8")):
         # Leading newlines make a traceback point at the block's real line in the file.
