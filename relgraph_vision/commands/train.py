@@ -30,6 +30,12 @@ OVERRIDES = (
     ("--stage1-iters", "stage1_iters", int, "iterations of stage 1 (backbone + detector)"),
     ("--stage2-iters", "stage2_iters", int, "iterations of stage 2 (MSFA, grasp, relation)"),
     ("--stage3-iters", "stage3_iters", int, "iterations of the joint stage 3 (everything)"),
+    (
+        "--trainable-backbone-layers",
+        "trainable_backbone_layers",
+        int,
+        "stages 1 and 3 train only the backbone's last N stages (0: frozen; default: all)",
+    ),
     ("--eval-every", "eval_every", int, "evaluate every N iterations (0: at stage ends)"),
     ("--eval-max-images", "eval_max_images", int, "evaluate on at most N held-out images"),
     ("--checkpoint-every", "checkpoint_every", int, "write checkpoint.pt every N iterations"),

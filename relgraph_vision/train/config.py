@@ -140,6 +140,11 @@ class TrainConfig(BaseModel):
         on the paper's whole loss L_O + αL_G + βL_R, so the backbone can learn what the
         relation and grasp heads need as well (0: the paper's two-stage schedule only). Not a
         proven gain: docs/training.md has our one trial.
+    trainable_backbone_layers : int or None, default None
+        In stages 1 and 3, train only the backbone's last (deepest) this many stages, as
+        torchvision's detection models' argument of that name; 0 freezes the backbone, so the
+        RPN and box head fine-tune on the features the other heads were trained on and those
+        heads stay valid (None: the whole backbone trains).
     lr_step : int or None
         Divide the learning rate by 10 every ``lr_step`` iterations of a stage (None: never).
     clip_grad_norm : float or None
@@ -198,6 +203,7 @@ class TrainConfig(BaseModel):
     stage1_iters: Annotated[int, Field(ge=0)] = 20000
     stage2_iters: Annotated[int, Field(ge=0)] = 20000
     stage3_iters: Annotated[int, Field(ge=0)] = 0
+    trainable_backbone_layers: Annotated[int, Field(ge=0)] | None = None
     lr_step: Annotated[int, Field(gt=0)] | None = 10000
     clip_grad_norm: Annotated[float, Field(gt=0)] | None = None
     eval_every: Annotated[int, Field(ge=0)] = 2000

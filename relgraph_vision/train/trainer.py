@@ -42,17 +42,47 @@ def _unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
 
-def _set_stage(model: nn.Module, stage: int, trainable: dict[str, bool]) -> list[nn.Parameter]:
+def _frozen_backbone_stages(model: nn.Module, layers: int | None) -> list[str]:
+    """The backbone stages that ``trainable_backbone_layers=layers`` keeps frozen, shallow first."""
+    if layers is None:
+        return []
+    stages = getattr(model.backbone, "stages", None)
+    if not isinstance(stages, nn.ModuleDict):
+        raise ValueError(
+            "trainable_backbone_layers needs a backbone of named stages (build_backbone's); "
+            f"this model's backbone is a {type(model.backbone).__name__}"
+        )
+    names = list(stages)
+    if layers > len(names):
+        raise ValueError(
+            f"trainable_backbone_layers is {layers}, but the backbone has {len(names)} stages "
+            f"({', '.join(names)})"
+        )
+    return names[: len(names) - layers]
+
+
+def _set_stage(
+    model: nn.Module,
+    stage: int,
+    trainable: dict[str, bool],
+    trainable_backbone_layers: int | None = None,
+) -> list[nn.Parameter]:
     """Make only ``stage``'s modules trainable; return their parameters.
 
     ``trainable`` holds each parameter's ``requires_grad`` as built, so parts the model
-    itself keeps frozen (e.g. a backbone's first blocks) stay frozen in their stage.
+    itself keeps frozen (e.g. a backbone's first blocks) stay frozen in their stage; the
+    backbone stages ``trainable_backbone_layers`` leaves out stay frozen as well.
     """
+    frozen = tuple(
+        f"backbone.stages.{name}."
+        for name in _frozen_backbone_stages(model, trainable_backbone_layers)
+    )
     owned = {
         name
         for attr in STAGE_MODULES[stage]
         if getattr(model, attr, None) is not None
         for name, _ in getattr(model, attr).named_parameters(prefix=attr)
+        if not name.startswith(frozen)
     }
     params = []
     for name, param in model.named_parameters():
@@ -82,14 +112,20 @@ def make_optimizer(params: list[nn.Parameter], stage: int, config: TrainConfig):
     )
 
 
-def _train_mode(model: nn.Module, stage: int) -> None:
-    """Train mode, except that frozen parts keep eval-mode norms and dropout in stage 2."""
+def _train_mode(model: nn.Module, stage: int, trainable_backbone_layers: int | None = None) -> None:
+    """Train mode, except that frozen parts keep eval-mode norms and dropout: the detector in
+    stage 2, the backbone stages ``trainable_backbone_layers`` leaves out in stages 1 and 3."""
     model.train()
+    net = _unwrap(model)
     if stage == 2:
-        for attr in STAGE_MODULES[1]:
-            for module in getattr(_unwrap(model), attr).modules():
-                if isinstance(module, (nn.modules.batchnorm._BatchNorm, nn.Dropout)):
-                    module.eval()
+        frozen = [getattr(net, attr) for attr in STAGE_MODULES[1]]
+    else:
+        names = _frozen_backbone_stages(net, trainable_backbone_layers)
+        frozen = [net.backbone.stages[name] for name in names]
+    for part in frozen:
+        for module in part.modules():
+            if isinstance(module, (nn.modules.batchnorm._BatchNorm, nn.Dropout)):
+                module.eval()
 
 
 def _stage_loss(losses: dict[str, torch.Tensor], stage: int, iteration: int):
@@ -332,7 +368,7 @@ class Trainer:
                 }
             )
         tu.barrier(self.ctx)
-        _train_mode(self.model, self.stage)
+        _train_mode(self.model, self.stage, self.config.trainable_backbone_layers)
 
     # -- training
 
@@ -357,7 +393,9 @@ class Trainer:
     ) -> None:
         """Train the current stage up to ``total`` iterations with its own optimizer."""
         config, ctx, stage = self.config, self.ctx, self.stage
-        params = _set_stage(_unwrap(self.model), stage, self.trainable)
+        params = _set_stage(
+            _unwrap(self.model), stage, self.trainable, config.trainable_backbone_layers
+        )
         optimizer = make_optimizer(params, stage, config)
         scheduler = torch.optim.lr_scheduler.StepLR(
             optimizer, step_size=config.lr_step or 10**12, gamma=0.1
@@ -377,7 +415,7 @@ class Trainer:
                 find_unused_parameters=stage >= 2,
             )
         self.model = model
-        _train_mode(model, stage)
+        _train_mode(model, stage, config.trainable_backbone_layers)
         bar = _progress(config, ctx, stage, self.stage_iter, total)
         while self.stage_iter < total and not self.stopped:
             lr = self.step(data, optimizer, scheduler, params)

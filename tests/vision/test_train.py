@@ -209,6 +209,49 @@ def test_init_fine_tunes_from_a_model_file(full_run, config: TrainConfig, tmp_pa
     }
 
 
+def test_trainable_backbone_layers_freezes_the_shallow_stages(
+    full_run, config: TrainConfig, tmp_path: Path
+) -> None:
+    """Stage 1 with trainable_backbone_layers=k changes only the backbone's last k stages
+    (0: none, so the heads' features stay); more layers than stages is refused by name."""
+    out, _ = full_run
+    start = _weights(out / "model.pt")
+    stages = ("stem", "layer1", "layer2", "layer3")
+
+    def changed(run: Path) -> set[str]:
+        """The backbone stages whose weights the run changed."""
+        final = _weights(run / "model.pt")
+        backbone = [k for k in start if k.startswith("backbone.")]
+        return {k.split(".")[2] for k in backbone if not torch.equal(start[k], final[k])}
+
+    for layers, trained in ((0, set()), (1, {"layer3"})):
+        tuned = config.model_copy(
+            update={
+                "init": str(out / "model.pt"),
+                "stage1_iters": 2,
+                "stage2_iters": 0,
+                "eval_every": 0,
+                "trainable_backbone_layers": layers,
+            }
+        )
+        run = tmp_path / f"layers{layers}"
+        train(tuned, run)
+        assert changed(run) == trained
+        final = _weights(run / "model.pt")
+        assert any(not torch.equal(start[k], final[k]) for k in start if k.startswith("rpn."))
+        heads = [k for k in start if k.startswith(HEADS)]
+        assert all(torch.equal(start[k], final[k]) for k in heads)
+    assert set(stages) == {k.split(".")[2] for k in start if k.startswith("backbone.")}
+
+    too_many = config.model_copy(update={"trainable_backbone_layers": 5, "eval_every": 0})
+    with pytest.raises(ValueError, match="trainable_backbone_layers is 5, but the backbone has 4"):
+        train(too_many, tmp_path / "too-many")
+    with pytest.raises(ValueError, match="trainable_backbone_layers"):
+        TrainConfig.preset("cpu", data="d", trainable_backbone_layers=-1)
+    args = _train_args(["--data", "d", "--out", "o", "--trainable-backbone-layers", "0"])
+    assert config_from_args(args).trainable_backbone_layers == 0
+
+
 def test_joint_stage_trains_everything_and_resumes_exactly(full_run, config, tmp_path) -> None:
     """Stage 3 trains detector and heads on all losses; a run stopped at stage 2's end resumes."""
     out, _ = full_run
