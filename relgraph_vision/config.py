@@ -132,6 +132,7 @@ class ModelConfig(BaseModel):
     box_nms_thresh: float = Field(0.5, ge=0.0, le=1.0)
     box_detections_per_img: int = Field(20, gt=0)
     box_agnostic_nms_thresh: float | None = Field(None, ge=0.0, le=1.0)
+    box_score: Literal["class", "object"] = "class"
 
     # Grasp head.
     grasp_anchor_sizes: tuple[float, float, float] = (24.0, 48.0, 96.0)
@@ -359,6 +360,7 @@ def build_model(config: ModelConfig | None = None) -> RelGraphNet:
         score_thresh=config.box_score_thresh,
         nms_thresh=config.box_nms_thresh,
         detections_per_img=config.box_detections_per_img,
+        box_score=config.box_score,
     )
     grasp_head = GraspHead(
         channels,

@@ -15,7 +15,14 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, resize_boxes
-from torchvision.ops import MultiScaleRoIAlign, box_iou, nms
+from torchvision.ops import (
+    MultiScaleRoIAlign,
+    batched_nms,
+    box_iou,
+    clip_boxes_to_image,
+    nms,
+    remove_small_boxes,
+)
 
 from ._boxes import intersection_boxes
 from .backbone import StagedBackbone
@@ -27,9 +34,11 @@ from .pair_head import PairInputs, depth_planes
 from .relation_head import RelationHead
 
 __all__ = [
+    "BOX_SCORES",
     "LOSS_KEYS",
     "MASK_LOSS_KEY",
     "PAIR_LOSS_KEY",
+    "ObjectScoreRoIHeads",
     "RelGraphNet",
     "default_box_head",
     "default_roi_heads",
@@ -48,6 +57,9 @@ LOSS_KEYS = (
     "loss_grasp_offset",
     "loss_relation",
 )
+#: What a detection's score is (``default_roi_heads(box_score=...)``): its class's probability
+#: (torchvision's Faster R-CNN) or the probability that the box holds an object at all.
+BOX_SCORES = ("class", "object")
 #: Train-mode loss of the mask branch, after ``LOSS_KEYS``, when the network has one.
 MASK_LOSS_KEY = "loss_mask"
 #: Train-mode loss of the relation head's pair network (weighted by beta), last, when it has one.
@@ -104,6 +116,52 @@ def default_box_head(
     return TwoMLPHead(flat, hidden), hidden
 
 
+class ObjectScoreRoIHeads(RoIHeads):
+    """torchvision's ``RoIHeads`` whose detections score objects rather than classes.
+
+    Faster R-CNN turns each proposal into one detection per class, scored by that class's
+    probability, so an object whose class the head hesitates over (a pen or a screwdriver)
+    becomes two detections of 0.45 and 0.40, neither of which passes a 0.5 threshold. Here each
+    proposal gives one detection: score ``1 - P(background)``, the probability that it holds an
+    object at all, label the most likely class, box that class's regression; then the same
+    score threshold, per-label NMS and top-k as torchvision's. Training is unchanged (the same
+    losses and modules, so a model file switches either way with ``box_score`` in its config).
+    """
+
+    def postprocess_detections(
+        self,
+        class_logits: Tensor,
+        box_regression: Tensor,
+        proposals: list[Tensor],
+        image_shapes: list[tuple[int, int]],
+    ) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
+        """One detection per proposal: (boxes, scores, labels) per image, as torchvision's."""
+        counts = [p.shape[0] for p in proposals]  # shapes, not len(): ONNX traces them
+        decoded = self.box_coder.decode(box_regression, proposals)  # [N, classes, 4]
+        probs = torch.softmax(class_logits, -1)
+        labels = probs[:, 1:].argmax(-1) + 1
+        scores = 1.0 - probs[:, 0]
+        boxes = decoded[torch.arange(labels.shape[0], device=labels.device), labels]
+        out_boxes, out_scores, out_labels = [], [], []
+        for b, s, lab, shape in zip(
+            boxes.split(counts),
+            scores.split(counts),
+            labels.split(counts),
+            image_shapes,
+            strict=True,
+        ):
+            b = clip_boxes_to_image(b, shape)
+            keep = torch.where(s > self.score_thresh)[0]
+            b, s, lab = b[keep], s[keep], lab[keep]
+            keep = remove_small_boxes(b, min_size=1e-2)
+            b, s, lab = b[keep], s[keep], lab[keep]
+            keep = batched_nms(b, s, lab, self.nms_thresh)[: self.detections_per_img]
+            out_boxes.append(b[keep])
+            out_scores.append(s[keep])
+            out_labels.append(lab[keep])
+        return out_boxes, out_scores, out_labels
+
+
 def default_roi_heads(
     in_channels: int,
     num_classes: int,
@@ -117,10 +175,18 @@ def default_roi_heads(
     score_thresh: float = 0.05,
     nms_thresh: float = 0.5,
     detections_per_img: int = 20,
+    box_score: str = "class",
 ) -> RoIHeads:
-    """torchvision's RoIHeads (RoI-align, box head, FastRCNNPredictor) on the map named "0"."""
+    """torchvision's RoIHeads (RoI-align, box head, FastRCNNPredictor) on the map named "0".
+
+    ``box_score="object"`` gives :class:`ObjectScoreRoIHeads` (one detection per proposal,
+    scored by the probability of an object) instead of one detection per class.
+    """
+    if box_score not in BOX_SCORES:
+        raise ValueError(f"box_score must be one of {', '.join(BOX_SCORES)}; got {box_score!r}")
     box_head, width = default_box_head(in_channels, pool_size, predictor_hidden)
-    return RoIHeads(
+    heads = ObjectScoreRoIHeads if box_score == "object" else RoIHeads
+    return heads(
         MultiScaleRoIAlign(["0"], pool_size, sampling_ratio=2),
         box_head,
         FastRCNNPredictor(width, num_classes),

@@ -564,3 +564,45 @@ def test_a_masks_network_starts_from_a_paper_file(tmp_path):
     if pairs.shape[1]:
         pa, pb = a["relations"][pairs[0], pairs[1]], b["relations"][pairs[0], pairs[1]]
         assert (pb[:, 2] >= pa[:, 2] - 1e-6).all()
+
+
+def test_object_scores_keep_an_object_whose_class_is_split():
+    """box_score="object": a proposal with class probabilities 0.45 / 0.40 (background 0.15) is
+    one detection of 0.85 labelled with the likelier class; "class" gives two below 0.5."""
+    from relgraph_vision.model import ObjectScoreRoIHeads, default_roi_heads
+
+    logits = torch.tensor([[0.15, 0.45, 0.40], [0.9, 0.05, 0.05]]).log()
+    regression = torch.zeros(2, 3 * 4)  # decoded boxes are the proposals
+    proposals = [torch.tensor([[10.0, 10, 50, 40], [60, 60, 90, 90]])]
+    kwargs = {"score_thresh": 0.05, "nms_thresh": 0.5, "detections_per_img": 10}
+    by_class = default_roi_heads(4, 3, **kwargs)
+    by_object = default_roi_heads(4, 3, box_score="object", **kwargs)
+    assert type(by_object) is ObjectScoreRoIHeads and type(by_class) is not ObjectScoreRoIHeads
+
+    (boxes,), (scores,), (labels,) = by_class.postprocess_detections(
+        logits, regression, proposals, [(100, 100)]
+    )
+    first = boxes[:, 0] == 10
+    assert scores[first].tolist() == pytest.approx([0.45, 0.40])
+
+    (boxes,), (scores,), (labels,) = by_object.postprocess_detections(
+        logits, regression, proposals, [(100, 100)]
+    )
+    assert boxes.tolist() == [[10.0, 10, 50, 40], [60, 60, 90, 90]]
+    assert scores.tolist() == pytest.approx([0.85, 0.10])
+    assert labels.tolist() == [1, 1]
+    with pytest.raises(ValueError, match="box_score must be one of class, object; got 'both'"):
+        default_roi_heads(4, 3, box_score="both")
+
+
+def test_box_score_reaches_the_network_and_runs():
+    """ModelConfig(box_score="object") builds the object-scoring heads; eval output as before."""
+    from relgraph_vision.model import ObjectScoreRoIHeads
+
+    net = build_model(CFG.model_copy(update={"box_score": "object"})).eval()
+    assert isinstance(net.roi_heads, ObjectScoreRoIHeads)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        (out,) = net([torch.rand(3, 64, 64)])
+    assert out["scores"].shape == out["labels"].shape == out["boxes"].shape[:1]
+    assert bool((out["labels"] >= 1).all())

@@ -148,15 +148,18 @@ def test_onnx_relate_with_unknown_labels_and_no_boxes(onnx_path, images, shipped
     assert relate(images[0], np.zeros((0, 4)), model=onnx_path).objects == ()
 
 
-def test_untrained_network_exports_and_matches(tmp_path, one_thread):
+@pytest.mark.parametrize("box_score", ["class", "object"])
+def test_untrained_network_exports_and_matches(tmp_path, one_thread, box_score):
     """A network with no grasp above its threshold (untrained) still exports a graph whose
-    relate and detect match the torch network's: no branch of the trace is baked in empty."""
+    relate and detect match the torch network's: no branch of the trace is baked in empty.
+    Either box score (one detection per class, or per proposal) is traced."""
     import torch
 
     from relgraph_vision import ModelConfig, build_model, export_onnx
 
     torch.manual_seed(0)  # its weights, not whatever the tests before it drew
-    net = build_model(ModelConfig(backbone="resnet18", min_size=64, max_size=64)).eval()
+    config = ModelConfig(backbone="resnet18", min_size=64, max_size=64, box_score=box_score)
+    net = build_model(config).eval()
     path = export_onnx(net, tmp_path / "tiny.onnx", size=(64, 64))
     image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     boxes = [[0, 0, 30, 30], [20, 20, 60, 60], [25, 0, 63, 40]]
