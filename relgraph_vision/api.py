@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -56,23 +55,6 @@ def _ignore_unused_depth(
     # one frame deeper than this function: the caller of detect / detect_batch
     warn_ignored_depth(given, uses, stacklevel=stacklevel + 1)
     return given is not None and uses
-
-
-@contextlib.contextmanager
-def _sensor_temperature(model: Any, sensor: str):
-    """Run a block with the relation temperature ``model`` has for ``sensor``."""
-    from relgraph_vision.io import relation_temperature
-
-    head = getattr(model, "relation_head", None)
-    if head is None or not hasattr(head, "temperature"):
-        yield
-        return
-    saved = head.temperature
-    head.temperature = relation_temperature(model, sensor)
-    try:
-        yield
-    finally:
-        head.temperature = saved
 
 
 def detect_batch(
@@ -164,7 +146,7 @@ def _detect_arrays(
             check_resizable(array, model)
         except ValueError as err:
             raise ValueError(f"{prefix}{err}") from err
-    from relgraph_vision.io import uses_depth
+    from relgraph_vision.io import sensor_relations, uses_depth
 
     if not _ignore_unused_depth(uses_depth(model), depths):
         depths = [None] * len(arrays)
@@ -176,13 +158,14 @@ def _detect_arrays(
     options = (
         {"relation_min_score": float(score_threshold)} if isinstance(model, RelGraphNet) else {}
     )
-    # Images with depth and without it run apart: each sensor has its own temperature.
+    # Images with depth and without it run apart: each sensor has its own temperature, and may
+    # have its own fusion (relation_fusion_rgb).
     out: dict[int, relgraph.Scene] = {}
     try:
         with torch.inference_mode():
             for sensor in ("rgb", "rgbd"):
                 chosen = [k for k, d in enumerate(depths) if (d is not None) == (sensor == "rgbd")]
-                with _sensor_temperature(model, sensor):
+                with sensor_relations(model, sensor):
                     for start in range(0, len(chosen), batch_size):
                         part = chosen[start : start + batch_size]
                         batch = [to_tensor(arrays[k]).to(target) for k in part]

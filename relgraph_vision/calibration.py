@@ -159,7 +159,7 @@ def collect_relations(
     import torch
 
     from relgraph_vision._boxes import intersection_boxes
-    from relgraph_vision.io import SENSORS
+    from relgraph_vision.io import SENSORS, sensor_relations
 
     if sensor not in SENSORS:
         raise ValueError(f"sensor must be one of {', '.join(SENSORS)}; got {sensor!r}")
@@ -179,8 +179,8 @@ def collect_relations(
     }
     was_training = model.training
     model.eval()
-    try:
-        with torch.inference_mode():
+    try:  # the sensor's fusion (relation_fusion_rgb); the logits are taken before temperature
+        with torch.inference_mode(), sensor_relations(model, sensor):
             for i in indices:
                 image, boxes, relations, depth = _item(dataset, i, sensor == "rgbd")
                 boxes = torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 4)

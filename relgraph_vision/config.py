@@ -94,8 +94,12 @@ class ModelConfig(BaseModel):
     # How the pair network's answer meets the pooled-feature head's: "sum" adds their logits (a
     # product of experts, trained jointly); "pair" answers with the pair network alone (the
     # pooled-feature branches are not run; ``relgraph-vision train-pair`` trains it so); "mean"
-    # averages the two experts' probabilities (v4.2).
-    relation_fusion: Literal["sum", "pair", "mean"] = "sum"
+    # averages the two experts' probabilities (v4.2); "pooled" answers with the pooled-feature
+    # head alone (the paper's; the pair network is neither run nor trained).
+    relation_fusion: Literal["sum", "pair", "mean", "pooled"] = "sum"
+    # The fusion for images without depth (detect/relate without ``depth``); None: the same as
+    # ``relation_fusion``. Inference only: training uses ``relation_fusion``.
+    relation_fusion_rgb: Literal["sum", "pair", "mean", "pooled"] | None = None
 
     # Mask branch (visible instance masks; off in every model before v4).
     mask_head: bool = False
@@ -173,11 +177,13 @@ class ModelConfig(BaseModel):
             raise ValueError(f"min_size {self.min_size} is larger than max_size {self.max_size}")
         if not self.anchor_sizes or not self.aspect_ratios:
             raise ValueError("anchor_sizes and aspect_ratios must not be empty")
-        if self.relation_fusion in ("pair", "mean") and self.relation_input == "paper":
-            raise ValueError(
-                f"relation_fusion {self.relation_fusion!r} reads the pair network: it needs "
-                "relation_input 'masks' or 'masks+depth'"
-            )
+        for name in ("relation_fusion", "relation_fusion_rgb"):
+            fusion = getattr(self, name)
+            if fusion in ("pair", "mean") and self.relation_input == "paper":
+                raise ValueError(
+                    f"{name} {fusion!r} reads the pair network: it needs "
+                    "relation_input 'masks' or 'masks+depth'"
+                )
         if self.relation_input != "paper":
             if not self.mask_head:
                 raise ValueError(

@@ -123,7 +123,7 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
     from torchvision.models.detection.transform import resize_boxes
 
     from relgraph_vision.grasp_head import attach_grasps
-    from relgraph_vision.io import relation_temperature, uses_depth
+    from relgraph_vision.io import sensor_relations, uses_depth
 
     net = resolve_model(model, device)
     check_resizable(image, net)
@@ -135,10 +135,8 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
     known = all(label in classes for label in checked.labels)
     was_training = net.training
     net.eval()
-    temperature = net.relation_head.temperature
-    net.relation_head.temperature = relation_temperature(net, "rgb" if depth is None else "rgbd")
     try:
-        with torch.inference_mode():
+        with torch.inference_mode(), sensor_relations(net, "rgb" if depth is None else "rgbd"):
             tensor = to_tensor(image).to(target)
             original = tuple(tensor.shape[-2:])
             image_list, _ = net.transform([tensor])
@@ -187,7 +185,6 @@ def _relate_torch(image, checked, model, device, depth) -> relgraph.Scene:
                 torch.as_tensor(checked.scores, dtype=torch.float32, device=target),
             )
     finally:
-        net.relation_head.temperature = temperature
         net.train(was_training)
     return relation_scene(
         checked,

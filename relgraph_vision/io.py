@@ -22,6 +22,7 @@ Only plain containers, strings, numbers and tensors are stored, so ``torch.load`
 
 from __future__ import annotations
 
+import contextlib
 import os
 import zipfile
 from pathlib import Path
@@ -49,8 +50,10 @@ __all__ = [
     "load_model",
     "load_weights",
     "rebuild_model",
+    "relation_fusion",
     "relation_temperature",
     "save_model",
+    "sensor_relations",
     "set_relation_temperature",
     "uses_depth",
 ]
@@ -570,6 +573,50 @@ def relation_temperature(model: Any, sensor: str = "rgb") -> float:
         rgbd = getattr(model, "relation_temperature_rgbd", None)
         return rgb if rgbd is None else float(rgbd)
     return rgb
+
+
+def relation_fusion(model: Any, sensor: str = "rgb") -> str:
+    """How ``model``'s relation head answers with ``sensor``: its ``relation_fusion``, or for
+    "rgb" its ``relation_fusion_rgb`` when the file sets one.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> config = ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64)
+    >>> net = build_model(config.model_copy(update={"relation_fusion": "pair"}))
+    >>> relation_fusion(net, "rgb"), relation_fusion(net, "rgbd")
+    ('pair', 'pair')
+    >>> net.config = net.config.model_copy(update={"relation_fusion_rgb": "pooled"})
+    >>> relation_fusion(net, "rgb"), relation_fusion(net, "rgbd")
+    ('pooled', 'pair')
+    """
+    config = model.config
+    if _check_sensor(sensor) == "rgb" and getattr(config, "relation_fusion_rgb", None):
+        return config.relation_fusion_rgb
+    return config.relation_fusion
+
+
+@contextlib.contextmanager
+def sensor_relations(model: Any, sensor: str):
+    """Run a block with the relation temperature and fusion ``model`` has for ``sensor``.
+
+    Both are restored afterwards, also when the block raises; a model without a relation
+    head (or without those attributes) runs the block unchanged.
+    """
+    head = getattr(model, "relation_head", None)
+    if head is None or not hasattr(head, "temperature") or not hasattr(model, "config"):
+        yield
+        return
+    saved = head.temperature, getattr(head, "fusion", None)
+    head.temperature = relation_temperature(model, sensor)
+    if saved[1] is not None:
+        head.fusion = relation_fusion(model, sensor)
+    try:
+        yield
+    finally:
+        head.temperature = saved[0]
+        if saved[1] is not None:
+            head.fusion = saved[1]
 
 
 def set_relation_temperature(model: Any, sensor: str, value: float) -> None:

@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 #: How a pair network's answer meets the pooled-feature head's (``RelationHead(fusion=...)``).
-FUSIONS = ("sum", "pair", "mean")
+FUSIONS = ("sum", "pair", "mean", "pooled")
 
 
 def average_orders(probs_ij: Tensor, probs_ji: Tensor) -> Tensor:
@@ -222,7 +222,10 @@ class RelationHead(nn.Module):
         and their weights are not trained by :func:`relgraph_vision.train.pair.train_pair_head`);
         "mean" answers with the mean of the two experts' probabilities (the pooled-feature
         softmax and the pair network's), as log-probabilities: the pooled head finds more of
-        the supports and invents more relations, the pair network the other way round.
+        the supports and invents more relations, the pair network the other way round;
+        "pooled" answers with the pooled-feature head alone, the paper's (the pair network is
+        not run, and not trained). The attribute may be changed after construction:
+        ``detect`` sets it per sensor (``ModelConfig.relation_fusion_rgb``).
     contact_skip : bool
         With a ``pair_head``, at inference answer pairs whose visible masks do not touch
         (:func:`~relgraph_vision.pair_head.masks_touch`) with no_rel 1.0 without running the
@@ -343,6 +346,8 @@ class RelationHead(nn.Module):
         """
         if self.fusion == "pair":
             return self._pair_only_outputs(boxes, pairs, pair_inputs)
+        if self.fusion not in FUSIONS:  # the attribute is public; a typo must not pass as "sum"
+            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}; got {self.fusion!r}")
         reduced = self.reduce(feature)
         device = feature.device
         batch = torch.cat(
@@ -374,7 +379,7 @@ class RelationHead(nn.Module):
         logits_ij = self.fc(torch.cat([subject[first], obj[second], shared], dim=1))
         logits_ji = self.fc(torch.cat([subject[second], obj[first], shared], dim=1))
         out = {"logits_ij": logits_ij, "logits_ji": logits_ji}
-        if self.pair_head is None:
+        if self.pair_head is None or self.fusion == "pooled":
             return out
         related, direction = self._pair_head_logits(boxes, pairs, pair_inputs)
         log_probs = pair_log_probs(related, direction).to(logits_ij.dtype)

@@ -2,7 +2,8 @@
 
 Writes a model that answers relations with the pair network alone (``relation_fusion="pair"``)
 or, with ``--fusion mean``, with the mean of its and the pooled-feature head's probabilities;
-its temperatures reset to 1 (run ``calibrate`` per sensor next).
+``--fusion-rgb`` may give images without depth another answer (``pooled``: the pooled-feature
+head alone). Its temperatures reset to 1 (run ``calibrate`` per sensor next).
 """
 
 from __future__ import annotations
@@ -83,6 +84,13 @@ def configure_train_pair(parser: argparse.ArgumentParser) -> None:
         default="pair",
         help="what the written model answers relations with: the pair network alone (pair, "
         "the default) or the mean of its probabilities and the pooled-feature head's (mean)",
+    )
+    parser.add_argument(
+        "--fusion-rgb",
+        choices=("pair", "mean", "pooled"),
+        default=None,
+        help="what the written model answers images without depth with (default: --fusion); "
+        "pooled: the pooled-feature head alone, the paper's",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and shuffling")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -223,11 +231,14 @@ def run_train_pair(args: argparse.Namespace) -> int:
                 markdown_table(["held out", "on/under", "3-way", "missed", "false related"], final)
             )
         )
-    model.config = model.config.model_copy(update={"relation_fusion": args.fusion})
+    model.config = model.config.model_copy(
+        update={"relation_fusion": args.fusion, "relation_fusion_rgb": args.fusion_rgb}
+    )
     model.relation_head.fusion = args.fusion
     set_relation_temperature(model, "rgb", 1.0)
     if head.use_depth:
         set_relation_temperature(model, "rgbd", 1.0)
     save_model(model, out, half=True)
-    print(f"wrote {out} (relation_fusion {args.fusion!r}, temperatures 1: run calibrate next)")
+    rgb = f", without depth {args.fusion_rgb!r}" if args.fusion_rgb else ""
+    print(f"wrote {out} (relation_fusion {args.fusion!r}{rgb}, temperatures 1: run calibrate next)")
     return 0

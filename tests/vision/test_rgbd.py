@@ -356,3 +356,47 @@ def test_relate_passes_depth_to_a_model_that_reads_it(rgbd_model, monkeypatch):
     assert seen == [pytest.approx(0.7), None]
     assert len(with_depth.objects) == len(without.objects) == 2
     assert rgbd_model.relation_head.temperature == 1.0  # restored
+
+
+def test_relation_fusion_rgb_answers_images_without_depth(monkeypatch, depth_data):
+    """relation_fusion_rgb="pooled": without depth the pooled-feature head answers (as a file
+    of fusion "pooled" with the same weights), with depth the pair network, in relate, detect
+    and calibrate's samples; the head's own fusion is left as it was."""
+    from relgraph_vision.calibration import collect_relations
+    from relgraph_vision.datasets import VMRD
+    torch.manual_seed(0)
+    net = build_model(
+        RGBD.model_copy(update={"relation_fusion": "pair", "relation_fusion_rgb": "pooled"})
+    ).eval()
+    twins = {}
+    for fusion in ("pooled", "pair"):
+        twins[fusion] = build_model(RGBD.model_copy(update={"relation_fusion": fusion})).eval()
+        twins[fusion].load_state_dict(net.state_dict())
+    boxes, labels = [[0, 0, 30, 30], [20, 20, 60, 45]], ["box", "tape"]
+    depth = np.full((48, 64), 0.7, np.float32)
+
+    def relations(model, **kwargs):
+        return relate(IMAGE, boxes, labels, model=model, **kwargs).model_dump_json()
+
+    assert relations(net) == relations(twins["pooled"]) != relations(twins["pair"])
+    assert relations(net, depth=depth) == relations(twins["pair"], depth=depth)
+    assert net.relation_head.fusion == "pair"
+    data = VMRD(depth_data[0], split="all")
+    for sensor, twin in (("rgb", "pooled"), ("rgbd", "pair")):
+        own = collect_relations(net, data, sensor=sensor).logits_ij
+        assert np.array_equal(own, collect_relations(twins[twin], data, sensor=sensor).logits_ij)
+    assert net.relation_head.fusion == "pair"
+
+    seen: list[str] = []
+    forward = RelGraphNet.forward
+
+    def spy(self, images, targets=None, **kwargs):
+        seen.append(self.relation_head.fusion)
+        return forward(self, images, targets, **kwargs)
+
+    monkeypatch.setattr(RelGraphNet, "forward", spy)
+    detect_batch([IMAGE, IMAGE], net, depths=[None, depth], score_threshold=0.0)
+    assert seen == ["pooled", "pair"] and net.relation_head.fusion == "pair"
+    assert (io.relation_fusion(net, "rgb"), io.relation_fusion(net, "rgbd")) == ("pooled", "pair")
+    with pytest.raises(ValueError, match="relation_fusion_rgb 'pair' reads the pair network"):
+        ModelConfig.preset("cpu", relation_fusion_rgb="pair")

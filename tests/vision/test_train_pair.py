@@ -84,6 +84,15 @@ def test_mean_fusion_averages_the_two_experts_probabilities():
         expected = ((pooled.softmax(1) + own.exp()) / 2).log()
         assert torch.allclose(b[key], expected, atol=1e-6)
         assert torch.allclose(b[key].exp().sum(1), torch.ones(3))
+    # "pooled": the pooled logits alone, without running the pair network (no inputs needed)
+    summed.fusion = "pooled"
+    with torch.no_grad():
+        c = summed.pair_outputs(feature, boxes, pairs, 1 / 8, None)
+    assert set(c) == {"logits_ij", "logits_ji"}
+    assert torch.allclose(c["logits_ij"], a["logits_ij"] - lp, atol=1e-6)
+    summed.fusion = "product"
+    with pytest.raises(ValueError, match="fusion must be one of sum, pair, mean, pooled"):
+        summed.pair_outputs(feature, boxes, pairs, 1 / 8, inputs)
     with pytest.raises(ValueError, match="fusion 'mean' reads the pair network"):
         RelationHead(16, fusion="mean")
     with pytest.raises(ValueError, match="relation_fusion 'mean' reads the pair network"):
@@ -248,7 +257,16 @@ def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, caps
     assert main([*argv, "--fusion", "mean"]) == 0
     both = io.load_model(mean)
     assert both.config.relation_fusion == "mean" and both.relation_head.fusion == "mean"
+    assert both.config.relation_fusion_rgb is None
     assert "relation_fusion 'mean'" in capsys.readouterr().out
+    argv = [*args, "--out", str(tmp_path / "rgb.pt"), "--examples", str(cache), "--epochs", "1"]
+    assert main([*argv, "--fusion-rgb", "pooled"]) == 0
+    per_sensor = io.load_model(tmp_path / "rgb.pt")
+    assert (per_sensor.config.relation_fusion, per_sensor.config.relation_fusion_rgb) == (
+        "pair",
+        "pooled",
+    )
+    assert "without depth 'pooled'" in capsys.readouterr().out
 
 
 def test_resize_keeps_every_weight_but_the_first_fc_layer():
