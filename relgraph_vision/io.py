@@ -576,8 +576,8 @@ def relation_temperature(model: Any, sensor: str = "rgb") -> float:
 
 
 def relation_fusion(model: Any, sensor: str = "rgb") -> str:
-    """How ``model``'s relation head answers with ``sensor``: its ``relation_fusion``, or for
-    "rgb" its ``relation_fusion_rgb`` when the file sets one.
+    """How ``model``'s relation head answers with ``sensor``: the head's ``fusion`` (the file's
+    ``relation_fusion``), or for "rgb" the file's ``relation_fusion_rgb`` when it sets one.
 
     Examples
     --------
@@ -590,10 +590,10 @@ def relation_fusion(model: Any, sensor: str = "rgb") -> str:
     >>> relation_fusion(net, "rgb"), relation_fusion(net, "rgbd")
     ('pooled', 'pair')
     """
-    config = model.config
-    if _check_sensor(sensor) == "rgb" and getattr(config, "relation_fusion_rgb", None):
-        return config.relation_fusion_rgb
-    return config.relation_fusion
+    rgb = getattr(getattr(model, "config", None), "relation_fusion_rgb", None)
+    if _check_sensor(sensor) == "rgb" and rgb:
+        return rgb
+    return model.relation_head.fusion
 
 
 @contextlib.contextmanager
@@ -604,7 +604,7 @@ def sensor_relations(model: Any, sensor: str):
     head (or without those attributes) runs the block unchanged.
     """
     head = getattr(model, "relation_head", None)
-    if head is None or not hasattr(head, "temperature") or not hasattr(model, "config"):
+    if head is None or not hasattr(head, "temperature"):
         yield
         return
     saved = head.temperature, getattr(head, "fusion", None)

@@ -364,6 +364,7 @@ def test_relation_fusion_rgb_answers_images_without_depth(monkeypatch, depth_dat
     and calibrate's samples; the head's own fusion is left as it was."""
     from relgraph_vision.calibration import collect_relations
     from relgraph_vision.datasets import VMRD
+
     torch.manual_seed(0)
     net = build_model(
         RGBD.model_copy(update={"relation_fusion": "pair", "relation_fusion_rgb": "pooled"})
