@@ -404,6 +404,8 @@ class Trainer:
         if ckpt is not None and ckpt["stage"] == stage and ckpt["optimizer"] is not None:
             optimizer.load_state_dict(ckpt["optimizer"])
             scheduler.load_state_dict(ckpt["scheduler"])
+            # the saved state holds the old step size: a resumed run given --lr-step follows it
+            scheduler.step_size = config.lr_step or 10**12
             self.scaler.load_state_dict(ckpt["scaler"])
         self.ckpt = None  # a later stage starts afresh
         model = _unwrap(self.model)

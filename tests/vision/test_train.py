@@ -331,6 +331,17 @@ def test_finished_run_without_its_checkpoint_is_not_overwritten(full_run, config
     assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
 
 
+def test_a_resumed_run_follows_a_new_lr_step(config: TrainConfig, tmp_path: Path) -> None:
+    """Resumed with another lr_step, the learning rate drops where the new one says (the
+    scheduler's saved state used to keep the old step size)."""
+    first = config.model_copy(update={"stage1_iters": 4, "stage2_iters": 0, "eval_every": 0})
+    train(first, tmp_path / "run", until=2)
+    train(first.model_copy(update={"lr_step": 3}), tmp_path / "run", resume=True)
+    records = tu.read_jsonl(tmp_path / "run" / "metrics.jsonl")
+    lrs = {r["iteration"]: r["lr"] for r in records if r["kind"] == "train"}
+    assert lrs[2] == lrs[3] == config.lr and lrs[4] == pytest.approx(config.lr / 10)
+
+
 def test_torn_last_metrics_line_is_dropped_on_resume(config, tmp_path):
     """A half-written last line of metrics.jsonl (a crash, a full disk) is dropped with a
     warning naming the file, and the run resumes from its checkpoint."""
