@@ -607,16 +607,16 @@ def sensor_relations(model: Any, sensor: str):
     if head is None or not hasattr(head, "temperature"):
         yield
         return
-    saved = head.temperature, getattr(head, "fusion", None)
+    temperature, fusion = head.temperature, getattr(head, "fusion", None)
     head.temperature = relation_temperature(model, sensor)
-    if saved[1] is not None:
+    if fusion is not None:
         head.fusion = relation_fusion(model, sensor)
     try:
         yield
     finally:
-        head.temperature = saved[0]
-        if saved[1] is not None:
-            head.fusion = saved[1]
+        head.temperature = temperature
+        if fusion is not None:
+            head.fusion = fusion
 
 
 def set_relation_temperature(model: Any, sensor: str, value: float) -> None:
