@@ -48,7 +48,12 @@ OVERRIDES = (
 
 
 def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", metavar="DIR", help="dataset folder in the VMRD layout")
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        action="append",
+        help="dataset folder in the VMRD layout; repeat it to train on several as one",
+    )
     parser.add_argument(
         "--config", metavar="CFG.json", help="TrainConfig JSON (a run's config.json works)"
     )
@@ -147,8 +152,8 @@ def config_from_args(args: argparse.Namespace, run_dir: Path | None = None) -> T
     for field in ("augment", "amp", "progress"):
         if getattr(args, field) is not None:
             values[field] = getattr(args, field)
-    if args.data is not None:
-        values["data"] = args.data
+    if args.data:
+        values["data"] = args.data[0] if len(args.data) == 1 else list(args.data)
     if getattr(args, "backbone_weights", None) is not None:
         model = values.get("model", "cpu")
         fields = ModelConfig.preset(model).model_dump() if isinstance(model, str) else dict(model)

@@ -42,6 +42,31 @@ def _read_ids(path: Path) -> list[str]:
     return [line.split()[0] for line in path.read_text().splitlines() if line.strip()]
 
 
+def _folders(root: str | Path | Sequence[str | Path]) -> tuple[Path, ...]:
+    """The dataset folders of ``VMRD(root)``, each checked: present, complete, given once."""
+    many = not isinstance(root, (str, Path)) and isinstance(root, Sequence)
+    try:
+        folders = tuple(Path(r) for r in root) if many else (Path(root),)  # type: ignore[arg-type]
+    except TypeError:
+        raise DatasetError(f"a dataset folder must be a path; got {root!r}") from None
+    if not folders:
+        raise DatasetError("no dataset folder given")
+    seen: dict[Path, Path] = {}
+    for folder in folders:
+        if not folder.is_dir():
+            raise DatasetError(f"{folder}: dataset folder not found")
+        if folder.resolve() in seen:
+            raise DatasetError(
+                f"{folder}: the same dataset folder as {seen[folder.resolve()]}, given twice"
+            )
+        seen[folder.resolve()] = folder
+        try:  # a generator killed mid-write leaves its marker: never load half a dataset
+            check_complete(folder)
+        except IncompleteFolderError as err:
+            raise DatasetError(str(err)) from err
+    return folders
+
+
 class VMRD(Dataset):
     """Images and ground truth of a dataset in the VMRD layout.
 
@@ -49,10 +74,12 @@ class VMRD(Dataset):
 
     Parameters
     ----------
-    root : str or pathlib.Path
-        Folder holding ``JPEGImages/``, ``Annotations/``, ``Grasps/`` and ``ImageSets/Main/``.
+    root : str or pathlib.Path, or a sequence of them
+        Folder holding ``JPEGImages/``, ``Annotations/``, ``Grasps/`` and ``ImageSets/Main/``;
+        several folders read as one dataset, their images in the order given (each folder's
+        own files: the same image id may appear in two of them).
     split : {"trainval", "test", "all"}
-        Which image set to read; ``"all"`` is trainval followed by test.
+        Which image set to read (of every folder); ``"all"`` is trainval followed by test.
     transforms : callable, optional
         ``transforms(image, target) -> (image, target)`` applied to each item (augmentation,
         e.g. :func:`relgraph_vision.datasets.train_transforms`); never applied by :meth:`scene`.
@@ -64,6 +91,8 @@ class VMRD(Dataset):
 
     Attributes
     ----------
+    root : pathlib.Path or tuple of pathlib.Path
+        The folder, or the folders when several were given.
     ids : list of str
         Image ids in item order.
     noise : dict of str to int
@@ -76,7 +105,8 @@ class VMRD(Dataset):
     ------
     DatasetError
         (a ``ValueError``) when an image set, annotation or grasp file is missing or malformed,
-        or names a class not in ``classes``; the message names the file.
+        or names a class not in ``classes``; the message names the file. Also when no folder
+        or the same folder twice is given.
 
     Notes
     -----
@@ -105,7 +135,7 @@ class VMRD(Dataset):
 
     def __init__(
         self,
-        root: str | Path,
+        root: str | Path | Sequence[str | Path],
         split: str = "trainval",
         transforms: Callable | None = None,
         *,
@@ -114,13 +144,8 @@ class VMRD(Dataset):
     ) -> None:
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise DatasetError(f"{self.root}: dataset folder not found")
-        try:  # a generator killed mid-write leaves its marker: never load half a dataset
-            check_complete(self.root)
-        except IncompleteFolderError as err:
-            raise DatasetError(str(err)) from err
+        roots = _folders(root)
+        self.root: Path | tuple[Path, ...] = roots[0] if len(roots) == 1 else roots
         self.split = split
         self.transforms = transforms
         self.classes = tuple(classes)
@@ -128,19 +153,24 @@ class VMRD(Dataset):
         if repeated or not self.classes:
             raise ValueError(f"classes must be unique and non-empty; repeated: {repeated}")
         self._label = {name: k + 1 for k, name in enumerate(self.classes)}
-        main = self.root / "ImageSets" / "Main"
         parts = ("trainval", "test") if split == "all" else (split,)
-        ids: list[str] = []
-        for part in parts:
-            ids.extend(_read_ids(main / f"{part}.txt"))
-        self.ids = list(dict.fromkeys(ids))  # a repeated id is read once
+        self.ids: list[str] = []
+        self._roots: list[Path] = []  # the folder of each image
+        for folder in roots:
+            main = folder / "ImageSets" / "Main"
+            ids: list[str] = []
+            for part in parts:
+                ids.extend(_read_ids(main / f"{part}.txt"))
+            ids = list(dict.fromkeys(ids))  # a repeated id is read once
+            self.ids.extend(ids)
+            self._roots.extend([folder] * len(ids))
         known = frozenset(self.classes)
         self._records: list[ImageRecord] = []
         counts: Counter[str] = Counter()
         self.noise_details: list[str] = []
         noisy_images = 0
-        for image_id in self.ids:
-            record, events = read_record(self.root, image_id, known)
+        for folder, image_id in zip(self._roots, self.ids, strict=True):
+            record, events = read_record(folder, image_id, known)
             self._records.append(record)
             noisy_images += bool(events)
             for kind, message in events:
@@ -155,7 +185,7 @@ class VMRD(Dataset):
         """One line: how many images carry label noise, and of which kinds."""
         parts = [f"{self.noise[k]} {phrase}" for k, phrase in NOISE_KINDS.items() if self.noise[k]]
         return (
-            f"{self.root} ({self.split}): label noise in {self.noise['images']} of "
+            f"{self._name()} ({self.split}): label noise in {self.noise['images']} of "
             f"{len(self.ids)} images: "
             + ("; ".join(parts) or "none")
             + " (counted and skipped; see VMRD.noise_details)"
@@ -169,13 +199,20 @@ class VMRD(Dataset):
             raise IndexError(f"image {i} out of range for {len(self)} images")
         return i % len(self)
 
+    def _name(self) -> str:
+        return str(self.root) if isinstance(self.root, Path) else " + ".join(map(str, self.root))
+
     def record(self, i: int) -> ImageRecord:
         """The parsed annotations of image ``i`` (arrays in file order)."""
         return self._records[self._check(i)]
 
+    def folder(self, i: int) -> Path:
+        """The dataset folder image ``i`` comes from."""
+        return self._roots[self._check(i)]
+
     def image_path(self, i: int) -> Path:
         """Path of the JPEG of image ``i``."""
-        return self.root / "JPEGImages" / f"{self.record(i).image_id}.jpg"
+        return self.folder(i) / "JPEGImages" / f"{self.record(i).image_id}.jpg"
 
     def load_image(self, i: int) -> np.ndarray:
         """Image ``i`` as uint8 RGB [H, W, 3]."""
@@ -191,11 +228,11 @@ class VMRD(Dataset):
     def load_depth(self, i: int) -> np.ndarray | None:
         """Depth of image ``i`` as float32 [H, W] metres (0 = no reading), or None when the
         dataset has no ``depth/`` file for it."""
-        rec = self.record(i)
-        depth = read_depth(self.root, rec.image_id)
+        rec, folder = self.record(i), self.folder(i)
+        depth = read_depth(folder, rec.image_id)
         if depth is not None and depth.shape != (rec.height, rec.width):
             raise DatasetError(
-                f"{self.root / 'depth' / rec.image_id}.png: size {depth.shape[::-1]} is not the "
+                f"{folder / 'depth' / rec.image_id}.png: size {depth.shape[::-1]} is not the "
                 f"image's {(rec.width, rec.height)}"
             )
         return depth
@@ -203,9 +240,9 @@ class VMRD(Dataset):
     def load_masks(self, i: int) -> np.ndarray | None:
         """Visible masks of image ``i``'s objects as uint8 [N, H, W] (0/1, in the order of
         :meth:`record`'s objects), or None when the dataset has no ``masks/`` file for it."""
-        rec = self.record(i)
-        path = self.root / "masks" / f"{rec.image_id}.png"
-        instance = read_masks(self.root, rec.image_id)
+        rec, folder = self.record(i), self.folder(i)
+        path = folder / "masks" / f"{rec.image_id}.png"
+        instance = read_masks(folder, rec.image_id)
         if instance is None:
             return None
         if instance.shape != (rec.height, rec.width):
@@ -253,7 +290,8 @@ class VMRD(Dataset):
         return self.record(i).to_scene()
 
     def __repr__(self) -> str:
-        return f"VMRD(root={str(self.root)!r}, split={self.split!r}, images={len(self)})"
+        root = str(self.root) if isinstance(self.root, Path) else [str(r) for r in self.root]
+        return f"VMRD(root={root!r}, split={self.split!r}, images={len(self)})"
 
 
 def collate_fn(batch: Sequence[tuple[torch.Tensor, dict]]) -> tuple[list, list]:

@@ -110,9 +110,10 @@ def ablation(
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         raise ValueError("the ablation runs in one process; start it without torchrun")
     variants = _variants(table)
-    if table == "inputs" and not (Path(config.data) / "masks").is_dir():
+    without = [d for d in config.data_folders if not (Path(d) / "masks").is_dir()]
+    if table == "inputs" and without:
         raise ValueError(
-            f"the inputs table needs visible masks: '{config.data}' has no masks/ folder "
+            f"the inputs table needs visible masks: '{without[0]}' has no masks/ folder "
             "(synth --world physics writes one)"
         )
     out = Path(out_dir)
@@ -139,7 +140,7 @@ def ablation(
             if not train(variant, run_dir, resume=True)["finished"]:
                 raise RuntimeError(f"ablation variant {name!r} stopped before its end")
         model = load_model(run_dir / "model.pt", device=tu.resolve_device(config.device, 0))
-        dataset = VMRD(config.data, split=config.eval_split)
+        dataset = VMRD(config.data_folders, split=config.eval_split)
         metrics = evaluate_subset(
             model, dataset, config.model_copy(update={"eval_max_images": eval_max_images})
         )

@@ -106,9 +106,11 @@ class TrainConfig(BaseModel):
 
     Parameters
     ----------
-    data : str
+    data : str or tuple of str
         A dataset folder in the VMRD layout (``ImageSets/Main/trainval.txt`` and ``test.txt``),
-        a real VMRD copy or one written by ``relgraph-vision synth``.
+        a real VMRD copy or one written by ``relgraph-vision synth``; or several, read as one
+        dataset (``VMRD`` of the folders: training draws from every folder's ``trainval``,
+        the periodic evaluation reads every folder's ``eval_split``).
     model : ModelConfig or {"cpu", "cpu-rgbd", "vgg16", "resnet101"}, default "cpu"
         The network, or the name of a ``ModelConfig`` preset.
     batch_size : int, default 8
@@ -189,7 +191,7 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    data: str
+    data: str | tuple[str, ...]
     model: ModelConfig | PresetName = "cpu"
     batch_size: Annotated[int, Field(gt=0)] = 8
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -222,7 +224,27 @@ class TrainConfig(BaseModel):
     @field_validator("data", "init", mode="before")
     @classmethod
     def _path_to_str(cls, value: Any) -> Any:
+        if isinstance(value, (list, tuple)):
+            return tuple(os.fspath(v) if isinstance(v, os.PathLike) else v for v in value)
         return os.fspath(value) if isinstance(value, os.PathLike) else value
+
+    @field_validator("data")
+    @classmethod
+    def _check_folders(cls, value: str | tuple[str, ...]) -> str | tuple[str, ...]:
+        if isinstance(value, tuple):
+            if not value:
+                raise ValueError("no dataset folder: give one or more")
+            repeated = sorted({v for v in value if value.count(v) > 1})
+            if repeated:
+                raise ValueError(f"dataset folders given twice: {', '.join(repeated)}")
+            if len(value) == 1:
+                return value[0]
+        return value
+
+    @property
+    def data_folders(self) -> tuple[str, ...]:
+        """``data`` as a tuple of folders (one or more)."""
+        return self.data if isinstance(self.data, tuple) else (self.data,)
 
     @model_validator(mode="after")
     def _check_device(self) -> TrainConfig:

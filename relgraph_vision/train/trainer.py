@@ -264,8 +264,8 @@ class Trainer:
                 tu.truncate_jsonl(self.metrics_path, ckpt["iteration"])
 
         # the datasets first: a wrong --data fails before any model is built
-        train_set = VMRD(config.data, split="trainval")
-        self.eval_set = VMRD(config.data, split=config.eval_split) if ctx.is_main else None
+        train_set = VMRD(config.data_folders, split="trainval")
+        self.eval_set = VMRD(config.data_folders, split=config.eval_split) if ctx.is_main else None
 
         # Same initial weights on every rank (DDP also broadcasts rank 0's); then a per-rank stream.
         tu.seed_everything(config.seed)

@@ -342,6 +342,39 @@ def test_a_resumed_run_follows_a_new_lr_step(config: TrainConfig, tmp_path: Path
     assert lrs[2] == lrs[3] == config.lr and lrs[4] == pytest.approx(config.lr / 10)
 
 
+def test_a_run_trains_on_several_folders_as_one(
+    config: TrainConfig, data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """data=(a, b): the run reads both folders' trainval to train and both test splits to
+    evaluate, and its config.json keeps both; one folder in a list is that folder."""
+    other = generate_synthetic(tmp_path / "other", 2, seed=5, size=96, progress=False)
+    import relgraph_vision.datasets as datasets
+
+    read = []
+    real = datasets.VMRD
+
+    def spy(root, *args, **kwargs):
+        read.append((tuple(map(str, root)), kwargs.get("split", args[0] if args else None)))
+        return real(root, *args, **kwargs)
+
+    monkeypatch.setattr(datasets, "VMRD", spy)
+    both = config.model_copy(update={"data": (str(data_dir), str(other))})
+    both = TrainConfig.model_validate(both.model_dump())
+    update = {"stage1_iters": 1, "stage2_iters": 0, "eval_every": 0}
+    train(both.model_copy(update=update), tmp_path / "run")
+    folders = (str(data_dir), str(other))
+    assert read == [(folders, "trainval"), (folders, "test")]
+    saved = TrainConfig.model_validate_json((tmp_path / "run" / "config.json").read_text())
+    assert saved.data == folders and saved.data_folders == folders
+    assert TrainConfig.preset("cpu", data=[data_dir]).data == str(data_dir)
+    for bad, message in (([], "no dataset folder"), (["d", "d"], "given twice: d")):
+        with pytest.raises(ValueError, match=message):
+            TrainConfig.preset("cpu", data=bad)
+    args = _train_args(["--data", "a", "--data", "b", "--out", "o"])
+    assert config_from_args(args).data == ("a", "b")
+    assert config_from_args(_train_args(["--data", "a", "--out", "o"])).data == "a"
+
+
 def test_torn_last_metrics_line_is_dropped_on_resume(config, tmp_path):
     """A half-written last line of metrics.jsonl (a crash, a full disk) is dropped with a
     warning naming the file, and the run resumes from its checkpoint."""

@@ -276,3 +276,37 @@ def test_bad_masks_name_the_file(root: Path) -> None:
     records.write_masks(root, "a", np.zeros((10, 48), np.uint16))
     with pytest.raises(DatasetError, match=r"masks/a\.png: size"):
         _quiet(root).load_masks(0)
+
+
+def test_several_folders_read_as_one(root: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """VMRD([a, b]) holds a's images then b's, each read from its own folder, even when both
+    folders use the same image id; depth comes from the image's own folder."""
+    other = tmp_path_factory.mktemp("other")
+    _write(other, "a", [_obj("mouse", (3, 3, 13, 13), 1)], [], size=(32, 24))
+    records.write_depth(other, "a", np.full((24, 32), 0.5))
+    (other / "ImageSets/Main/trainval.txt").write_text("a\n")
+    (other / "ImageSets/Main/test.txt").write_text("")
+    both = _quiet([root, other])
+    first = _quiet(root)
+    assert len(both) == len(first) + 1 and both.ids == [*first.ids, "a"]
+    assert both.root == (root, other) and both.folder(2) == other
+    assert both.scene(2).objects[0].label == "mouse"
+    assert both.load_image(2).shape == (24, 32, 3) and both.load_depth(0) is None
+    assert float(both.load_depth(2)[0, 0]) == pytest.approx(0.5)
+    assert torch.equal(both[0][0], first[0][0])
+    assert both.image_path(2) == other / "JPEGImages" / "a.jpg"
+    assert _quiet([root, other], split="test").ids == ["c"]
+    assert "+" in both.noise_summary() and str(other) in repr(both)
+
+
+def test_folder_lists_are_checked(root: Path, tmp_path: Path) -> None:
+    """No folder, the same folder twice, a missing folder or a non-path: one clear error."""
+    with pytest.raises(DatasetError, match="no dataset folder"):
+        VMRD([])
+    for twice in ([root, root], [root, root.parent / root.name / "."]):
+        with pytest.raises(DatasetError, match="given twice"):
+            VMRD(twice)
+    with pytest.raises(DatasetError, match="missing: dataset folder not found"):
+        VMRD([root, tmp_path / "missing"])
+    with pytest.raises(DatasetError, match="must be a path"):
+        VMRD([root, 3])
