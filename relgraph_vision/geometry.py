@@ -1,4 +1,5 @@
-"""Grasp-rectangle geometry shared by the VMRD reader, the writer, the generator and augmentation.
+"""Grasp-rectangle geometry shared by the VMRD reader, the writer, the generator and augmentation,
+and heights above the table from a depth image.
 
 Coordinates are pixel indices (pixel ``c`` is centred at ``c``), angles are degrees in (-90, 90].
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["corners_to_grasps", "grasps_to_corners", "normalize_angle"]
+__all__ = ["corners_to_grasps", "grasps_to_corners", "normalize_angle", "table_heights"]
 
 
 def normalize_angle(theta):
@@ -97,3 +98,62 @@ def grasps_to_corners(grasps: np.ndarray) -> np.ndarray:
     c = g[:, :2]
     pts = np.stack([c - u - v, c + u - v, c + u + v, c - u + v], axis=1)
     return pts.reshape(-1, 8)
+
+
+def table_heights(depth, intrinsics, table_plane) -> np.ndarray:
+    """The height above the table of the point seen at each pixel of a depth image.
+
+    Parameters
+    ----------
+    depth : array_like
+        [H, W] metres along the optical axis (the camera frame's Z), 0 (or less, or not
+        finite) where there is no reading.
+    intrinsics : (float, float, float, float)
+        ``fx, fy, cx, cy`` in pixels: pixel ``(u, v)`` of depth ``z`` is the camera-frame
+        point ``((u - cx) z / fx, (v - cy) z / fy, z)`` (x right, y down, z forward).
+    table_plane : (float, float, float, float)
+        ``(a, b, c, d)``: the table top is ``a X + b Y + c Z + d = 0`` in the camera frame,
+        ``(a, b, c)`` its unit normal pointing up (away from the table, towards the camera).
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 [H, W]: metres above the table top (negative below it), NaN where there is
+        no reading.
+
+    Raises
+    ------
+    ValueError
+        If ``depth`` is not 2-D, ``intrinsics`` not four numbers with non-zero focal lengths,
+        or ``table_plane`` not four numbers with a unit normal.
+
+    Examples
+    --------
+    A camera 1 m above the table looking straight down sees a 10 cm block:
+
+    >>> depth = np.full((2, 3), 1.0); depth[0, 0] = 0.9; depth[1, 2] = 0.0
+    >>> table_heights(depth, (100.0, 100.0, 1.0, 0.5), (0.0, 0.0, -1.0, 1.0)).round(3)
+    array([[0.1, 0. , 0. ],
+           [0. , 0. , nan]])
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"depth: expected a 2-D array [H, W], got shape {z.shape}")
+    try:
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        a, b, c, d = (float(v) for v in table_plane)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"intrinsics and table_plane must be four numbers each; got {intrinsics!r} and "
+            f"{table_plane!r}"
+        ) from None
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx != 0 and fy != 0):
+        raise ValueError(f"intrinsics: finite fx, fy, cx, cy with fx, fy != 0; got {intrinsics!r}")
+    if not (np.isfinite([a, b, c, d]).all() and abs(np.hypot(np.hypot(a, b), c) - 1.0) < 1e-3):
+        raise ValueError(f"table_plane: (a, b, c) must be a unit normal; got {table_plane!r}")
+    height, width = z.shape
+    u = np.arange(width, dtype=np.float64)[None, :]
+    v = np.arange(height, dtype=np.float64)[:, None]
+    out = (a * (u - cx) / fx + b * (v - cy) / fy + c) * z + d
+    out[~(np.isfinite(z) & (z > 0))] = np.nan
+    return out

@@ -91,6 +91,13 @@ def configure_task(parser: argparse.ArgumentParser) -> None:
         "exists (score, the default), or every detection certain as closed does (none; "
         "detections then from 0.5 unless --score-threshold says otherwise)",
     )
+    parser.add_argument(
+        "--removal",
+        choices=("height", "risk"),
+        help="--policy careful: when no plan reaches its floor, remove the highest object over "
+        "the target, read from depth (height, the default; risk without depth), or the "
+        "likeliest clean removal by the relations (risk)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -118,8 +125,9 @@ def _check_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--max-looks is an option of --policy careful, not {args.policy}")
         if not 0 <= args.max_looks <= MAX_LOOKS:
             raise UsageError(f"--max-looks {args.max_looks}: must be 0 to {MAX_LOOKS}")
-    if args.existence is not None and args.policy != "careful":
-        raise UsageError(f"--existence is an option of --policy careful, not {args.policy}")
+    for flag in ("existence", "removal"):
+        if getattr(args, flag) is not None and args.policy != "careful":
+            raise UsageError(f"--{flag} is an option of --policy careful, not {args.policy}")
     if args.json is not None:  # every episode would run, then the results be lost
         check_output_path(args.json, "--json")
     check_model(args)
@@ -147,6 +155,7 @@ def run_task(args: argparse.Namespace) -> int:
         sensor=args.sensor,
         max_looks=args.max_looks,
         existence=None if args.existence is None else args.existence == "score",
+        removal=args.removal,
     )
     summary["model"] = args.model if args.policy != "oracle" else None
     print(summary_table([summary]))

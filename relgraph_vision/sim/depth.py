@@ -48,6 +48,13 @@ class Observation:
     table_plane: tuple[float, float, float, float]
     view: int = 0
 
+    def heights(self) -> np.ndarray:
+        """Metres above the table top of the point seen at each pixel (NaN where the depth
+        has no reading): :func:`relgraph_vision.geometry.table_heights` of this look."""
+        from relgraph_vision.geometry import table_heights
+
+        return table_heights(self.depth, self.intrinsics, self.table_plane)
+
 
 @dataclass(frozen=True)
 class DepthNoise:

@@ -25,8 +25,10 @@ __all__ = [
     "CAREFUL_FLOOR",
     "CAREFUL_LOOK_VALUE",
     "CAREFUL_THRESHOLD",
+    "HEIGHT_WINDOW",
     "OUTCOMES",
     "POLICIES",
+    "REMOVALS",
     "SENSORS",
     "CarefulPolicy",
     "ClosedLoopPolicy",
@@ -66,6 +68,12 @@ CAREFUL_THRESHOLD = 0.05
 #: The value (rise in expected success, ``relgraph.uncertain_pairs``) that makes a pair on the
 #: careful policy's plan worth a closer look.
 CAREFUL_LOOK_VALUE = 0.05
+#: How the careful policy chooses a removal when no plan reaches its floor: ``"height"``, the
+#: highest object over the target (depth needed; without it, ``"risk"``), or ``"risk"``, the
+#: likeliest clean removal by the relation probabilities.
+REMOVALS = ("height", "risk")
+#: Half the side, in pixels, of the window of depth readings whose median is a grasp's height.
+HEIGHT_WINDOW = 2
 
 
 # -- decisions and policies ------------------------------------------------------------------
@@ -210,6 +218,75 @@ def _safest(
     return scene.objects[best]
 
 
+def _grasp_height(heights: np.ndarray, grasp: relgraph.Grasp) -> float | None:
+    """The height above the table at ``grasp``'s centre: the median of the readings within
+    :data:`HEIGHT_WINDOW` pixels of it; None where there is none."""
+    h, w = heights.shape
+    u, v = int(round(grasp.x)), int(round(grasp.y))
+    r = HEIGHT_WINDOW
+    window = heights[max(0, v - r) : max(0, v + r + 1), max(0, u - r) : max(0, u + r + 1)]
+    readings = window[np.isfinite(window)]
+    return float(np.median(readings)) if readings.size else None
+
+
+def _overlaps(a: relgraph.SceneObject, b: relgraph.SceneObject) -> bool:
+    """Whether the boxes of ``a`` and ``b`` share any area."""
+    if a.bbox is None or b.bbox is None:
+        return False
+    return min(a.bbox[2], b.bbox[2]) > max(a.bbox[0], b.bbox[0]) and min(
+        a.bbox[3], b.bbox[3]
+    ) > max(a.bbox[1], b.bbox[1])
+
+
+def highest_over(
+    scene: relgraph.Scene, heights: np.ndarray, goal: relgraph.SceneObject | None = None
+) -> relgraph.SceneObject | None:
+    """The detection whose best grasp is highest above the table, among those whose box
+    overlaps ``goal``'s (every detection when ``goal`` is None, or when none overlaps).
+
+    What rests on an object lies higher than it, so the highest object over the target is the
+    one least likely to carry another: the careful policy's removal when no plan reaches its
+    floor (``removal="height"``). Only detections with a grasp count (a pick needs one), the
+    target among them; a grasp's height is the median reading within :data:`HEIGHT_WINDOW`
+    pixels of its centre; ties go to the higher score.
+
+    Parameters
+    ----------
+    scene : relgraph.Scene
+        Detections in the image of ``heights``.
+    heights : numpy.ndarray
+        [H, W] metres above the table, NaN where the depth has no reading
+        (:func:`relgraph_vision.geometry.table_heights`, ``Observation.heights()``).
+    goal : relgraph.SceneObject, optional
+        The target's detection.
+
+    Returns
+    -------
+    relgraph.SceneObject or None
+        None when no detection with a grasp has a reading at its grasp.
+
+    Examples
+    --------
+    >>> def seen(name, box, x, y):
+    ...     grasp = relgraph.Grasp(x=x, y=y, w=4, h=2, theta=0)
+    ...     return relgraph.SceneObject(id=name, label=name, bbox=box, grasps=(grasp,))
+    >>> scene = relgraph.Scene(objects=[seen("tape", (0, 0, 8, 8), 4, 4),
+    ...     seen("box", (4, 4, 12, 12), 8, 8), seen("cup", (20, 20, 30, 30), 25, 25)])
+    >>> heights = np.zeros((32, 32)); heights[6:11, 6:11] = 0.05; heights[22:28, 22:28] = 0.1
+    >>> highest_over(scene, heights, scene.get("tape")).id, highest_over(scene, heights).id
+    ('box', 'cup')
+    """
+    graspable = [o for o in scene.objects if o.grasps]
+    if goal is not None:
+        graspable = [o for o in graspable if o.id == goal.id or _overlaps(o, goal)] or graspable
+    best, key = None, None
+    for obj in graspable:
+        height = _grasp_height(heights, max(obj.grasps, key=lambda g: g.score))
+        if height is not None and (key is None or (height, obj.score) > key):
+            best, key = obj, (height, obj.score)
+    return best
+
+
 class OraclePolicy:
     """Plans on the true scene before every pick and picks its first step (perfect perception).
 
@@ -240,6 +317,12 @@ class OraclePolicy:
         return Decision(truth.get(step.object_id), truth, plan, f"plan step 1 of {len(plan.steps)}")
 
 
+def _heights(seen: Any) -> np.ndarray | None:
+    """``seen.heights()`` of an observation with intrinsics and a table plane, else None."""
+    heights = getattr(seen, "heights", None)
+    return heights() if callable(heights) else None
+
+
 class _Detecting:
     """A policy that looks with the network: observe, then ``relgraph_vision.detect``.
 
@@ -268,9 +351,12 @@ class _Detecting:
         self.sensor = sensor
         self.target = ""
         self._sensor = "rgb"
+        #: Heights above the table of the last look's pixels (rgbd only), else None.
+        self._heights: np.ndarray | None = None
 
     def reset(self, world: World, target: str) -> None:
         self.target = target
+        self._heights = None
         self._sensor = self.sensor if self.sensor is not None else default_sensor(world)
         if self._sensor == "rgbd" and not callable(getattr(world, "observe_rgbd", None)):
             raise ValueError(
@@ -281,8 +367,10 @@ class _Detecting:
     def _look(self, world: World) -> tuple[np.ndarray, relgraph.Scene]:
         if self._sensor == "rgbd":
             seen = world.observe_rgbd()  # type: ignore[attr-defined]
+            self._heights = _heights(seen)
             return seen.rgb, self._detect(seen.rgb, seen.depth)
         image = world.observe()
+        self._heights = None
         return image, self._detect(image, None)
 
     def _detect(self, image: np.ndarray, depth: np.ndarray | None) -> relgraph.Scene:
@@ -423,16 +511,27 @@ class CarefulPolicy(_Detecting):
        ``max_looks`` defaults to 0. Objects that the closer view cuts off are left out of its
        plan; what rests on the target lies at the target, in the middle of that view.
     3. **A pick it can stand behind.** When the plan reaches the floor it picks the plan's
-       first step. When not, even after its looks, it removes a safe non-target object (risk
-       1 − Π (1 − score_k · P(k on x)) at most 1 − floor): of those, the likeliest clean
-       removal, the highest score × (1 − risk), since a detection of nothing removes nothing
-       and a failed grasp brings the episode's end nearer; clearing the pile uncovers the
-       target and changes what the next look sees. When no other object is that safe it
-       takes the safest one, or the target when the target is safer still: it never takes a
-       pick whose own risk exceeds 1 − floor while a safer one exists.
+       first step. When not, even after its looks, it removes an object, chosen by
+       ``removal``:
 
-    Without the target detected it removes an object by the same rule; it takes no closer
-    look, having nothing to centre it on.
+       - ``"height"`` (the default; it needs depth, so with ``sensor="rgbd"``): **the
+         highest object over the target** (:func:`highest_over`): of the detections with a
+         grasp whose box overlaps the target's, the target included, the one whose grasp is
+         highest above the table, read from the depth image and the table plane. What rests
+         on an object lies higher than it, so this takes the top of the pile over the target
+         first and the target when it is on top. Measured on 199 piles with v4.1 it lifts
+         success from 70.9 % to 78.4 % (docs/sim.md, "Results"). Without depth, or when no
+         such detection has a depth reading at its grasp, the ``"risk"`` rule decides.
+       - ``"risk"``: a safe non-target object (risk 1 − Π (1 − score_k · P(k on x)) at most
+         1 − floor): of those, the likeliest clean removal, the highest score × (1 − risk),
+         since a detection of nothing removes nothing and a failed grasp brings the
+         episode's end nearer; clearing the pile uncovers the target and changes what the
+         next look sees. When no other object is that safe it takes the safest one, or the
+         target when the target is safer still: it never takes a pick whose own risk exceeds
+         1 − floor while a safer one exists.
+
+    Without the target detected it removes an object by the same rule (by height: the highest
+    object in the image); it takes no closer look, having nothing to centre it on.
 
     Parameters
     ----------
@@ -458,12 +557,17 @@ class CarefulPolicy(_Detecting):
         (``existence="score"``). False plans as ``closed`` does, every detection above the
         threshold certain (``existence=None``), its closer looks and removal rule unchanged:
         the closer looks measured without the existence probabilities.
+    removal : {"height", "risk"}, default "height"
+        How it chooses a removal when no plan reaches the floor (3. above); ``"height"``
+        falls back to ``"risk"`` where there is no depth.
 
     Examples
     --------
     >>> policy = CarefulPolicy()
     >>> policy.floor, policy.score_threshold, policy.max_looks, policy.look_budget
     (0.9, 0.05, 0, 2)
+    >>> policy.removal
+    'height'
     """
 
     name = "careful"
@@ -479,15 +583,19 @@ class CarefulPolicy(_Detecting):
         look_budget: int = 2,
         look_value: float = CAREFUL_LOOK_VALUE,
         existence: bool = True,
+        removal: str = "height",
     ) -> None:
         if not isinstance(existence, bool):
             raise ValueError(f"existence must be True or False; got {existence!r}")
+        if removal not in REMOVALS:
+            raise ValueError(f"removal must be one of {', '.join(REMOVALS)}; got {removal!r}")
         if score_threshold is None:
             score_threshold = CAREFUL_THRESHOLD if existence else 0.5
         super().__init__(
             model=model, min_success=min_success, score_threshold=score_threshold, sensor=sensor
         )
         self.existence = existence
+        self.removal = removal
         for label, value in (("max_looks", max_looks), ("look_budget", look_budget)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"{label} must be an int >= 0; got {value!r}")
@@ -577,6 +685,7 @@ class CarefulPolicy(_Detecting):
                 break
             notes.append(f"looked closer ({why})")
             image, scene, goal, view = seen.rgb, near, near_goal, seen.view
+            self._heights = _heights(seen) if self._sensor == "rgbd" else None
             plan = self._plan(scene, goal)
         head = "; ".join(notes) + ": " if notes else ""
         if plan.min_success_met:
@@ -599,10 +708,20 @@ class CarefulPolicy(_Detecting):
     ) -> tuple[relgraph.SceneObject | None, str]:
         """The pick when no plan to ``goal`` (None: the target unseen) reaches the floor, and why.
 
-        Among the other objects whose risk is at most 1 - floor, the likeliest clean removal:
+        By height (``removal="height"`` and the look had depth): :func:`highest_over` the
+        goal. Otherwise (or when no detection has a reading at its grasp), by risk: among the
+        other objects whose risk is at most 1 - floor, the likeliest clean removal:
         the highest score x (1 - risk), since a detection that is not there removes nothing and
         a failed grasp counts towards the episode's end; when none is that safe, the safest
         (lowest risk), or the target itself when it is safer than that one."""
+        if self.removal == "height" and self._heights is not None:
+            highest = highest_over(scene, self._heights, goal)
+            if highest is not None:
+                if goal is None:
+                    return highest, "highest object"
+                if highest.id == goal.id:
+                    return highest, f"{self.target} is the highest over itself"
+                return highest, f"highest over the {self.target}"
         others = [x for x, o in enumerate(scene.objects) if goal is None or o.id != goal.id]
         risk = _risks(scene, existence=self.existence) if scene.objects else np.zeros(0)
         safe = [x for x in others if risk[x] <= 1.0 - self.floor]
@@ -637,12 +756,13 @@ def make_policy(
     sensor: str | None = None,
     max_looks: int | None = None,
     existence: bool | None = None,
+    removal: str | None = None,
 ) -> Policy:
     """The policy called ``name`` (one of :data:`POLICIES`); ``sensor`` (one of
     :data:`SENSORS`, None = the world's default) and ``score_threshold`` (None = the policy's
     default: 0.5, and :data:`CAREFUL_THRESHOLD` for ``careful``) are for the detecting policies,
-    ``max_looks`` (None = its default, 0: no closer look) and ``existence`` (None = its
-    default, True) for ``careful`` alone.
+    ``max_looks`` (None = its default, 0: no closer look), ``existence`` (None = its
+    default, True) and ``removal`` (None = its default, ``"height"``) for ``careful`` alone.
 
     Examples
     --------
@@ -662,7 +782,7 @@ def make_policy(
     if name not in _POLICY_CLASSES:
         raise ValueError(f"unknown policy {name!r}; policies are {', '.join(POLICIES)}")
     check_sensor(sensor)
-    for option, value in (("max_looks", max_looks), ("existence", existence)):
+    for option, value in (("max_looks", max_looks), ("existence", existence), ("removal", removal)):
         if value is not None and name != "careful":
             raise ValueError(f"{option} is an option of the careful policy, not of {name!r}")
     if name == "oracle":
@@ -674,6 +794,8 @@ def make_policy(
         options["max_looks"] = max_looks
     if existence is not None:
         options["existence"] = existence
+    if removal is not None:
+        options["removal"] = removal
     return _POLICY_CLASSES[name](**options)
 
 
@@ -943,6 +1065,7 @@ def run_episodes(
     sensor: str | None = None,
     max_looks: int | None = None,
     existence: bool | None = None,
+    removal: str | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` task episodes of ``policy`` and summarise them.
 
@@ -989,6 +1112,9 @@ def run_episodes(
     existence : bool, optional
         Whether ``careful`` plans with the scores as existence probabilities (None: its
         default, True); refused for the other policies.
+    removal : {"height", "risk"}, optional
+        How ``careful`` removes an object when no plan reaches its floor (None: its default,
+        ``"height"``); refused for the other policies.
 
     Returns
     -------
@@ -997,7 +1123,7 @@ def run_episodes(
         of the piles that could not be built), ``seed``, ``target``, ``size``,
         ``min_success``, ``options`` (the policy's settings, its defaults included:
         ``score_threshold``, ``sensor``, and for ``careful`` ``floor``, ``max_looks``,
-        ``look_budget``, ``look_value``, ``existence``),
+        ``look_budget``, ``look_value``, ``existence``, ``removal``),
         ``success_rate`` (target picked, no collapse), ``collapse_rate``, ``failed_grasp_rate``
         (failed grasps / attempted picks), ``mean_picks``, ``mean_picks_oracle`` (the oracle on
         the same piles), ``mean_looks`` (images a policy took per episode),
@@ -1043,6 +1169,7 @@ def run_episodes(
         sensor=sensor,
         max_looks=max_looks,
         existence=existence,
+        removal=removal,
     )
     oracle = OraclePolicy(min_success=min_success)
     options: dict[str, Any] = {"mode": "stack", "size": size, "n_objects": n_objects}
@@ -1105,7 +1232,7 @@ def run_episodes(
 def _settings(policy: Policy) -> dict[str, Any]:
     """The settings a policy ran with, defaults included, for a table's JSON."""
     names = ("score_threshold", "sensor", "floor", "max_looks", "look_budget", "look_value",
-             "existence")  # fmt: skip
+             "existence", "removal")  # fmt: skip
     return {k: getattr(policy, k) for k in names if hasattr(policy, k)}
 
 

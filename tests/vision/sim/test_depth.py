@@ -84,6 +84,7 @@ def test_one_observation_is_pixel_for_pixel_with_the_image():
     points = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=-1)
     a, b, c, d = look.table_plane
     height = points @ np.array([a, b, c]) + d  # metres above the table
+    np.testing.assert_allclose(look.heights(), height, atol=1e-9)
     table, objects = look.segmentation == 0, look.segmentation > 0
     assert np.abs(height[table]).max() < 1e-4
     assert np.median(height[objects]) > 0.003

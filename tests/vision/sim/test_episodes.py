@@ -479,6 +479,8 @@ def _one_line(capsys, *words):
         (["--policy", "careful", "--max-looks", "11"], ["--max-looks 11", "0 to 10"]),
         (["--existence", "none"], ["--existence", "--policy careful", "not closed"]),
         (["--policy", "careful", "--existence", "maybe"], ["--existence", "maybe"]),
+        (["--removal", "risk"], ["--removal", "--policy careful", "not closed"]),
+        (["--policy", "careful", "--removal", "lowest"], ["--removal", "lowest"]),
     ],
 )
 def test_task_bad_arguments_exit_2_with_one_line(argv, words, capsys):
@@ -775,7 +777,96 @@ def test_task_json_records_the_policys_settings(two_views, monkeypatch):
         "look_budget": 2,
         "look_value": 0.05,
         "existence": False,
+        "removal": "height",
     }
     closed = run_episodes("flat", "closed", 1, 0, score_threshold=0.3, **options)
     assert closed["options"] == {"score_threshold": 0.3, "sensor": "rgb"}
     assert run_episodes("flat", "oracle", 1, 0, **options)["options"] == {}
+
+
+# --- careful: the removal by height ------------------------------------------------------------
+def _grasped(scene: relgraph.Scene, at: dict[str, tuple[float, float]]) -> relgraph.Scene:
+    """``scene`` with one grasp on each object named in ``at``, centred where it says."""
+    objects = [
+        o.model_copy(
+            update={"grasps": (relgraph.Grasp(x=at[o.id][0], y=at[o.id][1], w=4, h=2, theta=0),)}
+        )
+        if o.id in at
+        else o
+        for o in scene.objects
+    ]
+    return scene.model_copy(update={"objects": objects})
+
+
+class HeightWorld(ScriptedWorld):
+    """A scripted world with a depth camera looking straight down from 0.5 m: ``heights``
+    [32, 32] metres above the table (NaN: no reading) are what it sees."""
+
+    def __init__(self, results, heights):
+        super().__init__(results)
+        self.heights = heights
+
+    def observe_rgbd(self):
+        depth = np.where(np.isnan(self.heights), 0.0, 0.5 - np.nan_to_num(self.heights))
+        look = _observation()
+        return type(look)(**{**look.__dict__, "depth": depth.astype(np.float32)})
+
+
+#: FAR with a grasp on each object: at the tape's corner, the box's and the cup's centres.
+GRASPED = {"tape-far": (1, 1), "box-far": (5, 5), "cup-far": (25, 25)}
+
+
+def test_highest_over_takes_the_top_of_the_pile_over_the_target():
+    """Among the detections with a grasp overlapping the target, the highest grasp wins (the
+    target included); an object off the target does not count, one without a grasp neither;
+    ties go to the higher score; no reading anywhere gives None."""
+    from relgraph_vision.sim.episodes import highest_over
+
+    scene = _grasped(FAR, {"tape-far": (1, 1), "box-far": (5, 5), "cup-far": (25, 25)})
+    heights = np.zeros((32, 32))
+    heights[0:4, 0:4], heights[22:29, 22:29] = 0.02, 0.3
+    heights[3:8, 3:8] = 0.04  # the box's top, over the tape
+    tape = scene.get("tape-far")
+    assert highest_over(scene, heights, tape).id == "box-far"
+    assert highest_over(scene, heights).id == "cup-far"  # no target: the whole image
+    heights[0:3, 0:3] = 0.06  # most of the tape's window
+    assert highest_over(scene, heights, tape).id == "tape-far"
+    no_box_grasp = _grasped(FAR, {"tape-far": (1, 1), "cup-far": (25, 25)})
+    heights[0:3, 0:3] = 0.01
+    assert highest_over(no_box_grasp, heights, tape).id == "tape-far"
+    level = np.full((32, 32), 0.03)
+    unsure = _grasped(_unsure({}, (0.9, 0.95, 0.9), FAR_BOXES), GRASPED)
+    assert highest_over(unsure, level, unsure.get("tape-far")).id == "box-far"  # 0.95 > 0.9
+    assert highest_over(scene, np.full((32, 32), np.nan), tape) is None
+
+
+def test_careful_by_height_removes_the_highest_object_over_the_target(two_views):
+    """No plan reaches the floor: with depth it removes the box lying high over the tape
+    (by risk it removed the cup beside the pile); the tape itself once it is the highest;
+    without depth, or with removal="risk", the likeliest clean removal as before."""
+    two_views[1]["far"] = _grasped(FAR, GRASPED)
+    heights = np.zeros((32, 32))
+    heights[3:8, 3:8] = 0.05  # the box's top, over the tape
+    heights[22:28, 22:28] = 0.10  # the cup beside the pile is taller, but not over the tape
+    policy = CarefulPolicy(sensor="rgbd")
+    world = HeightWorld([MISS], heights)
+    policy.reset(world, "tape")
+    decision = policy.decide(world)
+    assert decision.obj.id == "box-far" and decision.note.endswith("highest over the tape")
+    two_views[1]["far"] = _grasped(FAR, {"tape-far": (1, 1), "cup-far": (25, 25)})
+    decision = policy.decide(world)
+    assert decision.obj.id == "tape-far" and "tape is the highest over itself" in decision.note
+    two_views[1]["far"] = _grasped(FAR, GRASPED)
+    for options, world in (
+        ({"sensor": "rgbd", "removal": "risk"}, HeightWorld([MISS], heights)),
+        ({"sensor": "rgb"}, HeightWorld([MISS], heights)),
+        ({"sensor": "rgbd"}, HeightWorld([MISS], np.full((32, 32), np.nan))),
+    ):
+        policy = CarefulPolicy(**options)
+        policy.reset(world, "tape")
+        decision = policy.decide(world)
+        assert decision.obj.id == "cup-far" and "likeliest clean removal" in decision.note
+    with pytest.raises(ValueError, match="removal must be one of height, risk"):
+        CarefulPolicy(removal="lowest")
+    with pytest.raises(ValueError, match="removal is an option of the careful policy"):
+        make_policy("closed", removal="risk")
