@@ -25,6 +25,7 @@ __all__ = [
     "CAREFUL_FLOOR",
     "CAREFUL_LOOK_VALUE",
     "CAREFUL_THRESHOLD",
+    "HEIGHT_GRASP_SCORE",
     "HEIGHT_WINDOW",
     "OUTCOMES",
     "POLICIES",
@@ -74,6 +75,9 @@ CAREFUL_LOOK_VALUE = 0.05
 REMOVALS = ("height", "risk")
 #: Half the side, in pixels, of the window of depth readings whose median is a grasp's height.
 HEIGHT_WINDOW = 2
+#: The grasps the removal by height weighs: those scored at least this (a detection with none
+#: is weighed by its best grasp).
+HEIGHT_GRASP_SCORE = 0.5
 
 
 # -- decisions and policies ------------------------------------------------------------------
@@ -241,14 +245,17 @@ def _overlaps(a: relgraph.SceneObject, b: relgraph.SceneObject) -> bool:
 def highest_over(
     scene: relgraph.Scene, heights: np.ndarray, goal: relgraph.SceneObject | None = None
 ) -> relgraph.SceneObject | None:
-    """The detection whose best grasp is highest above the table, among those whose box
-    overlaps ``goal``'s (every detection when ``goal`` is None, or when none overlaps).
+    """The highest grasp above the table over ``goal``: the detection it belongs to, holding
+    that one grasp, among the detections whose box overlaps ``goal``'s (every detection when
+    ``goal`` is None, or when none overlaps).
 
-    What rests on an object lies higher than it, so the highest object over the target is the
-    one least likely to carry another: the careful policy's removal when no plan reaches its
-    floor (``removal="height"``). Only detections with a grasp count (a pick needs one), the
-    target among them; a grasp's height is the median reading within :data:`HEIGHT_WINDOW`
-    pixels of its centre; ties go to the higher score.
+    What rests on an object lies higher than it, so the highest grasp over the target takes
+    the object least likely to carry another: the careful policy's removal when no plan
+    reaches its floor (``removal="height"``). Every grasp scored at least
+    :data:`HEIGHT_GRASP_SCORE` counts (a detection with none such, its best grasp), the
+    target's too; a grasp's height is the median reading within :data:`HEIGHT_WINDOW` pixels
+    of its centre; ties go to the higher detection score, then grasp score. The detection is
+    returned with that grasp alone, so that a pick goes through it.
 
     Parameters
     ----------
@@ -263,28 +270,34 @@ def highest_over(
     Returns
     -------
     relgraph.SceneObject or None
-        None when no detection with a grasp has a reading at its grasp.
+        None when no grasp of those detections has a reading at its centre.
 
     Examples
     --------
-    >>> def seen(name, box, x, y):
-    ...     grasp = relgraph.Grasp(x=x, y=y, w=4, h=2, theta=0)
-    ...     return relgraph.SceneObject(id=name, label=name, bbox=box, grasps=(grasp,))
-    >>> scene = relgraph.Scene(objects=[seen("tape", (0, 0, 8, 8), 4, 4),
-    ...     seen("box", (4, 4, 12, 12), 8, 8), seen("cup", (20, 20, 30, 30), 25, 25)])
-    >>> heights = np.zeros((32, 32)); heights[6:11, 6:11] = 0.05; heights[22:28, 22:28] = 0.1
-    >>> highest_over(scene, heights, scene.get("tape")).id, highest_over(scene, heights).id
-    ('box', 'cup')
+    >>> def seen(name, box, *centres):
+    ...     grasps = tuple(relgraph.Grasp(x=x, y=y, w=4, h=2, theta=0) for x, y in centres)
+    ...     return relgraph.SceneObject(id=name, label=name, bbox=box, grasps=grasps)
+    >>> scene = relgraph.Scene(objects=[seen("tape", (0, 0, 8, 8), (4, 4)),
+    ...     seen("box", (4, 4, 12, 12), (6, 6), (10, 10)), seen("cup", (20, 20, 30, 30), (25, 25))])
+    >>> heights = np.zeros((32, 32)); heights[8:13, 8:13] = 0.05; heights[22:28, 22:28] = 0.1
+    >>> box = highest_over(scene, heights, scene.get("tape"))
+    >>> box.id, (box.grasps[0].x, box.grasps[0].y), highest_over(scene, heights).id
+    ('box', (10.0, 10.0), 'cup')
     """
     graspable = [o for o in scene.objects if o.grasps]
     if goal is not None:
         graspable = [o for o in graspable if o.id == goal.id or _overlaps(o, goal)] or graspable
     best, key = None, None
     for obj in graspable:
-        height = _grasp_height(heights, max(obj.grasps, key=lambda g: g.score))
-        if height is not None and (key is None or (height, obj.score) > key):
-            best, key = obj, (height, obj.score)
-    return best
+        weighed = [g for g in obj.grasps if g.score >= HEIGHT_GRASP_SCORE]
+        for grasp in weighed or [max(obj.grasps, key=lambda g: g.score)]:
+            height = _grasp_height(heights, grasp)
+            if height is not None and (key is None or (height, obj.score, grasp.score) > key):
+                best, key = (obj, grasp), (height, obj.score, grasp.score)
+    if best is None:
+        return None
+    obj, grasp = best
+    return obj.model_copy(update={"grasps": (grasp,)})
 
 
 class OraclePolicy:
@@ -515,13 +528,13 @@ class CarefulPolicy(_Detecting):
        ``removal``:
 
        - ``"height"`` (the default; it needs depth, so with ``sensor="rgbd"``): **the
-         highest object over the target** (:func:`highest_over`): of the detections with a
-         grasp whose box overlaps the target's, the target included, the one whose grasp is
-         highest above the table, read from the depth image and the table plane. What rests
-         on an object lies higher than it, so this takes the top of the pile over the target
-         first and the target when it is on top. Measured on 199 piles with v4.1 it lifts
-         success from 70.9 % to 78.4 % (docs/sim.md, "Results"). Without depth, or when no
-         such detection has a depth reading at its grasp, the ``"risk"`` rule decides.
+         highest grasp over the target** (:func:`highest_over`): of the grasps (scored at
+         least 0.5) of the detections whose box overlaps the target's, the target's included,
+         the one highest above the table, read from the depth image and the table plane; it
+         picks that detection through that grasp. What rests on an object lies higher than
+         it, so this takes the top of the pile over the target first and the target when it
+         is on top (docs/sim.md, "Results", for what it measured). Without depth, or when no
+         such grasp has a depth reading, the ``"risk"`` rule decides.
        - ``"risk"``: a safe non-target object (risk 1 − Π (1 − score_k · P(k on x)) at most
          1 − floor): of those, the likeliest clean removal, the highest score × (1 − risk),
          since a detection of nothing removes nothing and a failed grasp brings the

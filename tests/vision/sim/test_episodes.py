@@ -840,6 +840,32 @@ def test_highest_over_takes_the_top_of_the_pile_over_the_target():
     assert highest_over(scene, np.full((32, 32), np.nan), tape) is None
 
 
+def test_highest_over_weighs_every_good_grasp_and_returns_the_one_to_pick_by():
+    """A detection's grasps scored >= 0.5 all count: the box's second grasp, on its high end,
+    wins and is the only grasp of the object returned (the caller's scene is unchanged); a
+    grasp scored below 0.5 counts only when the detection has no better one."""
+    from relgraph_vision.sim.episodes import highest_over
+
+    def grasp(x, y, score=1.0):
+        return relgraph.Grasp(x=x, y=y, w=4, h=2, theta=0, score=score)
+
+    box = relgraph.SceneObject(
+        id="box", label="box", bbox=(4, 4, 14, 14), grasps=(grasp(6, 6), grasp(12, 12, 0.6))
+    )
+    tape = relgraph.SceneObject(id="tape", label="tape", bbox=(0, 0, 10, 10), grasps=(grasp(3, 3),))
+    scene = relgraph.Scene(objects=[tape, box])
+    heights = np.zeros((32, 32))
+    heights[0:6, 0:6], heights[9:16, 9:16] = 0.02, 0.06  # the tape's top, the box's high end
+    chosen = highest_over(scene, heights, tape)
+    assert chosen.id == "box" and chosen.grasps == (grasp(12, 12, 0.6),)
+    assert scene.get("box").grasps == box.grasps
+    weak = box.model_copy(update={"grasps": (grasp(6, 6), grasp(12, 12, 0.4))})
+    assert highest_over(relgraph.Scene(objects=[tape, weak]), heights, tape).id == "tape"
+    only_weak = box.model_copy(update={"grasps": (grasp(6, 6, 0.1), grasp(12, 12, 0.4))})
+    chosen = highest_over(relgraph.Scene(objects=[tape, only_weak]), heights, tape)
+    assert chosen.id == "box" and chosen.grasps == (grasp(12, 12, 0.4),)  # its best grasp
+
+
 def test_careful_by_height_removes_the_highest_object_over_the_target(two_views):
     """No plan reaches the floor: with depth it removes the box lying high over the tape
     (by risk it removed the cup beside the pile); the tape itself once it is the highest;
