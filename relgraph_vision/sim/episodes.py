@@ -43,6 +43,7 @@ __all__ = [
     "check_sensor",
     "default_sensor",
     "episode_target",
+    "highest_over",
     "make_policy",
     "run_episode",
     "run_episodes",
