@@ -226,7 +226,6 @@ def _safest(
 def _grasp_height(heights: np.ndarray, grasp: relgraph.Grasp) -> float | None:
     """The height above the table at ``grasp``'s centre: the median of the readings within
     :data:`HEIGHT_WINDOW` pixels of it; None where there is none."""
-    h, w = heights.shape
     u, v = int(round(grasp.x)), int(round(grasp.y))
     r = HEIGHT_WINDOW
     window = heights[max(0, v - r) : max(0, v + r + 1), max(0, u - r) : max(0, u + r + 1)]
@@ -365,12 +364,12 @@ class _Detecting:
         self.sensor = sensor
         self.target = ""
         self._sensor = "rgb"
-        #: Heights above the table of the last look's pixels (rgbd only), else None.
-        self._heights: np.ndarray | None = None
+        #: The last look's RGB-D observation (rgbd only), else None.
+        self._observation: Any = None
 
     def reset(self, world: World, target: str) -> None:
         self.target = target
-        self._heights = None
+        self._observation = None
         self._sensor = self.sensor if self.sensor is not None else default_sensor(world)
         if self._sensor == "rgbd" and not callable(getattr(world, "observe_rgbd", None)):
             raise ValueError(
@@ -380,11 +379,10 @@ class _Detecting:
 
     def _look(self, world: World) -> tuple[np.ndarray, relgraph.Scene]:
         if self._sensor == "rgbd":
-            seen = world.observe_rgbd()  # type: ignore[attr-defined]
-            self._heights = _heights(seen)
+            seen = self._observation = world.observe_rgbd()  # type: ignore[attr-defined]
             return seen.rgb, self._detect(seen.rgb, seen.depth)
         image = world.observe()
-        self._heights = None
+        self._observation = None
         return image, self._detect(image, None)
 
     def _detect(self, image: np.ndarray, depth: np.ndarray | None) -> relgraph.Scene:
@@ -699,7 +697,7 @@ class CarefulPolicy(_Detecting):
                 break
             notes.append(f"looked closer ({why})")
             image, scene, goal, view = seen.rgb, near, near_goal, seen.view
-            self._heights = _heights(seen) if self._sensor == "rgbd" else None
+            self._observation = seen if self._sensor == "rgbd" else None
             plan = self._plan(scene, goal)
         head = "; ".join(notes) + ": " if notes else ""
         if plan.min_success_met:
@@ -728,8 +726,9 @@ class CarefulPolicy(_Detecting):
         the highest score x (1 - risk), since a detection that is not there removes nothing and
         a failed grasp counts towards the episode's end; when none is that safe, the safest
         (lowest risk), or the target itself when it is safer than that one."""
-        if self.removal == "height" and self._heights is not None:
-            highest = highest_over(scene, self._heights, goal)
+        heights = _heights(self._observation) if self.removal == "height" else None
+        if heights is not None:
+            highest = highest_over(scene, heights, goal)
             if highest is not None:
                 if goal is None:
                     return highest, "highest object"
