@@ -1,13 +1,16 @@
 """Per-image latency of the ONNX export under onnxruntime against the torch network, 1 and 2 threads.
 
 Run: ``python benchmarks/bench_onnx.py [--model PATH] [--onnx PATH] [--images 4] [--repeats 5]
-[--world physics|flat]``. Exports ``--model`` (default: the shipped model; its paper-head
-network, ``export.paper_head_network``, when it reads masks) for 320 x 320 images unless
-``--onnx`` names an export, renders held-out scenes at 320 px (physics seed 104 or flat seed
-7), and times ``detect`` and ``relate`` (on ``detect``'s boxes) both ways, interleaved (torch,
-onnxruntime, torch, ...) so load drift hits both alike. Each figure is the median over images of
-the best of ``--repeats`` runs. Also prints the largest box and relation-probability differences.
-Prints a Markdown table for docs/performance.md.
+[--world physics|flat] [--sensor rgb|rgbd] [--paper-head]``. Exports ``--model`` (default: the
+shipped model, mask branch and pair network included; ``--paper-head``: its paper-head network,
+``export.paper_head_network``, as measured before the export covered the pair network) for
+320 x 320 images unless ``--onnx`` names an export, renders held-out scenes at 320 px (physics
+seed 104 with the simulated camera's noisy depth, or flat seed 7), and times ``detect`` and
+``relate`` (on ``detect``'s boxes) both ways, interleaved (torch, onnxruntime, torch, ...) so
+load drift hits both alike; with ``--sensor rgbd`` (the physics world's default) both take the
+depth image. Each figure is the median over images of the best of ``--repeats`` runs. Also
+prints the largest box and relation-probability differences. Prints a Markdown table for
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -28,14 +31,20 @@ from relgraph_vision import detect, export_onnx, load_model, load_onnx, relate
 from relgraph_vision.export import paper_head_network
 
 
-def _images(world: str, count: int) -> list[np.ndarray]:
+def _images(world: str, count: int) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """(image, depth in metres) of ``count`` held-out scenes; depth None in the flat world."""
     if world == "physics":
-        from relgraph_vision.sim.physics import physics_scene
+        from relgraph_vision.sim.physics import dataset_world
 
-        return [physics_scene(104, i, 320)[0] for i in range(count)]
+        views = []
+        for i in range(count):
+            with dataset_world(104, i, 320) as scene:
+                seen = scene.observe_rgbd()
+                views.append((seen.rgb, seen.depth))
+        return views
     from relgraph_vision.sim.flat import FlatWorld
 
-    return [FlatWorld(7, i).observe() for i in range(count)]
+    return [(FlatWorld(7, i).observe(), None) for i in range(count)]
 
 
 def _ms(fn) -> float:
@@ -60,10 +69,10 @@ def bench(model, onnx_path: Path, images, threads: int, repeats: int) -> dict[st
     session = load_onnx(onnx_path, threads=threads)
     rows: dict[str, list[float]] = {k: [] for k in ("torch", "onnx", "torch_rel", "onnx_rel")}
     box_diff = prob_diff = 0.0
-    for image in images:
+    for image, depth in images:
         with torch.inference_mode():
-            expected = detect(image, model)  # warm-up, and the reference
-        got = detect(image, session)
+            expected = detect(image, model, depth=depth)  # warm-up, and the reference
+        got = detect(image, session, depth=depth)
         given = _given(expected)
         if got.ids == expected.ids:
             boxes_a = np.array([o.bbox for o in expected.objects]).reshape(-1, 4)
@@ -73,10 +82,10 @@ def bench(model, onnx_path: Path, images, threads: int, repeats: int) -> dict[st
         else:
             box_diff = prob_diff = float("inf")  # different objects: no parity
         paths = {
-            "torch": partial(detect, image, model),
-            "onnx": partial(detect, image, session),
-            "torch_rel": partial(relate, image, model=model, **given),
-            "onnx_rel": partial(relate, image, model=session, **given),
+            "torch": partial(detect, image, model, depth=depth),
+            "onnx": partial(detect, image, session, depth=depth),
+            "torch_rel": partial(relate, image, model=model, depth=depth, **given),
+            "onnx_rel": partial(relate, image, model=session, depth=depth, **given),
         }
         best = dict.fromkeys(paths, float("inf"))
         for _ in range(repeats):  # interleaved: a busy spell slows every path alike
@@ -96,10 +105,21 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--world", choices=["physics", "flat"], default="physics")
+    parser.add_argument("--sensor", choices=["rgb", "rgbd"], help="default: rgbd for physics")
+    parser.add_argument(
+        "--paper-head", action="store_true", help="export and time the paper-head network"
+    )
     args = parser.parse_args()
+    sensor = args.sensor or ("rgbd" if args.world == "physics" else "rgb")
+    if sensor == "rgbd" and args.world == "flat":
+        parser.error("--sensor rgbd: the flat world has no depth camera")
 
-    model = paper_head_network(load_model(args.model))  # the export covers the paper's head
+    model = load_model(args.model)
+    if args.paper_head:
+        model = paper_head_network(model)
     images = _images(args.world, args.images)
+    if sensor == "rgb":
+        images = [(image, None) for image, _ in images]
     with tempfile.TemporaryDirectory() as tmp:
         onnx_path = Path(args.onnx) if args.onnx else Path(tmp) / "model.onnx"
         if not args.onnx:
@@ -115,7 +135,9 @@ def main() -> None:
     print(
         f"\n{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"torch {torch.__version__}, onnxruntime {onnxruntime.__version__}; "
-        f"{len(images)} {args.world} images at 320 px, best of {args.repeats}, median over images\n"
+        f"{len(images)} {args.world} images at 320 px, sensor {sensor}"
+        f"{', paper-head network' if args.paper_head else ''}, best of {args.repeats}, "
+        "median over images\n"
     )
     print(
         "| threads | detect: torch ms | onnxruntime ms | ratio | relate: torch ms | onnxruntime ms | ratio |"

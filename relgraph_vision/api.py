@@ -259,8 +259,8 @@ def detect(
     if is_onnx_model(model):  # an export: onnxruntime on the CPU, no torch
         if device is not None:
             raise ValueError(f"device={device!r}: an ONNX model runs on the CPU (onnxruntime)")
-        _ignore_unused_depth(False, [depth], stacklevel=3)  # the export reads no depth
-        return detect_onnx(image, model, score_threshold=score_threshold)
+        # the depth goes to an export that reads it; detect_onnx warns for one that does not
+        return detect_onnx(image, model, depth=depth, score_threshold=score_threshold)
     return _detect_arrays([image], [depth], [""], model, score_threshold, device, 1)[0]
 
 

@@ -1,4 +1,4 @@
-"""ONNX export of the whole network: detector, grasp head and relation head in one graph.
+"""ONNX export of the whole network: detector, masks, grasp head and relation head in one graph.
 
 ``export_onnx`` writes it; :mod:`relgraph_vision.onnx_runtime` runs it without PyTorch.
 """
@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
 from torchvision.ops import box_iou
@@ -22,15 +23,22 @@ from relgraph.guard import atomic_file
 
 from ._boxes import intersection_boxes, rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
+from .io import relation_fusion, relation_temperature, uses_depth
+from .pair_head import PairInputs, depth_planes, masks_touch
 from .relation_head import pair_probabilities, relation_matrix
 
 __all__ = [
+    "ONNX_DEPTH_INPUTS",
     "ONNX_INPUTS",
+    "ONNX_MASK_OUTPUTS",
     "ONNX_OPSET",
     "ONNX_OUTPUTS",
     "OnnxGraph",
     "export_onnx",
+    "onnx_input_names",
+    "onnx_output_names",
     "paper_head_network",
+    "paste_box_masks_traceable",
 ]
 
 #: The opset the export targets.
@@ -38,6 +46,9 @@ ONNX_OPSET = 17
 
 #: Graph input names, in order (see ``OnnxGraph.forward``).
 ONNX_INPUTS = ("image", "boxes", "box_labels", "box_scores", "relation_min_score")
+
+#: Inputs after ``ONNX_INPUTS`` of a graph whose relation head reads depth.
+ONNX_DEPTH_INPUTS = ("depth", "has_depth")
 
 #: Graph output names, in order (see ``OnnxGraph.forward``).
 ONNX_OUTPUTS = (
@@ -53,19 +64,52 @@ ONNX_OUTPUTS = (
     "grasp_object_box",
 )
 
+#: Outputs after ``ONNX_OUTPUTS`` of a graph with a mask branch.
+ONNX_MASK_OUTPUTS = ("det_masks",)
+
+
+def onnx_input_names(model: nn.Module) -> tuple[str, ...]:
+    """The input names of ``model``'s graph: ``ONNX_INPUTS``, then ``ONNX_DEPTH_INPUTS`` when
+    its relation head reads depth.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> onnx_input_names(build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64)))
+    ('image', 'boxes', 'box_labels', 'box_scores', 'relation_min_score', 'depth', 'has_depth')
+    """
+    return ONNX_INPUTS + (ONNX_DEPTH_INPUTS if uses_depth(model) else ())
+
+
+def onnx_output_names(model: nn.Module) -> tuple[str, ...]:
+    """The output names of ``model``'s graph: ``ONNX_OUTPUTS``, then ``ONNX_MASK_OUTPUTS``
+    when it has a mask branch."""
+    return ONNX_OUTPUTS + (ONNX_MASK_OUTPUTS if model.mask_head is not None else ())
+
 
 class OnnxGraph(nn.Module):
     """The network as one traceable function of a fixed-size image and optional given boxes.
 
-    It runs the network's own modules (transform, backbone, RPN, RoI heads, grasp head, MSFA,
-    relation head) the way ``RelGraphNet.forward`` does in eval mode. A traced graph holds no
-    Python branch or loop over data, so three steps take a fixed shape instead:
+    It runs the network's own modules (transform, backbone, RPN, RoI heads, mask branch, grasp
+    head, MSFA, relation head and its pair network) the way ``RelGraphNet.forward`` does in
+    eval mode. A traced graph holds no Python branch or loop over data, so five steps take a
+    fixed shape instead:
 
     - relations: the relation head scores every pair of ``max_boxes`` slots, filled with the
       detections scoring at least ``relation_min_score``, then the given ``boxes``, then
       padding; the graph marks the pairs the head answers at inference
-      (``RelationHead.candidate_pairs``: overlapping, not one object) and gives them their
-      probabilities, every other pair (0, 0, 1);
+      (``RelationHead.scored_pairs``: overlapping, not one object, and with ``contact_skip``
+      visible masks that touch) and gives them their probabilities, every other pair
+      (0, 0, 1);
+    - masks (a network with a mask branch): the mask branch runs on the slots, as
+      ``RelGraphNet.forward`` runs it on the detections it relates; each such detection's box
+      mask is pasted into the image (:func:`paste_box_masks_traceable`, all at once), every
+      other detection's mask is zeros;
+    - depth (a relation head that reads depth): the graph always takes a depth image and a
+      flag ``has_depth``; without it the depth planes are zeros, which give the pair network
+      the crops it sees with no depth at all, and the relations take the model's "rgb"
+      temperature and fusion instead of its "rgbd" ones (``io.sensor_relations``, as
+      ``detect`` applies them);
     - grasps: the ``pre_nms_top_n`` most confident cells above the score threshold are
       decoded; the greedy pass of the rotated NMS runs outside the graph, on the graph's
       pairwise suppression matrix (rotated IoU above the threshold, same label);
@@ -96,8 +140,10 @@ class OnnxGraph(nn.Module):
         box_labels: Tensor,
         box_scores: Tensor,
         relation_min_score: Tensor,
+        depth: Tensor | None = None,
+        has_depth: Tensor | None = None,
     ) -> tuple[Tensor, ...]:
-        """Detections, relations and grasp candidates of one image.
+        """Detections, masks, relations and grasp candidates of one image.
 
         Parameters
         ----------
@@ -112,17 +158,26 @@ class OnnxGraph(nn.Module):
             float32 [K] scores of the given boxes, for attaching grasps.
         relation_min_score : Tensor
             float32 scalar: detections scoring at least this take the first relation slots.
+        depth : Tensor, optional
+            float32 [H, W] metres aligned with the image, 0 or NaN where there is no reading.
+            Only (and always) with a relation head that reads depth.
+        has_depth : Tensor, optional
+            bool scalar, with ``depth``: False reads no depth at all (``depth`` is then not
+            looked at) and applies the "rgb" relation temperature and fusion, True the
+            "rgbd" ones.
 
         Returns
         -------
         tuple of Tensor
-            In ``ONNX_OUTPUTS`` order: ``det_boxes`` float [D, 4] (image pixels),
+            In ``onnx_output_names`` order: ``det_boxes`` float [D, 4] (image pixels),
             ``det_labels`` int64 [D], ``det_scores`` float [D]; ``relations`` float
             [S, S, 3] over the S = ``max_boxes`` slots; ``grasps`` float [G, 5] (image
             pixels, best first), ``grasp_scores`` float [G], ``grasp_labels`` int64 [G],
             ``grasp_suppress`` bool [G, G] ([a, b]: a and b overlap, same label),
             ``grasp_object_det`` int64 [G] (owner among the D detections, D for none),
-            ``grasp_object_box`` int64 [G] (owner among the K given boxes, K for none).
+            ``grasp_object_box`` int64 [G] (owner among the K given boxes, K for none); with
+            a mask branch ``det_masks`` float [D, 1, H, W] (visible-mask probabilities of
+            the detections scoring at least ``relation_min_score``, zeros for the others).
         """
         net = self.net
         original = (self.height, self.width)
@@ -140,7 +195,15 @@ class OnnxGraph(nn.Module):
             det = net.suppress_across_labels(det)
         det_boxes = resize_boxes(det["boxes"], resized, original)
 
-        relations = self._relations(features, batch, det, boxes, relation_min_score, resized)
+        kept = det["scores"] >= relation_min_score
+        slots, filled = self._slots(det["boxes"][kept], boxes, resized)
+        slot_masks = None
+        if net.mask_head is not None:
+            slot_masks = net.mask_head(head_input, [slots], [resized]).sigmoid()
+        planes = None
+        if depth is not None:
+            planes = self._depth_planes(depth, has_depth, batch, resized)
+        relations = self._relations(features, batch, slots, filled, slot_masks, planes, has_depth)
         # One padding grasp, last, far outside the image: no branch of the trace sees no grasp.
         grasps, grasp_scores, grasp_labels, suppress = self._grasp_candidates(
             detector_map, batch, resized
@@ -162,7 +225,7 @@ class OnnxGraph(nn.Module):
             torch.cat([box_scores.to(torch.float32), box_scores.new_zeros(1)]),
         )[:-1]
         grasps, grasp_labels = grasps[:-1], grasp_labels[:-1]
-        return (
+        out = (
             det_boxes,
             det["labels"],
             det["scores"],
@@ -174,31 +237,79 @@ class OnnxGraph(nn.Module):
             owner_det,
             owner_box,
         )
+        if slot_masks is None:
+            return out
+        return (*out, self._detection_masks(slot_masks, kept, det_boxes))
 
-    def _relations(self, features, batch, det, boxes, relation_min_score, resized) -> Tensor:
-        """The [S, S, 3] relation matrix of the slots (class docstring)."""
-        head = self.net.relation_head
-        relation_map = self.net.relation_map(features)
-        spatial_scale = relation_map.shape[-1] / batch.shape[-1]
+    def _slots(self, kept: Tensor, boxes: Tensor, resized) -> tuple[Tensor, Tensor]:
+        """The S relation slots in network pixels (kept detections, given boxes, padding) and
+        which of them hold a box."""
         given = resize_boxes(boxes.to(torch.float32), (self.height, self.width), resized)
-        kept = det["boxes"][det["scores"] >= relation_min_score]
         s = self.max_boxes
         padding = given.new_zeros((s, 4))
         padding[:, 2:] = 1.0
         slots = torch.cat([kept, given, padding])[:s]
         filled = torch.cat([kept[:, 0] * 0 + 1, given[:, 0] * 0 + 1, padding[:, 0] * 0])[:s] > 0
+        return slots, filled
+
+    def _depth_planes(self, depth: Tensor, has_depth: Tensor, batch: Tensor, resized) -> Tensor:
+        """``pair_head.depth_planes`` of ``depth``, all zeros (no reading) without ``has_depth``.
+
+        No reading anywhere gives the pair network the crops that no depth map gives it
+        (``pair_crops``: relative depth and validity 0), so one graph serves both sensors.
+        """
+        metres = torch.where(has_depth, depth.to(torch.float32), torch.zeros_like(depth))
+        return depth_planes([metres[None]], [resized], tuple(batch.shape[-2:]))
+
+    def _relations(self, features, batch, slots, filled, slot_masks, planes, has_depth) -> Tensor:
+        """The [S, S, 3] relation matrix of the slots (class docstring)."""
+        net = self.net
+        head = net.relation_head
+        relation_map = net.relation_map(features)
+        spatial_scale = relation_map.shape[-1] / batch.shape[-1]
+        s = self.max_boxes
         pairs = torch.triu_indices(s, s, offset=1)
         i, j = pairs[0], pairs[1]
+        index_pairs = [pairs.T.contiguous()]
         _, overlap = intersection_boxes(slots[i], slots[j])
         answered = overlap & filled[i] & filled[j]
         if head.same_object_iou is not None:
             answered = answered & (box_iou(slots, slots)[i, j] <= head.same_object_iou)
-        logits_ij, logits_ji = head.pair_logits(
-            relation_map, [slots], [pairs.T.contiguous()], spatial_scale
-        )
-        probs = pair_probabilities(logits_ij, logits_ji, head.temperature)
-        probs = torch.where(answered[:, None], probs, probs.new_tensor([0.0, 0.0, 1.0]))
-        return relation_matrix(s, pairs.T, probs).float()
+        pair_inputs = None
+        if head.pair_head is not None:
+            pair_inputs = PairInputs(batch, [slot_masks], planes)
+            if head.contact_skip:  # RelationHead.scored_pairs: on the crops without depth
+                crops = head.crops([slots], index_pairs, PairInputs(batch, [slot_masks]))
+                answered = answered & masks_touch(crops)
+        # Each sensor's temperature and fusion (io.sensor_relations); one pass per fusion.
+        sensors = ("rgb", "rgbd") if planes is not None else ("rgb",)
+        logits: dict[str, tuple[Tensor, Tensor]] = {}
+        probs = []
+        for sensor in sensors:
+            fusion = head.fusion if head.pair_head is None else relation_fusion(net, sensor)
+            if fusion not in logits:
+                saved, head.fusion = head.fusion, fusion
+                try:
+                    logits[fusion] = head.pair_logits(
+                        relation_map, [slots], index_pairs, spatial_scale, pair_inputs
+                    )
+                finally:
+                    head.fusion = saved
+            probs.append(pair_probabilities(*logits[fusion], relation_temperature(net, sensor)))
+        chosen = probs[0] if len(probs) == 1 else torch.where(has_depth, probs[1], probs[0])
+        chosen = torch.where(answered[:, None], chosen, chosen.new_tensor([0.0, 0.0, 1.0]))
+        return relation_matrix(s, pairs.T, chosen).float()
+
+    def _detection_masks(self, slot_masks: Tensor, kept: Tensor, det_boxes: Tensor) -> Tensor:
+        """float [D, 1, H, W] masks of the D detections: each kept one's slot mask pasted into
+        the image (:func:`paste_box_masks_traceable`), zeros for the others (``RelGraphNet``)."""
+        # The kept detections fill the first slots, in their order (max_boxes >= D).
+        slot = torch.cumsum(kept.to(torch.int64), 0) - 1
+        probs = slot_masks[slot.clamp(min=0)][kept]
+        pasted = paste_box_masks_traceable(probs, det_boxes[kept], (self.height, self.width))
+        # then one mask of zeros, which every detection not kept takes
+        pasted = torch.cat([pasted, pasted.new_zeros((1, *pasted.shape[1:]))])
+        return pasted[torch.where(kept, slot, kept.to(torch.int64).sum())]
 
     def _grasp_candidates(self, detector_map: Tensor, batch: Tensor, resized) -> tuple[Tensor, ...]:
         """The decoded grasp candidates in image pixels, best first, then the padding grasp
@@ -228,6 +339,89 @@ class OnnxGraph(nn.Module):
         return grasps, scores, labels, suppress
 
 
+def _bilinear_taps(
+    start: Tensor, size: Tensor, count: int, source: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Where ``F.interpolate(..., mode="bilinear", align_corners=False)`` of a ``source``-long
+    axis to ``size`` samples reads, for image pixels ``0..count-1`` of boxes from ``start``.
+
+    Returns, each [N, count]: the two source indices, their two weights, and whether the pixel
+    lies in the box (``start <= pixel < start + size``).
+    """
+    pixel = torch.arange(count, device=start.device)[None]
+    inside = (pixel >= start[:, None]) & (pixel < (start + size)[:, None])
+    local = torch.minimum((pixel - start[:, None]).clamp(min=0), size[:, None] - 1)
+    scale = torch.tensor(float(source)) / size.to(torch.float32)[:, None]
+    real = (scale * (local.to(torch.float32) + 0.5) - 0.5).clamp(min=0.0)
+    low = real.to(torch.int64)
+    weight_high = (real - low.to(torch.float32)).clamp(0.0, 1.0)
+    high = low + (low < source - 1).to(torch.int64)
+    return low, high, 1.0 - weight_high, weight_high, inside
+
+
+def paste_box_masks_traceable(
+    probs: Tensor, boxes: Tensor, image_size: tuple[int, int], padding: int = 1
+) -> Tensor:
+    """:func:`~relgraph_vision.mask_head.paste_box_masks` in array ops, for the ONNX graph.
+
+    torchvision's paste (``paste_masks_in_image``) resizes each box's mask with
+    ``F.interpolate`` to the box's integer size and copies it in, one box at a time; traced,
+    that becomes an ONNX loop whose output grows each step (slow, and onnxruntime warns at
+    every step). Here every box is pasted at once: the same padding, box expansion and
+    truncation to integers, and the bilinear taps and weights of ``F.interpolate``
+    (``align_corners=False``) gathered for every image pixel. The two agree to float
+    rounding (1e-6; tests/vision/test_onnx_v4.py).
+
+    Parameters
+    ----------
+    probs : Tensor
+        float [K, M, M] mask probabilities over each box.
+    boxes : Tensor
+        float [K, 4] boxes (x1, y1, x2, y2) in the image's pixels.
+    image_size : (int, int)
+        (height, width) of the image.
+    padding : int
+        As torchvision's.
+
+    Returns
+    -------
+    Tensor
+        float [K, 1, H, W] probabilities in the image's pixels.
+
+    Examples
+    --------
+    >>> out = paste_box_masks_traceable(torch.ones(1, 4, 4), torch.tensor([[2.0, 2, 5, 5]]), (8, 8))
+    >>> tuple(out.shape), out[0, 0, 3, 3].item(), out[0, 0, 7, 7].item()
+    ((1, 1, 8, 8), 1.0, 0.0)
+    """
+    height, width = image_size
+    m = probs.shape[-1]
+    padded = F.pad(probs.to(torch.float32), (padding,) * 4)  # [K, P, P]
+    side = m + 2 * padding
+    # torchvision's expand_boxes, then its truncation to int64 and the box size (at least 1)
+    boxes = boxes.to(torch.float32)
+    half = (boxes[:, 2:] - boxes[:, :2]) * 0.5 * float(side / m)
+    centre = (boxes[:, 2:] + boxes[:, :2]) * 0.5
+    corners = torch.cat([centre - half, centre + half], 1).to(torch.int64)
+    size = (corners[:, 2:] - corners[:, :2] + 1).clamp(min=1)
+    y0, y1, wy0, wy1, in_y = _bilinear_taps(corners[:, 1], size[:, 1], height, side)
+    x0, x1, wx0, wx1, in_x = _bilinear_taps(corners[:, 0], size[:, 0], width, side)
+
+    def rows(index: Tensor) -> Tensor:  # [K, H, P]
+        return padded.gather(1, index[:, :, None].expand(-1, -1, side))
+
+    def columns(row: Tensor, index: Tensor) -> Tensor:  # [K, H, W]
+        return row.gather(2, index[:, None, :].expand(-1, height, -1))
+
+    top, bottom = rows(y0), rows(y1)
+    wx0, wx1 = wx0[:, None, :], wx1[:, None, :]
+    upper = columns(top, x0) * wx0 + columns(top, x1) * wx1
+    lower = columns(bottom, x0) * wx0 + columns(bottom, x1) * wx1
+    pasted = upper * wy0[:, :, None] + lower * wy1[:, :, None]
+    inside = in_y[:, :, None] & in_x[:, None, :]
+    return torch.where(inside, pasted, torch.zeros_like(pasted))[:, None]
+
+
 def _deg2rad(g, x):
     """ONNX for ``torch.deg2rad`` (the rotated IoU's), which the exporter lacks: x * pi / 180."""
     return g.op("Mul", x, g.op("Constant", value_t=torch.tensor(math.pi / 180.0)))
@@ -238,8 +432,19 @@ def _hypot(g, x, y):
     return g.op("Sqrt", g.op("Add", g.op("Mul", x, x), g.op("Mul", y, y)))
 
 
-#: Symbolics for the aten ops of the rotated IoU that the TorchScript exporter lacks.
-_SYMBOLICS = {"aten::deg2rad": _deg2rad, "aten::hypot": _hypot}
+def _logaddexp(g, x, y):
+    """ONNX for ``torch.logaddexp`` (the relation head's "mean" fusion), which the exporter
+    lacks: max(x, y) + log(1 + exp(-|x - y|)), the stable form torch computes (with log1p,
+    which differs by under 1e-7 where exp(-|x - y|) is below float precision)."""
+    top = g.op("Max", x, y)
+    gap = g.op("Neg", g.op("Abs", g.op("Sub", x, y)))
+    one = g.op("Constant", value_t=torch.tensor(1.0))
+    return g.op("Add", top, g.op("Log", g.op("Add", one, g.op("Exp", gap))))
+
+
+#: Symbolics for the aten ops the TorchScript exporter lacks: the rotated IoU's, and the
+#: relation head's "mean" fusion.
+_SYMBOLICS = {"aten::deg2rad": _deg2rad, "aten::hypot": _hypot, "aten::logaddexp": _logaddexp}
 
 
 def paper_head_network(model: nn.Module) -> nn.Module:
@@ -276,13 +481,21 @@ def export_onnx(
     max_boxes: int | None = None,
     opset: int = ONNX_OPSET,
 ) -> Path:
-    """Write ``model`` as one ONNX graph for images of one ``size``: detector, grasps, relations.
+    """Write ``model`` as one ONNX graph for images of one ``size``: detector, masks, grasps,
+    relations.
 
     The graph (:class:`OnnxGraph`) takes a uint8 RGB image of exactly ``size`` and optional
     given boxes; :mod:`relgraph_vision.onnx_runtime` runs it without torch. The size is fixed
     because the trace turns the resize, the grasp anchors and the map strides into
     constants. The file's metadata (key ``relgraph``) holds the classes, the size and the
     grasp thresholds the runtime applies.
+
+    Every network exports: the paper's relation head, and one with a mask branch and a pair
+    network that reads masks and depth (v4, the shipped model). A network with a mask branch
+    adds the output ``det_masks``; one whose relation head reads depth adds the inputs
+    ``depth`` (float32 [H, W] metres, 0 or NaN = no reading) and ``has_depth`` (bool
+    scalar: False is RGB only, with the model's "rgb" relation temperature and fusion; True
+    its "rgbd" ones), so one file answers with and without depth as ``detect`` does.
 
     Parameters
     ----------
@@ -294,8 +507,8 @@ def export_onnx(
         Image height and width the graph takes (the physics and flat scenes' 320 x 320).
     max_boxes : int, optional
         Relation slots: at least the model's detections per image (the default; 20 for the
-        shipped model); the most boxes ``relate`` takes. The relation head scores all pairs
-        of the slots, so the graph's cost grows with its square.
+        shipped model); the most boxes ``relate`` takes. The relation head (and its pair
+        network) scores all pairs of the slots, so the graph's cost grows with its square.
     opset : int, default 17
 
     Returns
@@ -305,8 +518,7 @@ def export_onnx(
     Raises
     ------
     ValueError
-        If ``size`` or ``max_boxes`` is out of range, ``opset`` is below 17, or the model's
-        relation head has a pair network (masks and depth: v4), which is not exported yet.
+        If ``size`` or ``max_boxes`` is out of range, or ``opset`` is below 17.
     relgraph.guard.InputError
         If ``path``'s folder does not exist or is not writable.
     """
@@ -324,31 +536,26 @@ def export_onnx(
         )
     if int(opset) < ONNX_OPSET:
         raise ValueError(f"opset must be at least {ONNX_OPSET}; got {opset}")
-    if getattr(model.relation_head, "pair_head", None) is not None:
-        raise ValueError(
-            "the ONNX export covers the paper's relation head; this model's reads masks"
-            f"{' and depth' if model.relation_head.pair_head.use_depth else ''} "
-            f"(relation_input {model.config.relation_input!r}), which it does not export yet; "
-            "paper_head_network(model) gives its paper-head network"
-        )
     out = check_output_path(path, "path")
     net = copy.deepcopy(model).float().eval()
     graph = OnnxGraph(net, height, width, int(max_boxes)).eval()
+    inputs, outputs = onnx_input_names(net), onnx_output_names(net)
+    per_detection = [name for name in outputs if name.startswith("det_")]
     for name, symbolic in _SYMBOLICS.items():
         torch.onnx.register_custom_op_symbolic(name, symbolic, int(opset))
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tracer's warnings are about the constants above
         torch.onnx.export(
             graph,
-            _example(height, width),
+            _example(height, width)[: len(inputs)],
             str(out),
-            input_names=list(ONNX_INPUTS),
-            output_names=list(ONNX_OUTPUTS),
+            input_names=list(inputs),
+            output_names=list(outputs),
             dynamic_axes={
                 "boxes": {0: "K"},
                 "box_labels": {0: "K"},
                 "box_scores": {0: "K"},
-                **{name: {0: "D"} for name in ONNX_OUTPUTS[:3]},
+                **{name: {0: "D"} for name in per_detection},
             },
             opset_version=int(opset),
             dynamo=False,
@@ -358,19 +565,24 @@ def export_onnx(
 
 
 def _example(height: int, width: int) -> tuple[Tensor, ...]:
-    """Trace inputs: a flat synthetic pile and two overlapping given boxes (non-empty paths)."""
+    """Trace inputs: a flat synthetic pile, two overlapping given boxes (non-empty paths) and a
+    depth map with and without readings."""
     from relgraph_vision.sim.flat import FlatWorld
 
-    image = FlatWorld(0, 0, size=(height, width)).observe()
+    image = torch.from_numpy(np.ascontiguousarray(FlatWorld(0, 0, size=(height, width)).observe()))
     boxes = torch.tensor([[0.1, 0.1, 0.6, 0.6], [0.4, 0.4, 0.9, 0.9]]) * torch.tensor(
         [width, height, width, height]
     )
+    depth = 0.6 - 0.02 * (image[..., 0] > 128).to(torch.float32)  # a step at the objects' edges
+    depth[:, : width // 8] = 0.0  # no reading
     return (
-        torch.from_numpy(np.ascontiguousarray(image)),
+        image,
         boxes,
         torch.tensor([1, 1]),
         torch.tensor([0.9, 0.8]),
         torch.tensor(0.5),
+        depth,
+        torch.tensor(True),
     )
 
 
@@ -380,19 +592,23 @@ def _write_metadata(path: Path, net: nn.Module, height: int, width: int, max_box
     from .onnx_runtime import ONNX_FORMAT
 
     proto = onnx.load(str(path))
+    masks, depth = net.mask_head is not None, uses_depth(net)
     meta = {
         "format": ONNX_FORMAT,
-        "version": 1,
+        # 2: the depth inputs and the mask output, which a version-1 runtime does not know
+        "version": 2 if masks or depth else 1,
         "classes": list(net.config.classes),
         "height": height,
         "width": width,
         "max_boxes": max_boxes,
         "grasp_score_thresh": float(net.grasp_head.score_thresh),
         "grasp_detections_per_img": int(net.grasp_head.detections_per_img),
-        "uses_depth": False,
+        "uses_depth": depth,
+        "masks": masks,
     }
     entry = proto.metadata_props.add()
     entry.key, entry.value = "relgraph", json.dumps(meta)
-    proto.doc_string = "relgraph-vision network: detector, grasp head, relation head"
+    parts = ["detector", "mask branch" if masks else None, "grasp head", "relation head"]
+    proto.doc_string = "relgraph-vision network: " + ", ".join(p for p in parts if p)
     with atomic_file(path) as handle:  # whole or not at all
         onnx.save(proto, handle)

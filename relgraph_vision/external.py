@@ -75,8 +75,9 @@ def relate(
         The detector's confidences in [0, 1], kept; default 1. A grasp whose centre lies in
         several boxes goes to the highest-scoring one (the first, on a tie).
     depth : numpy.ndarray, optional
-        float [H, W] metres aligned with ``image`` (NaN or 0: no reading). A model without a
-        depth input (the shipped one) checks it and ignores it with a ``UserWarning``.
+        float [H, W] metres aligned with ``image`` (NaN or 0: no reading), for a model that
+        reads depth (the shipped one); a model without a depth input (a paper-head network)
+        checks it and ignores it with a ``UserWarning``.
     ids : sequence of str, optional
         Unique object ids, kept as given; default ``"<label>-<n>"`` as ``detect`` numbers them.
     model : RelGraphNet, str or os.PathLike, optional

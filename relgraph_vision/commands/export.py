@@ -1,6 +1,7 @@
 """``relgraph-vision export``: the whole network as one ONNX graph, for runtimes without PyTorch.
 
-Writes what :func:`relgraph_vision.export.export_onnx` makes; the graph-to-plan step stays in Python.
+Writes what :func:`relgraph_vision.export.export_onnx` makes (the shipped model included: masks and
+a depth input); the graph-to-plan step stays in Python.
 """
 
 from __future__ import annotations
@@ -51,11 +52,16 @@ def run_export(args: argparse.Namespace) -> int:
         import onnx  # noqa: F401  (the metadata step needs it; fail before the trace)
     except ImportError as err:
         raise InputError(f"export needs onnx: pip install 'relgraph[onnx]' ({err})") from err
-    from relgraph_vision.export import export_onnx
+    from relgraph_vision.export import export_onnx, onnx_input_names, onnx_output_names
     from relgraph_vision.io import load_model
 
     model = load_model(args.model)
     export_onnx(model, out, size=tuple(args.size), max_boxes=args.max_boxes)
     slots = args.max_boxes or model.roi_heads.detections_per_img
-    print(f"wrote {out} ({args.size[0]}x{args.size[1]} images, {slots} box slots)")
+    reads = [f"{args.size[0]}x{args.size[1]} images", f"{slots} box slots"]
+    if "det_masks" in onnx_output_names(model):
+        reads.append("masks")
+    if "depth" in onnx_input_names(model):
+        reads.append("a depth input")
+    print(f"wrote {out} ({', '.join(reads)})")
     return 0

@@ -1,14 +1,13 @@
 """Tests of the ONNX export (relgraph_vision.export, `relgraph-vision export`) and its torch-free runtime.
 
-One export of the shipped model per module, through the command line; its outputs are compared with
-the torch network's on held-out physics scenes.
+One export of the shipped model's paper-head network per module, through the command line; its
+outputs are compared with the torch network's on held-out physics scenes. The graph of a network with
+a mask branch and a pair network (the shipped v4.1 itself) is tested in test_onnx_v4.py.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +22,6 @@ from relgraph_vision.cli import main  # noqa: E402
 
 pytestmark = pytest.mark.slow  # one export of the shipped model, a few seconds
 
-ROOT = Path(__file__).resolve().parents[2]
-
 #: Physics-world scenes used for no training and no other test (training used seed 100, the
 #: model card 101, the default-model floors 103).
 SEED, COUNT = 104, 3
@@ -32,8 +29,8 @@ SEED, COUNT = 104, 3
 
 @pytest.fixture(scope="module")
 def shipped():
-    """The shipped model's paper-head network (``paper_head_network``: the shipped v4 reads
-    masks, which the export does not cover)."""
+    """The shipped model's paper-head network (``paper_head_network``), the graph these tests
+    cover (the shipped v4.1 reads masks and depth: test_onnx_v4.py)."""
     from relgraph_vision.export import paper_head_network
 
     return paper_head_network(load_model())
@@ -63,20 +60,6 @@ def images() -> list[np.ndarray]:
     return [physics_scene(SEED, i, 320)[0] for i in range(COUNT)]
 
 
-def _assert_same_scene(torch_scene: relgraph.Scene, onnx_scene: relgraph.Scene) -> None:
-    """Same objects (ids, labels), boxes and grasps within 2 px, relations within 0.02."""
-    assert onnx_scene.ids == torch_scene.ids
-    for a, b in zip(torch_scene.objects, onnx_scene.objects, strict=True):
-        assert a.label == b.label
-        assert np.abs(np.subtract(a.bbox, b.bbox)).max() <= 2.0
-        assert abs(a.score - b.score) <= 0.02
-        assert len(a.grasps) == len(b.grasps)
-        for g, h in zip(a.grasps, b.grasps, strict=True):
-            assert max(abs(g.x - h.x), abs(g.y - h.y), abs(g.w - h.w), abs(g.h - h.h)) <= 2.0
-            assert abs(g.theta - h.theta) <= 1e-3
-    assert np.abs(onnx_scene.to_matrix() - torch_scene.to_matrix()).max(initial=0.0) <= 0.02
-
-
 def test_export_writes_a_relgraph_graph(onnx_path):
     """The file holds opset >= 17, the fixed size and the model's classes in its metadata."""
     import onnx
@@ -88,7 +71,9 @@ def test_export_writes_a_relgraph_graph(onnx_path):
     assert model.classes == load_model().config.classes
 
 
-def test_onnx_detect_and_relate_run_without_torch(onnx_path, images, shipped, tmp_path, one_thread):
+def test_onnx_detect_and_relate_run_without_torch(
+    onnx_path, images, shipped, tmp_path, one_thread, without_torch, assert_same_scene
+):
     """In a process where importing torch fails, detect and relate on the export give the torch
     network's objects (boxes within 2 px) and relation probabilities (within 0.02)."""
     arrays = []
@@ -96,8 +81,7 @@ def test_onnx_detect_and_relate_run_without_torch(onnx_path, images, shipped, tm
         arrays.append(tmp_path / f"image{k}.npy")
         np.save(arrays[-1], image)
     code = f"""
-import json, sys
-sys.modules["torch"] = None  # any `import torch` now raises ImportError
+import json
 import numpy as np
 import relgraph_vision
 out = []
@@ -109,25 +93,16 @@ for path in {[str(p) for p in arrays]!r}:
         image, [o.bbox for o in objects], [o.label for o in objects],
         scores=[o.score for o in objects], ids=list(scene.ids), model={str(onnx_path)!r})
     out.append([scene.model_dump_json(), related.model_dump_json()])
-assert sys.modules.get("torch") is None, "torch was imported"
 print(json.dumps(out))
 """
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-        env={"OMP_NUM_THREADS": "1", "PATH": "", "PYTHONPATH": str(ROOT)},
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    results = json.loads(proc.stdout)
+    stdout, stderr = without_torch(code)
+    results = json.loads(stdout)
     for image, (detected, related) in zip(images, results, strict=True):
         expected = detect(image, shipped)
         assert len(expected.objects) >= 2
-        _assert_same_scene(expected, relgraph.Scene.model_validate_json(detected))
+        assert_same_scene(expected, relgraph.Scene.model_validate_json(detected))
         expected_related = relate(image, model=shipped, **_given(expected))
-        _assert_same_scene(expected_related, relgraph.Scene.model_validate_json(related))
+        assert_same_scene(expected_related, relgraph.Scene.model_validate_json(related))
 
 
 def _given(scene: relgraph.Scene) -> dict:
@@ -140,16 +115,18 @@ def _given(scene: relgraph.Scene) -> dict:
     }
 
 
-def test_onnx_relate_with_unknown_labels_and_no_boxes(onnx_path, images, shipped, one_thread):
+def test_onnx_relate_with_unknown_labels_and_no_boxes(
+    onnx_path, images, shipped, one_thread, assert_same_scene
+):
     """Labels the model lacks attach grasps to any box, as with torch; no boxes, no objects."""
     boxes = [[20, 20, 200, 200], [100, 100, 300, 310]]
     onnx_scene = relate(images[0], boxes, ["mug", "plate"], model=onnx_path)
-    _assert_same_scene(relate(images[0], boxes, ["mug", "plate"], model=shipped), onnx_scene)
+    assert_same_scene(relate(images[0], boxes, ["mug", "plate"], model=shipped), onnx_scene)
     assert relate(images[0], np.zeros((0, 4)), model=onnx_path).objects == ()
 
 
 @pytest.mark.parametrize("box_score", ["class", "object"])
-def test_untrained_network_exports_and_matches(tmp_path, one_thread, box_score):
+def test_untrained_network_exports_and_matches(tmp_path, one_thread, box_score, assert_same_scene):
     """A network with no grasp above its threshold (untrained) still exports a graph whose
     relate and detect match the torch network's: no branch of the trace is baked in empty.
     Either box score (one detection per class, or per proposal) is traced."""
@@ -163,19 +140,35 @@ def test_untrained_network_exports_and_matches(tmp_path, one_thread, box_score):
     path = export_onnx(net, tmp_path / "tiny.onnx", size=(64, 64))
     image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     boxes = [[0, 0, 30, 30], [20, 20, 60, 60], [25, 0, 63, 40]]
-    _assert_same_scene(relate(image, boxes, model=net), relate(image, boxes, model=path))
-    _assert_same_scene(detect(image, net), detect(image, path))
+    assert_same_scene(relate(image, boxes, model=net), relate(image, boxes, model=path))
+    assert_same_scene(detect(image, net), detect(image, path))
 
 
-def test_a_model_reading_masks_and_depth_is_refused_by_name(tmp_path):
-    """A v4-style network (pair network on masks and depth) is refused before any tracing,
-    naming what the export does not cover, and nothing is written."""
+def test_a_model_reading_masks_and_depth_exports_its_inputs_and_masks(tmp_path):
+    """A v4-style network (pair network on masks and depth) exports: the graph adds the depth
+    inputs after the paper head's and the detections' masks after its outputs."""
+    import onnx
+
     from relgraph_vision import ModelConfig, build_model, export_onnx
+    from relgraph_vision.export import ONNX_INPUTS, ONNX_OUTPUTS
 
     net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64)).eval()
-    with pytest.raises(ValueError, match="reads masks and depth .relation_input 'masks.depth'"):
-        export_onnx(net, tmp_path / "v4.onnx", size=(64, 64))
-    assert not (tmp_path / "v4.onnx").exists()
+    proto = onnx.load(str(export_onnx(net, tmp_path / "v4.onnx", size=(64, 64))))
+    inputs = [i.name for i in proto.graph.input]
+    assert inputs == [*ONNX_INPUTS, "depth", "has_depth"]
+    assert [o.name for o in proto.graph.output] == [*ONNX_OUTPUTS, "det_masks"]
+    assert "mask branch" in proto.doc_string
+
+
+def test_onnx_paper_head_ignores_depth_with_a_warning(onnx_path, images):
+    """A graph without a depth input checks a given depth, warns that it ignores it, and gives
+    the Scene it gives without it."""
+    depth = np.full((320, 320), 0.6, np.float32)
+    with pytest.warns(UserWarning, match="takes no depth input"):
+        with_depth = detect(images[0], model=onnx_path, depth=depth)
+    assert with_depth == detect(images[0], model=onnx_path)
+    with pytest.raises(ValueError, match="depth must be"):
+        detect(images[0], model=onnx_path, depth=np.ones((320, 320), np.int32))
 
 
 def test_onnx_blank_image_has_no_objects(onnx_path):
