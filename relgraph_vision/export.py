@@ -92,15 +92,17 @@ class OnnxGraph(nn.Module):
 
     It runs the network's own modules (transform, backbone, RPN, RoI heads, mask branch, grasp
     head, MSFA, relation head and its pair network) the way ``RelGraphNet.forward`` does in
-    eval mode. A traced graph holds no Python branch or loop over data, so five steps take a
-    fixed shape instead:
+    eval mode. A traced graph holds no Python branch or loop over data, so five steps take
+    another form:
 
-    - relations: the relation head scores every pair of ``max_boxes`` slots, filled with the
-      detections scoring at least ``relation_min_score``, then the given ``boxes``, then
-      padding; the graph marks the pairs the head answers at inference
+    - relations: the slots are ``max_boxes`` boxes, the detections scoring at least
+      ``relation_min_score``, then the given ``boxes``, then padding; the graph finds among
+      all pairs of the slots the ones the head answers at inference
       (``RelationHead.scored_pairs``: overlapping, not one object, and with ``contact_skip``
-      visible masks that touch) and gives them their probabilities, every other pair
-      (0, 0, 1);
+      visible masks that touch), a count of the data's (ONNX ``NonZero``), runs the relation
+      head (its pair crops and pair network) on those alone plus one padding pair, so that
+      no tensor is empty when none is answered, and scatters their probabilities into the
+      [S, S, 3] matrix, every other pair (0, 0, 1);
     - masks (a network with a mask branch): the mask branch runs on the slots, as
       ``RelGraphNet.forward`` runs it on the detections it relates; each such detection's box
       mask is pasted into the image (:func:`paste_box_masks_traceable`, all at once), every
@@ -268,19 +270,17 @@ class OnnxGraph(nn.Module):
         relation_map = net.relation_map(features)
         spatial_scale = relation_map.shape[-1] / batch.shape[-1]
         s = self.max_boxes
-        pairs = torch.triu_indices(s, s, offset=1)
-        i, j = pairs[0], pairs[1]
-        index_pairs = [pairs.T.contiguous()]
-        _, overlap = intersection_boxes(slots[i], slots[j])
-        answered = overlap & filled[i] & filled[j]
-        if head.same_object_iou is not None:
-            answered = answered & (box_iou(slots, slots)[i, j] <= head.same_object_iou)
+        pairs = torch.triu_indices(s, s, offset=1).T  # [P, 2], the constant slot pairs
+        answered = self._candidates(slots, filled, pairs)
         pair_inputs = None
         if head.pair_head is not None:
             pair_inputs = PairInputs(batch, [slot_masks], planes)
             if head.contact_skip:  # RelationHead.scored_pairs: on the crops without depth
-                crops = head.crops([slots], index_pairs, PairInputs(batch, [slot_masks]))
-                answered = answered & masks_touch(crops)
+                crops = head.crops(
+                    [slots], [_padded(pairs, answered)], PairInputs(batch, [slot_masks])
+                )
+                answered = answered[torch.nonzero(masks_touch(crops)[:-1])[:, 0]]
+        scored = [_padded(pairs, answered)]
         # Each sensor's temperature and fusion (io.sensor_relations); one pass per fusion.
         sensors = ("rgb", "rgbd") if planes is not None else ("rgb",)
         logits: dict[str, tuple[Tensor, Tensor]] = {}
@@ -291,14 +291,32 @@ class OnnxGraph(nn.Module):
                 saved, head.fusion = head.fusion, fusion
                 try:
                     logits[fusion] = head.pair_logits(
-                        relation_map, [slots], index_pairs, spatial_scale, pair_inputs
+                        relation_map, [slots], scored, spatial_scale, pair_inputs
                     )
                 finally:
                     head.fusion = saved
             probs.append(pair_probabilities(*logits[fusion], relation_temperature(net, sensor)))
         chosen = probs[0] if len(probs) == 1 else torch.where(has_depth, probs[1], probs[0])
-        chosen = torch.where(answered[:, None], chosen, chosen.new_tensor([0.0, 0.0, 1.0]))
-        return relation_matrix(s, pairs.T, chosen).float()
+        # Scattered back over the P pairs, (0, 0, 1) where none lands; the padding pair's
+        # answer lands in a row past them, dropped.
+        every = chosen.new_zeros((pairs.shape[0] + 1, 3))
+        every[:, 2] = 1.0
+        rows = torch.cat([answered, answered.new_full((1,), pairs.shape[0])])
+        every = every.index_copy(0, rows, chosen)[:-1]
+        return relation_matrix(s, pairs, every).float()
+
+    def _candidates(self, slots: Tensor, filled: Tensor, pairs: Tensor) -> Tensor:
+        """int64 [M] indices into ``pairs`` of ``RelationHead.candidate_pairs``' pairs of the
+        filled slots: overlapping (``skip_disjoint``), not one object (``same_object_iou``).
+        M is counted in the graph (ONNX NonZero), and may be 0."""
+        head = self.net.relation_head
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = filled[i] & filled[j]
+        if head.skip_disjoint:
+            keep = keep & intersection_boxes(slots[i], slots[j])[1]
+        if head.same_object_iou is not None:
+            keep = keep & (box_iou(slots, slots)[i, j] <= head.same_object_iou)
+        return torch.nonzero(keep)[:, 0]
 
     def _detection_masks(self, slot_masks: Tensor, kept: Tensor, det_boxes: Tensor) -> Tensor:
         """float [D, 1, H, W] masks of the D detections: each kept one's slot mask pasted into
@@ -337,6 +355,16 @@ class OnnxGraph(nn.Module):
         scale = (rx * ry) ** 0.5
         grasps = grasps * grasps.new_tensor([rx, ry, scale, scale, 1.0])
         return grasps, scores, labels, suppress
+
+
+def _padded(pairs: Tensor, index: Tensor) -> Tensor:
+    """int64 [M + 1, 2]: the pairs at ``index``, then one padding pair (slot 0 with itself).
+
+    The relation head runs on these; the padding pair, whose answer is dropped, keeps every
+    tensor of the trace non-empty when no pair is answered (onnxruntime's GroupNorm cannot
+    reshape an empty batch).
+    """
+    return torch.cat([pairs[index], pairs.new_zeros((1, 2))])
 
 
 def _bilinear_taps(
@@ -507,8 +535,9 @@ def export_onnx(
         Image height and width the graph takes (the physics and flat scenes' 320 x 320).
     max_boxes : int, optional
         Relation slots: at least the model's detections per image (the default; 20 for the
-        shipped model); the most boxes ``relate`` takes. The relation head (and its pair
-        network) scores all pairs of the slots, so the graph's cost grows with its square.
+        shipped model); the most boxes ``relate`` takes. The graph tests every pair of the
+        slots (box overlap and IoU, a cost that grows with its square) and runs the relation
+        head and its pair network only on the pairs it answers.
     opset : int, default 17
 
     Returns

@@ -368,7 +368,9 @@ class RelationHead(nn.Module):
         if self.intersection_branch is not None:
             inter, valid = intersection_boxes(all_boxes[first], all_boxes[second])
             rois.append(torch.cat([pair_batch, inter], dim=1))
-        pooled = self._pool(reduced, torch.cat(rois), spatial_scale).split([len(r) for r in rois])
+        # shape[0], not len(): a traced graph (export.OnnxGraph) keeps the pair count dynamic
+        sizes = [r.shape[0] for r in rois]
+        pooled = self._pool(reduced, torch.cat(rois), spatial_scale).split(sizes)
         subject = self.subject_branch(pooled[0])
         obj = self.object_branch(pooled[0])
         parts = [self.union_branch(pooled[1])]
@@ -443,7 +445,7 @@ class RelationHead(nn.Module):
         starts = torch.cumsum(torch.tensor([0] + [len(b) for b in boxes[:-1]]), 0).tolist()
         first = torch.cat([p[:, 0] + s for p, s in zip(pairs, starts, strict=True)])
         second = torch.cat([p[:, 1] + s for p, s in zip(pairs, starts, strict=True)])
-        image = torch.cat([torch.full((len(p),), k) for k, p in enumerate(pairs)])
+        image = torch.cat([torch.full((p.shape[0],), k) for k, p in enumerate(pairs)])
         masks = torch.cat(list(pair_inputs.box_masks))
         return pair_crops(
             all_boxes[first],

@@ -125,6 +125,27 @@ def test_onnx_relate_with_unknown_labels_and_no_boxes(
     assert relate(images[0], np.zeros((0, 4)), model=onnx_path).objects == ()
 
 
+def test_onnx_relate_answers_the_pairs_torch_answers(
+    onnx_path, images, shipped, one_thread, assert_same_scene
+):
+    """On every slot filled, few pairs overlapping (one of them one object), the graph answers
+    exactly the pairs the torch head answers, with its probabilities; on disjoint boxes alone,
+    none, and it still runs."""
+    small = [[x, y, x + 30, y + 25] for x in (220, 270) for y in range(0, 320, 40)]
+    overlapping = {3: [0, 0, 100, 100], 9: [60, 60, 180, 180], 14: [80, 0, 190, 120]}
+    overlapping[19] = [65, 65, 180, 185]  # IoU 0.88 with slot 9: one object
+    slots = iter(small)
+    boxes = [overlapping.get(k) or next(slots) for k in range(20)]
+    disjoint = small + [[x, 200, x + 30, 225] for x in (0, 40, 80, 120)]
+    for given, pairs in ((boxes, (2, 5)), (disjoint, (0, 0))):
+        expected = relate(images[0], given, model=shipped)
+        got = relate(images[0], given, model=onnx_path)
+        answered = (expected.to_matrix() != np.array([0.0, 0.0, 1.0])).any(axis=-1)
+        assert pairs[0] <= answered.sum() // 2 <= pairs[1] and not answered[9, 19]
+        assert ((got.to_matrix() != np.array([0.0, 0.0, 1.0])).any(axis=-1) == answered).all()
+        assert_same_scene(expected, got)
+
+
 @pytest.mark.parametrize("box_score", ["class", "object"])
 def test_untrained_network_exports_and_matches(tmp_path, one_thread, box_score, assert_same_scene):
     """A network with no grasp above its threshold (untrained) still exports a graph whose

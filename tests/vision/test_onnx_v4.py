@@ -78,6 +78,28 @@ def _related_pairs(scene: relgraph.Scene) -> int:
     return int((scene.to_matrix()[..., 2] < 0.99).sum())
 
 
+def _answered(scene: relgraph.Scene) -> np.ndarray:
+    """bool [N, N]: the pairs the relation head answered; every other one is exactly (0, 0, 1)."""
+    return (scene.to_matrix() != np.array([0.0, 0.0, 1.0])).any(axis=-1)
+
+
+#: 20 small boxes (every relation slot of the 64-px graph), no two of which overlap.
+_DISJOINT = [[x, y, x + 6, y + 5] for x in (0, 10, 44, 54) for y in range(0, 40, 8)]
+
+
+def _sparse() -> list[list[int]]:
+    """20 boxes of which four overlap, spread over the slots (3, 9, 14, 19) among 16 disjoint
+    ones; two of the four (slots 9 and 19, IoU 0.88) are one object, which the head skips."""
+    small = iter([[x, y, x + 6, y + 5] for x in (44, 54) for y in range(0, 64, 8)])
+    overlapping = {
+        3: [0, 0, 20, 20],
+        9: [12, 12, 36, 36],
+        14: [16, 0, 38, 24],
+        19: [13, 13, 36, 37],
+    }
+    return [overlapping.get(slot) or next(small) for slot in range(20)]
+
+
 # -- no export -----------------------------------------------------------------------------------
 
 
@@ -194,6 +216,52 @@ def test_v4_relate_matches_torch_with_and_without_depth(tiny, one_thread, assert
             expected = relate(image, boxes, labels, depth=d, model=net)
             assert _related_pairs(expected) >= 2
             assert_same_scene(expected, relate(image, boxes, labels, depth=d, model=path))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("contact_skip", [False, True])
+def test_v4_graph_answers_the_pairs_torch_answers(
+    contact_skip, tiny, tmp_path, one_thread, assert_same_scene
+):
+    """On every slot filled, few pairs overlapping, the graph answers exactly the pairs the
+    torch head answers (overlapping, not one object, with the contact skip masks that touch),
+    with its probabilities, whichever slots they take; detect's slots too."""
+    net, path = tiny
+    if contact_skip:
+        net = _tiny_v4(relation_contact_skip=True)
+        path = export_onnx(net, tmp_path / "contact-skip.onnx", size=(64, 64))
+    image, depth = _image(), _depth()
+    for d in (None, depth):
+        expected = relate(image, _sparse(), depth=d, model=net)
+        got = relate(image, _sparse(), depth=d, model=path)
+        answered = _answered(expected)
+        assert 2 <= answered.sum() // 2 <= 5 and not answered[9, 19]
+        assert (_answered(got) == answered).all()
+        assert_same_scene(expected, got)
+        expected, got = detect(image, net, depth=d), detect(image, path, depth=d)
+        assert (_answered(got) == _answered(expected)).all()
+        assert_same_scene(expected, got)
+
+
+@pytest.mark.slow
+def test_v4_no_answered_pair_gives_no_relation(tiny, one_thread, assert_same_scene):
+    """With no pair to answer (one box; 20 disjoint ones; no box in any slot) the graph runs,
+    with and without depth, and every pair is (0, 0, 1), as with torch."""
+    net, path = tiny
+    image, depth = _image(), _depth()
+    model = load_onnx(path, threads=1)
+    for boxes in ([[0, 0, 30, 30]], _DISJOINT):
+        for d in (None, depth):
+            expected = relate(image, boxes, depth=d, model=net)
+            assert not _answered(expected).any()
+            assert_same_scene(expected, relate(image, boxes, depth=d, model=path))
+            n = len(boxes)
+            out = model.run(image, np.asarray(boxes), np.zeros(n), np.ones(n), 2.0, d)
+            assert (out["relations"] == np.array([0.0, 0.0, 1.0])).all()
+    blank = np.zeros((64, 64, 3), np.uint8)
+    for d in (None, depth):  # no given box, no detection above 1.5: every slot is padding
+        out = model.run(blank, np.zeros((0, 4)), np.zeros(0), np.zeros(0), 1.5, d)
+        assert (out["relations"] == np.array([0.0, 0.0, 1.0])).all()
 
 
 @pytest.mark.slow
