@@ -17,11 +17,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
-from torchvision.ops import box_iou
 
 from relgraph.guard import atomic_file
 
-from ._boxes import intersection_boxes, rotated_iou
+from ._boxes import rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
 from .io import relation_fusion, relation_temperature, uses_depth
 from .pair_head import PairInputs, depth_planes, masks_touch
@@ -306,16 +305,10 @@ class OnnxGraph(nn.Module):
         return relation_matrix(s, pairs, every).float()
 
     def _candidates(self, slots: Tensor, filled: Tensor, pairs: Tensor) -> Tensor:
-        """int64 [M] indices into ``pairs`` of ``RelationHead.candidate_pairs``' pairs of the
-        filled slots: overlapping (``skip_disjoint``), not one object (``same_object_iou``).
-        M is counted in the graph (ONNX NonZero), and may be 0."""
-        head = self.net.relation_head
+        """int64 [M] indices into ``pairs`` of the filled slots' pairs the head answers
+        (``RelationHead.answers``); M is counted in the graph (ONNX NonZero), and may be 0."""
         i, j = pairs[:, 0], pairs[:, 1]
-        keep = filled[i] & filled[j]
-        if head.skip_disjoint:
-            keep = keep & intersection_boxes(slots[i], slots[j])[1]
-        if head.same_object_iou is not None:
-            keep = keep & (box_iou(slots, slots)[i, j] <= head.same_object_iou)
+        keep = filled[i] & filled[j] & self.net.relation_head.answers(slots, i, j)
         return torch.nonzero(keep)[:, 0]
 
     def _detection_masks(self, slot_masks: Tensor, kept: Tensor, det_boxes: Tensor) -> Tensor:

@@ -487,13 +487,22 @@ class RelationHead(nn.Module):
         """
         k = boxes.shape[0]
         i, j = torch.triu_indices(k, k, offset=1, device=boxes.device)
-        if self.skip_disjoint and i.numel():
-            _, valid = intersection_boxes(boxes[i], boxes[j])
-            i, j = i[valid], j[valid]
-        if self.same_object_iou is not None and i.numel():
-            distinct = box_iou(boxes, boxes)[i, j] <= self.same_object_iou
-            i, j = i[distinct], j[distinct]
+        if i.numel():
+            keep = self.answers(boxes, i, j)
+            i, j = i[keep], j[keep]
         return torch.stack([i, j], dim=1)
+
+    def answers(self, boxes: Tensor, i: Tensor, j: Tensor) -> Tensor:
+        """bool [M]: whether the head is run on each pair (``boxes[i]``, ``boxes[j]``) at
+        inference: not disjoint (``skip_disjoint``), not one object (``same_object_iou``).
+        The rule of :meth:`candidate_pairs`, and of the ONNX graph's
+        (``export.OnnxGraph``), which counts the pairs in the graph."""
+        keep = torch.ones_like(i, dtype=torch.bool)
+        if self.skip_disjoint:
+            keep = keep & intersection_boxes(boxes[i], boxes[j])[1]
+        if self.same_object_iou is not None:
+            keep = keep & (box_iou(boxes, boxes)[i, j] <= self.same_object_iou)
+        return keep
 
     def forward(
         self,
