@@ -28,17 +28,20 @@ LINEAGE = V2_LINEAGE + ["default-model-v3-1.json", "default-model-v3-2.json"]
 V4_RUNS = ["default-model-v4-1.json"]
 #: What v4 adds to v3's network; ``train-pair`` then sets the fusion.
 V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
+#: The v5 runs, in training order, from v4.1's file: the detector with its whole backbone
+#: (stage 1 only), then every head on its features (stage 2 only); then ``train-pair`` and
+#: calibration as for v4.
+V5_RUNS = ["default-model-v5-1.json", "default-model-v5-2.json"]
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
 #: (seeds 100 and 200) nor for the model card's held-out sets (seeds 101 and 201).
 SEED, COUNT = 103, 48
 
-#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v4.1, calibrated,
-#: float16): mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281 (docs/model-history.md); each floor
-#: sits 0.051 to 0.059 below that. v4 scores mAP 0.773, OR 0.460, OP 0.395, mAP_G 0.338
-#: here; v3 mAP 0.741, OR 0.396, OP 0.368, mAP_G 0.326 and fails the OR floor; an untrained
-#: network scores near 0 on every one.
-FLOORS = {"mAP": 0.72, "OR": 0.41, "OP": 0.35, "mAP_G": 0.23}
+#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v5, calibrated,
+#: float16): mAP 0.875, OR 0.616, OP 0.525, mAP_G 0.307 (docs/model-history.md); each floor
+#: sits 0.055 to 0.057 below that. v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
+#: here and fails the mAP, OR and OP floors; an untrained network scores near 0 on every one.
+FLOORS = {"mAP": 0.82, "OR": 0.56, "OP": 0.47, "mAP_G": 0.25}
 
 
 class _Rendered:
@@ -96,7 +99,7 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
     v2's runs chain through their run folders (``runs/default...``); each v3 run starts from the
     package's default file of its time (v2, then the first v3 run's calibrated file).
     """
-    assert sorted(p.name for p in CONFIGS.glob("*.json")) == sorted(LINEAGE + V4_RUNS)
+    assert sorted(p.name for p in CONFIGS.glob("*.json")) == sorted(LINEAGE + V4_RUNS + V5_RUNS)
     configs = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in LINEAGE]
     assert configs[0].init is None
     for config in configs[1 : len(V2_LINEAGE)]:
@@ -111,9 +114,25 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
 def test_v4_config_and_train_pair_give_the_shipped_network(model):
     """The v4 run config starts from the package's file of its time (v3) and builds v3's
     network plus the mask branch and the relation head that reads masks and depth; after
-    ``train-pair`` (fusion "pair") that is the shipped network, so every shipped weight fits."""
+    ``train-pair`` (fusion "pair") that is the shipped network (v5 kept it), so every shipped
+    weight fits."""
     (config,) = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V4_RUNS]
     assert config.init == "relgraph_vision/weights/default.pt" and config.data.startswith("data/")
     assert config.resolved_model().model_copy(update={"relation_fusion": "pair"}) == model.config
     assert {k: getattr(model.config, k) for k in V4_ADDS} == V4_ADDS
     assert model.relation_head.fusion == "pair" and model.relation_temperature_rgbd is not None
+
+
+def test_v5_configs_chain_from_v4_1_and_give_the_shipped_network(model):
+    """v5's first run starts from the package's file of its time (v4.1) and trains the
+    detector alone with its whole backbone; its second starts from that run's model and trains
+    the heads alone; both read the three training sets and build the shipped network."""
+    detector, heads = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V5_RUNS]
+    assert detector.init == "relgraph_vision/weights/default.pt"
+    assert heads.init == "runs/v5-1/model.pt"
+    assert (detector.stage1_iters, detector.stage2_iters) == (12000, 0)
+    assert (heads.stage1_iters, heads.stage2_iters) == (0, 8000)
+    assert detector.trainable_backbone_layers is None  # the whole backbone trains
+    for config in (detector, heads):
+        assert len(config.data) == 3 and all(d.startswith("data/") for d in config.data)
+        assert config.resolved_model() == model.config
