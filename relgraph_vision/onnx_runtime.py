@@ -58,7 +58,7 @@ class OnnxModel:
         Relation slots: the most boxes ``relate`` takes.
     uses_depth : bool
         Whether the graph takes a depth image (inputs ``depth`` and ``has_depth``: a model
-        whose relation head reads depth, as the shipped v4.1).
+        whose relation head reads depth, as the shipped one).
     has_masks : bool
         Whether the graph gives the detections' visible masks (output ``det_masks``: a
         model with a mask branch).

@@ -342,7 +342,7 @@ def test_every_fusion_exports_and_matches(overrides, tmp_path, one_thread, asser
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> tuple[Path, str]:
-    """`relgraph-vision export --format onnx` of the shipped model (v4.1), 320 x 320, and what
+    """`relgraph-vision export --format onnx` of the shipped model, 320 x 320, and what
     the command printed."""
     import contextlib
     import io
@@ -379,7 +379,7 @@ def observations() -> list[tuple[np.ndarray, np.ndarray]]:
 def test_shipped_model_exports_and_runs_without_torch(
     shipped_onnx, observations, tmp_path, one_thread, without_torch, assert_same_scene
 ):
-    """The shipped v4.1 exports through the command line; in a process where importing torch
+    """The shipped model exports through the command line; in a process where importing torch
     fails, detect (with and without depth) and relate with depth on the export give the torch
     model's Scenes: objects, boxes, grasps, masks and relations."""
     from relgraph_vision import load_model
