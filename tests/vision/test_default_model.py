@@ -34,7 +34,7 @@ V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
 V5_RUNS = ["default-model-v5-1.json", "default-model-v5-2.json"]
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
-#: (seeds 100 and 200) nor for the model card's held-out sets (seeds 101 and 201).
+#: (seeds 100, 200, 202 and 203) nor for the model card's held-out sets (seeds 101 and 201).
 SEED, COUNT = 103, 48
 
 #: Measured on these 48 scenes (RGB, no depth) when the model shipped (v5, calibrated,
