@@ -92,6 +92,14 @@ def configure_train_pair(parser: argparse.ArgumentParser) -> None:
         help="what the written model answers images without depth with (default: --fusion); "
         "pooled: the pooled-feature head alone, the paper's",
     )
+    parser.add_argument(
+        "--related-weight",
+        type=float,
+        metavar="W",
+        help="weight of a related pair in the relatedness loss (default: unrelated / related "
+        "pairs of the crops, so both kinds weigh the same); above it a missed support costs "
+        "more than a false relation",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of jitter and shuffling")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -107,6 +115,10 @@ def _check(args: argparse.Namespace) -> None:
         raise UsageError(f"--jitter {args.jitter}: must be 0 to 0.5")
     if args.crop_size is not None and not 8 <= args.crop_size <= 256:
         raise UsageError(f"--crop-size {args.crop_size}: must be 8 to 256 pixels")
+    if args.related_weight is not None and not 0.0 < args.related_weight <= 1000.0:
+        raise UsageError(
+            f"--related-weight {args.related_weight}: must be above 0 and at most 1000"
+        )
 
 
 def _percents(scores: dict[str, float]) -> list[str]:
@@ -204,9 +216,12 @@ def run_train_pair(args: argparse.Namespace) -> int:
         print(" | ".join(row), flush=True)
 
     related = int((examples.labels < 2).sum())
+    weight = args.related_weight
+    if weight is None:
+        weight = (len(examples) - related) / max(related, 1)
     print(
-        f"training the pair network on {len(examples)} pairs ({related} related), "
-        f"{args.epochs} epochs"
+        f"training the pair network on {len(examples)} pairs ({related} related, weight "
+        f"{weight:.3g}), {args.epochs} epochs"
         + (f"; held out: {args.heldout} ({len(heldout)} pairs)" if heldout else "")
     )
     train_pair_head(
@@ -215,6 +230,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         lr=args.lr,
         batch_size=args.batch_size,
+        related_weight=weight,
         seed=args.seed,
         on_epoch=report,
     )

@@ -393,6 +393,8 @@ def train_pair_head(
     for name, value in (("predicted_share", predicted_share), ("depth_dropout", depth_dropout)):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be in [0, 1]; got {value}")
+    if related_weight is not None and not related_weight > 0:
+        raise ValueError(f"related_weight must be positive; got {related_weight}")
     labels = examples.labels
     if related_weight is None:
         n_related = int((labels < 2).sum())

@@ -155,6 +155,26 @@ def test_training_learns_what_the_crops_say():
     assert after["on_under"] > 0.9
 
 
+def test_related_weight_trades_missed_supports_for_false_relations():
+    """On crops that say nothing of their relation, the network can only learn how often a
+    pair is related: a heavier related weight makes it call more pairs related."""
+    noise = torch.rand(192, 9, 8, 8, generator=torch.Generator().manual_seed(3)).half()
+    labels = torch.randint(0, 3, (192,), generator=torch.Generator().manual_seed(4))
+    examples = PairExamples(noise, noise, labels, 192)
+
+    def related_share(weight):
+        torch.manual_seed(0)
+        head = PairHead(use_depth=True, crop_size=8, channels=(4,), hidden=8)
+        train_pair_head(head, examples, epochs=20, lr=1e-2, batch_size=32, related_weight=weight)
+        with torch.no_grad():
+            related, _ = head(noise.float())
+        return float(torch.sigmoid(related).mean())
+
+    light, heavy = related_share(0.1), related_share(10.0)
+    # two pairs in three related: odds 2 x weight, so P(related) 0.17 and 0.95 at the optimum
+    assert light < 0.25 and heavy > 0.85
+
+
 def test_training_refuses_bad_settings():
     """No examples, a share outside [0, 1] or zero epochs are refused by name."""
     head = PairHead(use_depth=True, crop_size=8, channels=(4,), hidden=4)
@@ -165,6 +185,8 @@ def test_training_refuses_bad_settings():
         train_pair_head(head, _separable(4, 0), predicted_share=1.5)
     with pytest.raises(ValueError, match="must be positive"):
         train_pair_head(head, _separable(4, 0), epochs=0)
+    with pytest.raises(ValueError, match="related_weight must be positive; got 0"):
+        train_pair_head(head, _separable(4, 0), related_weight=0)
     with pytest.raises(ValueError, match="masks must be"):
         pair_accuracy(head, _separable(4, 0), masks="amodal")
 
@@ -250,8 +272,12 @@ def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, caps
     assert cache.exists()
     capsys.readouterr()
     again = tmp_path / "again.pt"
-    assert main([*args, "--out", str(again), "--examples", str(cache), "--epochs", "1"]) == 0
-    assert f"read {len(PairExamples.load(cache))} pairs" in capsys.readouterr().out
+    argv = [*args, "--out", str(again), "--examples", str(cache), "--epochs", "1"]
+    assert main([*argv, "--related-weight", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert (
+        f"read {len(PairExamples.load(cache))} pairs" in printed and "related, weight 4)" in printed
+    )
     mean = tmp_path / "mean.pt"
     argv = [*args, "--out", str(mean), "--examples", str(cache), "--epochs", "1"]
     assert main([*argv, "--fusion", "mean"]) == 0
@@ -321,6 +347,7 @@ def test_train_pair_command_resizes_the_crops(mask_data, tmp_path, capsys):
         (["--jitter", "0.9"], "--jitter 0.9: must be 0 to 0.5"),
         (["--lr", "-1"], "--lr -1.0: must be above 0"),
         (["--crop-size", "4"], "--crop-size 4: must be 8 to 256 pixels"),
+        (["--related-weight", "0"], "--related-weight 0.0: must be above 0 and at most 1000"),
     ],
 )
 def test_train_pair_command_refuses_bad_options(mask_data, tmp_path, capsys, extra, words):
