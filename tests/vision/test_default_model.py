@@ -30,16 +30,17 @@ V4_RUNS = ["default-model-v4-1.json"]
 V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
 #: The v5 runs, in training order, from v4.1's file: the detector with its whole backbone
 #: (stage 1 only), then every head on its features (stage 2 only); then ``train-pair`` and
-#: calibration as for v4.
+#: calibration as for v4 (v5.1: ``train-pair`` on three sets, ``--related-weight 3``).
 V5_RUNS = ["default-model-v5-1.json", "default-model-v5-2.json"]
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
 #: (seeds 100, 200, 202 and 203) nor for the model card's held-out sets (seeds 101 and 201).
 SEED, COUNT = 103, 48
 
-#: Measured on these 48 scenes (RGB, no depth) when the model shipped (v5, calibrated,
+#: Measured on these 48 scenes (RGB, no depth) when the floors were set (v5, calibrated,
 #: float16): mAP 0.875, OR 0.616, OP 0.525, mAP_G 0.307 (docs/model-history.md); each floor
-#: sits 0.055 to 0.057 below that. v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
+#: sits 0.055 to 0.057 below that. The shipped v5.1 (v5 with another pair network) scores
+#: 0.875, 0.607, 0.517, 0.307. v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
 #: here and fails the mAP, OR and OP floors; an untrained network scores near 0 on every one.
 FLOORS = {"mAP": 0.82, "OR": 0.56, "OP": 0.47, "mAP_G": 0.25}
 
@@ -114,7 +115,7 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
 def test_v4_config_and_train_pair_give_the_shipped_network(model):
     """The v4 run config starts from the package's file of its time (v3) and builds v3's
     network plus the mask branch and the relation head that reads masks and depth; after
-    ``train-pair`` (fusion "pair") that is the shipped network (v5 kept it), so every shipped
+    ``train-pair`` (fusion "pair") that is the shipped network (v5 and v5.1 kept it), so every shipped
     weight fits."""
     (config,) = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V4_RUNS]
     assert config.init == "relgraph_vision/weights/default.pt" and config.data.startswith("data/")
