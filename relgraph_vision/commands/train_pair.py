@@ -148,6 +148,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
     from relgraph_vision.pair_head import crop_channels
     from relgraph_vision.train.pair import (
         PairExamples,
+        balanced_related_weight,
         collect_pair_examples,
         pair_accuracy,
         resize_pair_head,
@@ -218,7 +219,7 @@ def run_train_pair(args: argparse.Namespace) -> int:
     related = int((examples.labels < 2).sum())
     weight = args.related_weight
     if weight is None:
-        weight = (len(examples) - related) / max(related, 1)
+        weight = balanced_related_weight(examples.labels)
     print(
         f"training the pair network on {len(examples)} pairs ({related} related, weight "
         f"{weight:.3g}), {args.epochs} epochs"

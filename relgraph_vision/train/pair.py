@@ -25,6 +25,7 @@ from relgraph_vision.pair_head import PairHead, pair_log_probs
 
 __all__ = [
     "PairExamples",
+    "balanced_related_weight",
     "collect_pair_examples",
     "pair_accuracy",
     "resize_pair_head",
@@ -327,6 +328,20 @@ def pair_accuracy(
     }
 
 
+def balanced_related_weight(labels: Tensor) -> float:
+    """The weight of a related pair that makes both kinds weigh the same in all: unrelated /
+    related pairs among ``labels`` (0 = on, 1 = under, 2 = none); :func:`train_pair_head`'s
+    default.
+
+    Examples
+    --------
+    >>> balanced_related_weight(torch.tensor([0, 1, 2, 2, 2, 2]))
+    2.0
+    """
+    related = int((labels < 2).sum())
+    return (len(labels) - related) / max(related, 1)
+
+
 def train_pair_head(
     head: PairHead,
     examples: PairExamples,
@@ -397,8 +412,7 @@ def train_pair_head(
         raise ValueError(f"related_weight must be positive; got {related_weight}")
     labels = examples.labels
     if related_weight is None:
-        n_related = int((labels < 2).sum())
-        related_weight = (len(labels) - n_related) / max(n_related, 1)
+        related_weight = balanced_related_weight(labels)
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=1e-4)
     steps = epochs * math.ceil(len(labels) / batch_size)

@@ -115,8 +115,8 @@ def test_model_card_configs_are_valid_and_end_at_the_shipped_network(model):
 def test_v4_config_and_train_pair_give_the_shipped_network(model):
     """The v4 run config starts from the package's file of its time (v3) and builds v3's
     network plus the mask branch and the relation head that reads masks and depth; after
-    ``train-pair`` (fusion "pair") that is the shipped network (v5 and v5.1 kept it), so every shipped
-    weight fits."""
+    ``train-pair`` (fusion "pair") that is the shipped network (v5 and v5.1 kept it), so
+    every shipped weight fits."""
     (config,) = [TrainConfig.model_validate_json((CONFIGS / f).read_text()) for f in V4_RUNS]
     assert config.init == "relgraph_vision/weights/default.pt" and config.data.startswith("data/")
     assert config.resolved_model().model_copy(update={"relation_fusion": "pair"}) == model.config

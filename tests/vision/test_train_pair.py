@@ -176,7 +176,8 @@ def test_related_weight_trades_missed_supports_for_false_relations():
 
 
 def test_training_refuses_bad_settings():
-    """No examples, a share outside [0, 1] or zero epochs are refused by name."""
+    """No examples, a share outside [0, 1], zero epochs or a related weight that is not
+    positive are refused by name."""
     head = PairHead(use_depth=True, crop_size=8, channels=(4,), hidden=4)
     empty = PairExamples(torch.zeros(0, 9, 8, 8), torch.zeros(0, 9, 8, 8), torch.zeros(0), 0)
     with pytest.raises(ValueError, match="no pair examples"):
