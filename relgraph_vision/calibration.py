@@ -229,21 +229,32 @@ def collect_relations(
     )
 
 
-def _probabilities(samples: RelationSamples, temperature: float) -> np.ndarray:
-    """[M, 3] output probabilities of "i ... j" of the scored pairs at ``temperature``."""
+def _probabilities(
+    samples: RelationSamples, temperature: float, related_odds: float = 1.0
+) -> np.ndarray:
+    """[M, 3] output probabilities of "i ... j" of the scored pairs at ``temperature``, leaned
+    by ``related_odds``."""
     import torch
 
     from relgraph_vision.relation_head import pair_probabilities
 
     return pair_probabilities(
-        torch.from_numpy(samples.logits_ij), torch.from_numpy(samples.logits_ji), temperature
+        torch.from_numpy(samples.logits_ij),
+        torch.from_numpy(samples.logits_ji),
+        temperature,
+        related_odds,
     ).numpy()
 
 
 def ordered_pairs(
-    samples: RelationSamples, temperature: float = 1.0, *, scored_only: bool = False
+    samples: RelationSamples,
+    temperature: float = 1.0,
+    *,
+    scored_only: bool = False,
+    related_odds: float = 1.0,
 ) -> dict[str, np.ndarray]:
-    """Every ordered pair (i, j), i != j, as the network outputs it at ``temperature``.
+    """Every ordered pair (i, j), i != j, as the network outputs it at ``temperature`` and
+    ``related_odds`` (:func:`~relgraph_vision.relation_head.lean_related`).
 
     Each scored pair gives "i ... j" and its mirror "j ... i" (on and under swapped); each
     skipped ordered pair gives (0, 0, 1).
@@ -254,6 +265,7 @@ def ordered_pairs(
     temperature : float, default 1.0
     scored_only : bool, default False
         Leave out the pairs the head did not score.
+    related_odds : float, default 1.0
 
     Returns
     -------
@@ -261,7 +273,7 @@ def ordered_pairs(
         ``probs`` float [P, 3], ``labels`` int64 [P], ``widths`` float [P] (relation-map
         cells, 0 for skipped pairs), ``image`` int64 [P], ``scored`` bool [P].
     """
-    probs = _probabilities(samples, temperature).astype(np.float64)
+    probs = _probabilities(samples, temperature, related_odds).astype(np.float64)
     parts = [
         (probs, samples.labels_ij, samples.widths, samples.image, True),
         (probs[:, [1, 0, 2]], samples.labels_ji, samples.widths, samples.image, True),
@@ -380,6 +392,7 @@ def fit_temperature(
     labels_ji: Any | None = None,
     *,
     bounds: tuple[float, float] = TEMPERATURE_BOUNDS,
+    related_odds: float = 1.0,
 ) -> float:
     """The temperature T minimising the NLL of the relation output on labelled pairs.
 
@@ -400,6 +413,9 @@ def fit_temperature(
         int [M] true relation of "j ... i"; default the mirror of ``labels_ij``.
     bounds : (float, float), default (0.05, 20)
         Lowest and highest T.
+    related_odds : float, default 1.0
+        The output's lean toward related pairs (:func:`~relgraph_vision.relation_head.
+        lean_related`), fixed while T is fitted: the T fitted is the one applied with it.
 
     Returns
     -------
@@ -455,7 +471,7 @@ def fit_temperature(
         return lo + (hi - lo) * torch.sigmoid(u)
 
     def loss() -> torch.Tensor:
-        probs = pair_probabilities(l_ij, l_ji, log_t().exp())
+        probs = pair_probabilities(l_ij, l_ji, log_t().exp(), related_odds)
         return (_nll(probs, y_ij) + _nll(probs[:, mirror], y_ji)) / 2
 
     optimizer = torch.optim.LBFGS(
@@ -478,17 +494,19 @@ def relation_report(
     *,
     bins: int = DEFAULT_BINS,
     width_edges: Sequence[float] = WIDTH_EDGES,
+    related_odds: float = 1.0,
 ) -> dict[str, Any]:
     """Accuracy, calibration and accuracy by intersection width of the relation output.
 
     Over the ordered pairs (i, j), i != j, of every image's ground-truth boxes, as the network
-    outputs them at ``temperature`` (:func:`ordered_pairs`); a prediction is the argmax of
-    (on, under, no_rel).
+    outputs them at ``temperature`` and ``related_odds`` (:func:`ordered_pairs`); a
+    prediction is the argmax of (on, under, no_rel).
 
     Parameters
     ----------
     samples : RelationSamples
     temperature : float, default 1.0
+    related_odds : float, default 1.0
     bins : int, default 10
         Equal-width confidence bins of the ECE.
     width_edges : sequence of float
@@ -497,7 +515,7 @@ def relation_report(
     Returns
     -------
     dict
-        ``temperature``; ``images``; ``ordered_pairs`` and ``scored_pairs`` (ordered pairs the
+        ``temperature``; ``related_odds``; ``images``; ``ordered_pairs`` and ``scored_pairs`` (ordered pairs the
         head ran on); ``on_under_pairs`` (true relation on or under) and on them
         ``on_under_accuracy`` (argmax equals the truth) and ``on_under_order_accuracy``
         (P(true direction) > P(other direction): on told from under, no_rel aside);
@@ -523,7 +541,7 @@ def relation_report(
     [('disjoint', 2), ('(0, 1]', 2), ('(2, 4]', 2)]
     """
     t = float(temperature)
-    every = ordered_pairs(samples, t)
+    every = ordered_pairs(samples, t, related_odds=float(related_odds))
     probs, labels = every["probs"], every["labels"]
     predicted = probs.argmax(axis=1) if len(probs) else np.zeros(0, np.int64)
     correct = predicted == labels
@@ -561,6 +579,7 @@ def relation_report(
     scored_rel = reliability(probs[scored], labels[scored], bins)
     return {
         "temperature": t,
+        "related_odds": float(related_odds),
         "images": samples.images,
         "ordered_pairs": int(len(labels)),
         "scored_pairs": int(scored.sum()),

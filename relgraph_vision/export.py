@@ -22,7 +22,7 @@ from relgraph.guard import atomic_file
 
 from ._boxes import rotated_iou
 from .grasp_head import attach_grasps, decode_grasps
-from .io import relation_fusion, relation_temperature, uses_depth
+from .io import relation_fusion, relation_related_odds, relation_temperature, uses_depth
 from .pair_head import PairInputs, depth_planes, masks_touch
 from .relation_head import pair_probabilities, relation_matrix
 
@@ -109,7 +109,7 @@ class OnnxGraph(nn.Module):
     - depth (a relation head that reads depth): the graph always takes a depth image and a
       flag ``has_depth``; without it the depth planes are zeros, which give the pair network
       the crops it sees with no depth at all, and the relations take the model's "rgb"
-      temperature and fusion instead of its "rgbd" ones (``io.sensor_relations``, as
+      temperature, related odds and fusion instead of its "rgbd" ones (``io.sensor_relations``, as
       ``detect`` applies them);
     - grasps: the ``pre_nms_top_n`` most confident cells above the score threshold are
       decoded; the greedy pass of the rotated NMS runs outside the graph, on the graph's
@@ -164,8 +164,8 @@ class OnnxGraph(nn.Module):
             Only (and always) with a relation head that reads depth.
         has_depth : Tensor, optional
             bool scalar, with ``depth``: False reads no depth at all (``depth`` is then not
-            looked at) and applies the "rgb" relation temperature and fusion, True the
-            "rgbd" ones.
+            looked at) and applies the "rgb" relation temperature, related odds and fusion,
+            True the "rgbd" ones.
 
         Returns
         -------
@@ -280,7 +280,8 @@ class OnnxGraph(nn.Module):
                 )
                 answered = answered[torch.nonzero(masks_touch(crops)[:-1])[:, 0]]
         scored = [_padded(pairs, answered)]
-        # Each sensor's temperature and fusion (io.sensor_relations); one pass per fusion.
+        # Each sensor's temperature, related odds and fusion (io.sensor_relations); one pass
+        # per fusion.
         sensors = ("rgb", "rgbd") if planes is not None else ("rgb",)
         logits: dict[str, tuple[Tensor, Tensor]] = {}
         probs = []
@@ -294,7 +295,13 @@ class OnnxGraph(nn.Module):
                     )
                 finally:
                     head.fusion = saved
-            probs.append(pair_probabilities(*logits[fusion], relation_temperature(net, sensor)))
+            probs.append(
+                pair_probabilities(
+                    *logits[fusion],
+                    relation_temperature(net, sensor),
+                    relation_related_odds(net, sensor),
+                )
+            )
         chosen = probs[0] if len(probs) == 1 else torch.where(has_depth, probs[1], probs[0])
         # Scattered back over the P pairs, (0, 0, 1) where none lands; the padding pair's
         # answer lands in a row past them, dropped.
@@ -515,8 +522,8 @@ def export_onnx(
     network that reads masks and depth (v4, the shipped model). A network with a mask branch
     adds the output ``det_masks``; one whose relation head reads depth adds the inputs
     ``depth`` (float32 [H, W] metres, 0 or NaN = no reading) and ``has_depth`` (bool
-    scalar: False is RGB only, with the model's "rgb" relation temperature and fusion; True
-    its "rgbd" ones), so one file answers with and without depth as ``detect`` does.
+    scalar: False is RGB only, with the model's "rgb" relation temperature, related odds and
+    fusion; True its "rgbd" ones), so one file answers with and without depth as ``detect`` does.
 
     Parameters
     ----------

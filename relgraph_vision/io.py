@@ -14,7 +14,10 @@ A model file is a ``torch.save``-d dict::
 1.0, the raw softmax, exactly as before. ``relation_temperature_rgbd`` (optional, added within
 version 1 too) is the temperature fitted with depth (``calibrate --sensor rgbd``) for a model
 that reads depth; without it ``relation_temperature`` serves both sensors
-(:func:`relation_temperature`).
+(:func:`relation_temperature`). ``relation_related_odds`` and ``relation_related_odds_rgbd``
+(optional, added within version 1 too; ``calibrate --related-odds``) are the factors on the
+odds of related against no_rel for each sensor (:func:`relation_related_odds`); a file without
+them answers as the softmax says (1.0).
 
 Only plain containers, strings, numbers and tensors are stored, so ``torch.load`` reads it with
 ``weights_only=True`` and loading a file never runs code from it.
@@ -51,9 +54,11 @@ __all__ = [
     "load_weights",
     "rebuild_model",
     "relation_fusion",
+    "relation_related_odds",
     "relation_temperature",
     "save_model",
     "sensor_relations",
+    "set_relation_related_odds",
     "set_relation_temperature",
     "uses_depth",
 ]
@@ -164,6 +169,12 @@ def save_model(model: nn.Module, path: str | os.PathLike[str], *, half: bool = F
     rgbd = getattr(model, "relation_temperature_rgbd", None)
     if rgbd is not None:
         payload["relation_temperature_rgbd"] = float(rgbd)
+    odds = float(getattr(getattr(model, "relation_head", None), "related_odds", 1.0))
+    if odds != 1.0:  # a file without the key answers at 1, so one is written only when set
+        payload["relation_related_odds"] = odds
+    odds_rgbd = getattr(model, "relation_related_odds_rgbd", None)
+    if odds_rgbd is not None:
+        payload["relation_related_odds_rgbd"] = float(odds_rgbd)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as handle:  # flushed to disk, then renamed; a read-only file refused
@@ -429,7 +440,7 @@ def load_model(
     check_state(path, model, state)
     # load_state_dict copies into the network's own tensors, casting fp16 files back.
     model.load_state_dict(state, strict=True)
-    from relgraph_vision.relation_head import check_temperature
+    from relgraph_vision.relation_head import check_related_odds, check_temperature
 
     try:
         model.relation_head.temperature = check_temperature(
@@ -438,6 +449,13 @@ def load_model(
         if payload.get("relation_temperature_rgbd") is not None:
             model.relation_temperature_rgbd = check_temperature(
                 payload["relation_temperature_rgbd"]
+            )
+        model.relation_head.related_odds = check_related_odds(
+            payload.get("relation_related_odds", 1.0)
+        )
+        if payload.get("relation_related_odds_rgbd") is not None:
+            model.relation_related_odds_rgbd = check_related_odds(
+                payload["relation_related_odds_rgbd"]
             )
     except ValueError as err:
         raise ModelFileError(f"'{path}': {err}") from err
@@ -504,8 +522,8 @@ def rebuild_model(model: nn.Module, **update: Any) -> nn.Module:
 
     Every weight whose name and shape the new network has is copied (as
     :func:`load_weights` with ``strict=False``); the rest start afresh from torch's global
-    generator. The relation temperatures come along: the colour one always, the depth one
-    where the new network reads depth. ``model`` itself is left as it was.
+    generator. The relation temperatures and related odds come along: the colour ones
+    always, the depth ones where the new network reads depth. ``model`` itself is left as it was.
 
     Raises
     ------
@@ -527,8 +545,10 @@ def rebuild_model(model: nn.Module, **update: Any) -> nn.Module:
     rebuilt = build_model(config)
     rebuilt.load_state_dict(_fitting(model.state_dict(), rebuilt.state_dict()), strict=False)
     rebuilt.relation_head.temperature = model.relation_head.temperature
+    rebuilt.relation_head.related_odds = getattr(model.relation_head, "related_odds", 1.0)
     if uses_depth(rebuilt):
         rebuilt.relation_temperature_rgbd = getattr(model, "relation_temperature_rgbd", None)
+        rebuilt.relation_related_odds_rgbd = getattr(model, "relation_related_odds_rgbd", None)
     return rebuilt
 
 
@@ -575,6 +595,30 @@ def relation_temperature(model: Any, sensor: str = "rgb") -> float:
     return rgb
 
 
+def relation_related_odds(model: Any, sensor: str = "rgb") -> float:
+    """The factor on the odds of related against no_rel that ``model`` applies with ``sensor``
+    (:func:`~relgraph_vision.relation_head.lean_related`; 1.0: the softmax as it is).
+
+    "rgbd" is the depth one when the model has one, else the "rgb" one (the head's
+    ``related_odds``), as :func:`relation_temperature` falls back.
+
+    Examples
+    --------
+    >>> from relgraph_vision import ModelConfig, build_model
+    >>> net = build_model(ModelConfig.preset("cpu-rgbd", min_size=64, max_size=64))
+    >>> relation_related_odds(net, "rgbd")
+    1.0
+    >>> set_relation_related_odds(net, "rgbd", 2.0)
+    >>> relation_related_odds(net, "rgb"), relation_related_odds(net, "rgbd")
+    (1.0, 2.0)
+    """
+    rgb = float(getattr(model.relation_head, "related_odds", 1.0))
+    if _check_sensor(sensor) == "rgbd":
+        rgbd = getattr(model, "relation_related_odds_rgbd", None)
+        return rgb if rgbd is None else float(rgbd)
+    return rgb
+
+
 def relation_fusion(model: Any, sensor: str = "rgb") -> str:
     """How ``model``'s relation head answers with ``sensor``: the head's ``fusion`` (the file's
     ``relation_fusion``), or for "rgb" the file's ``relation_fusion_rgb`` when it sets one.
@@ -598,7 +642,8 @@ def relation_fusion(model: Any, sensor: str = "rgb") -> str:
 
 @contextlib.contextmanager
 def sensor_relations(model: Any, sensor: str):
-    """Run a block with the relation temperature and fusion ``model`` has for ``sensor``.
+    """Run a block with the relation temperature, related odds and fusion ``model`` has for
+    ``sensor``.
 
     Both are restored afterwards, also when the block raises; a model without a relation
     head (or without those attributes) runs the block unchanged.
@@ -608,13 +653,16 @@ def sensor_relations(model: Any, sensor: str):
         yield
         return
     temperature, fusion = head.temperature, getattr(head, "fusion", None)
+    odds = getattr(head, "related_odds", 1.0)
     head.temperature = relation_temperature(model, sensor)
+    head.related_odds = relation_related_odds(model, sensor)
     if fusion is not None:
         head.fusion = relation_fusion(model, sensor)
     try:
         yield
     finally:
         head.temperature = temperature
+        head.related_odds = odds
         if fusion is not None:
             head.fusion = fusion
 
@@ -629,8 +677,27 @@ def set_relation_temperature(model: Any, sensor: str, value: float) -> None:
     """
     from relgraph_vision.relation_head import check_temperature
 
-    value = check_temperature(value)
+    _set_for_sensor(model, sensor, check_temperature(value), "temperature")
+
+
+def set_relation_related_odds(model: Any, sensor: str, value: float) -> None:
+    """Set the related odds ``model`` applies with ``sensor``, leaving the other sensor's as it
+    is (:func:`relation_related_odds`).
+
+    Raises
+    ------
+    ValueError
+        If ``sensor`` is not "rgb" or "rgbd", or ``value`` is not a finite number above 0.
+    """
+    from relgraph_vision.relation_head import check_related_odds
+
+    _set_for_sensor(model, sensor, check_related_odds(value), "related_odds")
+
+
+def _set_for_sensor(model: Any, sensor: str, value: float, name: str) -> None:
+    """The rgb value is the head's attribute ``name``; the rgbd one ``relation_<name>_rgbd`` of
+    the model (None: the rgb one serves both)."""
     if _check_sensor(sensor) == "rgbd":
-        model.relation_temperature_rgbd = value
+        setattr(model, f"relation_{name}_rgbd", value)
     else:
-        model.relation_head.temperature = value
+        setattr(model.relation_head, name, value)

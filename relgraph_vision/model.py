@@ -411,6 +411,9 @@ class RelGraphNet(nn.Module):
         #: The relation softmax temperature fitted with depth (``calibrate --sensor rgbd``);
         #: None: the head's ``temperature`` serves both sensors. A model file stores it.
         self.relation_temperature_rgbd: float | None = None
+        #: The related odds with depth (``calibrate --sensor rgbd --related-odds``); None: the
+        #: head's ``related_odds`` serves both sensors. A model file stores it.
+        self.relation_related_odds_rgbd: float | None = None
 
     # -- helpers -------------------------------------------------------------------------------
 

@@ -22,7 +22,9 @@ __all__ = [
     "FUSIONS",
     "RelationHead",
     "average_orders",
+    "check_related_odds",
     "check_temperature",
+    "lean_related",
     "pair_probabilities",
     "relation_matrix",
 ]
@@ -76,16 +78,61 @@ def check_temperature(value: object) -> float:
     ...
     ValueError: relation temperature must be a finite number above 0; got 0
     """
+    return _finite_positive(value, "relation temperature")
+
+
+def _finite_positive(value: object, what: str) -> float:
+    """``value`` as a float when it is a finite real number above 0 (not a bool), else a
+    ``ValueError`` naming ``what``."""
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
     if not ok or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"relation temperature must be a finite number above 0; got {value!r}")
+        raise ValueError(f"{what} must be a finite number above 0; got {value!r}")
     return float(value)
 
 
+def check_related_odds(value: object) -> float:
+    """``value`` as a related-odds factor (:func:`lean_related`): as :func:`check_temperature`.
+
+    Examples
+    --------
+    >>> check_related_odds(2)
+    2.0
+    >>> check_related_odds(-1)
+    Traceback (most recent call last):
+    ...
+    ValueError: related odds must be a finite number above 0; got -1
+    """
+    return _finite_positive(value, "related odds")
+
+
+def lean_related(probs: Tensor, odds: float) -> Tensor:
+    """(on, under, no_rel) with the odds of "related" against no_rel multiplied by ``odds``.
+
+    P(on) and P(under) are both multiplied by ``odds``, then the three renormalised: the
+    direction among related pairs stays, the odds (P(on) + P(under)) / P(no_rel) become
+    ``odds`` times what they were. Above 1 the head leans toward calling pairs related: a
+    planner that misses a support pulls a pile apart, one that invents a relation only takes a
+    pick more. A pair answered (0, 0, 1) stays so. At 1 the input is returned as it is.
+
+    Examples
+    --------
+    >>> [round(p, 3) for p in lean_related(torch.tensor([[0.2, 0.1, 0.7]]), 2.0)[0].tolist()]
+    [0.308, 0.154, 0.538]
+    """
+    if odds == 1.0:
+        return probs
+    related = probs[:, :2] * odds
+    return torch.cat([related, probs[:, 2:]], dim=1) / (related.sum(1) + probs[:, 2])[:, None]
+
+
 def pair_probabilities(
-    logits_ij: Tensor, logits_ji: Tensor, temperature: float | Tensor = 1.0
+    logits_ij: Tensor,
+    logits_ji: Tensor,
+    temperature: float | Tensor = 1.0,
+    related_odds: float = 1.0,
 ) -> Tensor:
-    """The head's output for some pairs: both orders' softmax at ``temperature``, averaged.
+    """The head's output for some pairs: both orders' softmax at ``temperature``, averaged,
+    then leaned by ``related_odds`` (:func:`lean_related`).
 
     Temperature scaling divides the logits by T before the softmax: T > 1 flattens the
     probabilities, T < 1 sharpens them, the argmax of each order stays. Inference
@@ -99,6 +146,8 @@ def pair_probabilities(
     temperature : float or Tensor, default 1.0
         T > 0 (a 0-d tensor when fitting it by gradient). At 1.0 the logits are used as they
         are.
+    related_odds : float, default 1.0
+        The factor on the odds of related against no_rel; 1.0 leaves the output as it is.
 
     Returns
     -------
@@ -119,7 +168,9 @@ def pair_probabilities(
     logits_ij, logits_ji = logits_ij.to(dtype), logits_ji.to(dtype)
     if isinstance(temperature, Tensor) or temperature != 1.0:  # a tensor may carry a gradient
         logits_ij, logits_ji = logits_ij / temperature, logits_ji / temperature
-    return average_orders(logits_ij.softmax(dim=1), logits_ji.softmax(dim=1))
+    return lean_related(
+        average_orders(logits_ij.softmax(dim=1), logits_ji.softmax(dim=1)), related_odds
+    )
 
 
 def relation_matrix(num_objects: int, pairs: Tensor, probs: Tensor) -> Tensor:
@@ -209,7 +260,9 @@ class RelationHead(nn.Module):
         Softmax temperature of the inference probabilities (:func:`pair_probabilities`);
         not a weight: a model file stores it beside the weights (``relation_temperature``,
         fitted by ``relgraph-vision calibrate``), and the attribute can be set after
-        construction. Training uses the raw logits.
+        construction. Training uses the raw logits. Beside it the attribute
+        ``related_odds`` (1.0 at construction; a file's ``relation_related_odds``) leans the
+        inference probabilities toward related pairs (:func:`lean_related`).
     pair_head : PairHead, optional
         The pair network on crops of each pair's union box (masks, and depth when it reads
         depth). Its relatedness and direction logits become (on, under, no_rel)
@@ -264,6 +317,7 @@ class RelationHead(nn.Module):
             raise ValueError(f"fusion {fusion!r} reads the pair network: pass a pair_head")
         self.fusion = fusion
         self.temperature = check_temperature(temperature)
+        self.related_odds = 1.0
         self.pool_size = pool_size
         self.sampling_ratio = sampling_ratio
         self.intersection = intersection
@@ -528,7 +582,8 @@ class RelationHead(nn.Module):
         -------
         list of Tensor
             Per image float [K_b, K_b, 3] (on, under, no_rel) of ordered pair (i, j), both orders
-            averaged so [i, j] and [j, i] are mirrors, at ``temperature``; diagonal and skipped
+            averaged so [i, j] and [j, i] are mirrors, at ``temperature`` and leaned by
+            ``related_odds``; diagonal and skipped
             pairs (0, 0, 1).
         """
         pairs = self.scored_pairs(boxes, pair_inputs)
@@ -538,7 +593,7 @@ class RelationHead(nn.Module):
                 for b, p in zip(boxes, pairs, strict=True)
             ]
         logits_ij, logits_ji = self.pair_logits(feature, boxes, pairs, spatial_scale, pair_inputs)
-        probs = pair_probabilities(logits_ij, logits_ji, self.temperature)
+        probs = pair_probabilities(logits_ij, logits_ji, self.temperature, self.related_odds)
         out, start = [], 0
         for b, p in zip(boxes, pairs, strict=True):
             out.append(relation_matrix(len(b), p, probs[start : start + len(p)]))

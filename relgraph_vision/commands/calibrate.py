@@ -1,6 +1,8 @@
 """``relgraph-vision calibrate``: fit the relation temperature on held-out ground truth; write the model.
 
 Prints ECE and accuracy before and after; ``--diagram`` and ``--json`` keep them.
+``--related-odds K`` stores a lean toward related pairs with the sensor's temperature
+(``relation_head.lean_related``), and the temperature is fitted with it applied.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ __all__ = ["configure_calibrate", "run_calibrate"]
 
 #: The most ECE bins ``--bins`` takes: finer than any held-out set can fill.
 MAX_BINS = 10_000
+
+#: The largest ``--related-odds``: a lean past it would call nearly every overlapping pair related.
+MAX_RELATED_ODDS = 1000.0
 
 #: The image sets of a VMRD-layout dataset.
 SPLITS = ("trainval", "test", "all")
@@ -66,8 +71,23 @@ def configure_calibrate(parser: argparse.ArgumentParser) -> None:
         default="rgbd where the data has depth and the model reads it; each sensor's "
         "temperature is fitted and stored apart",
     )
+    parser.add_argument(
+        "--related-odds",
+        type=float,
+        metavar="K",
+        help="multiply the odds of related (on or under) against no_rel by K for this sensor, "
+        "after the temperature, and store K in the file; T is fitted with it applied. Above 1 "
+        "the relations lean toward calling pairs related (a missed support collapses a pile, "
+        "an invented one costs a pick). Default: the model's own (1 where it has none)",
+    )
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _label(name: str, temperature: float, odds: float, show_odds: bool) -> str:
+    """A report row's name: "before (T = 1.03)", with the odds where any row has some."""
+    odds_part = f", odds {odds:g}" if show_odds else ""
+    return f"{name} (T = {temperature:.2f}{odds_part})"
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -88,6 +108,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     if not 1 <= args.bins <= MAX_BINS:  # 10**12 bins once ran the whole fit, then MemoryError
         raise UsageError(f"--bins {args.bins}: must be 1 to {MAX_BINS}")
+    odds_option = getattr(args, "related_odds", None)
+    if odds_option is not None and not 0 < odds_option <= MAX_RELATED_ODDS:  # NaN fails too
+        raise UsageError(
+            f"--related-odds {odds_option:g}: must be above 0 and at most {MAX_RELATED_ODDS:g}"
+        )
     # every output checked before the fit: nothing is lost to a file that cannot be written
     out = check_output_path(args.out, "--out")
     if args.diagram is not None:
@@ -100,8 +125,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from relgraph_vision.datasets import VMRD
     from relgraph_vision.io import (
         load_model,
+        relation_related_odds,
         relation_temperature,
         save_model,
+        set_relation_related_odds,
         set_relation_temperature,
         uses_depth,
     )
@@ -123,6 +150,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
             "its one temperature is the rgb one (--sensor rgb)"
         )
     start_t = relation_temperature(model, sensor)
+    start_odds = relation_related_odds(model, sensor)
+    odds = start_odds if odds_option is None else float(odds_option)
     progress = not args.no_progress
     fit_samples = collect_relations(model, fit_data, sensor=sensor, progress=progress)
     if len(fit_samples.labels_ij) == 0:
@@ -130,20 +159,28 @@ def run_calibrate(args: argparse.Namespace) -> int:
             f"{args.data} ({args.split}): no pair of ground-truth boxes overlaps; nothing to fit on"
         )
     temperature = fit_temperature(
-        fit_samples.logits_ij, fit_samples.logits_ji, fit_samples.labels_ij, fit_samples.labels_ji
+        fit_samples.logits_ij,
+        fit_samples.logits_ji,
+        fit_samples.labels_ij,
+        fit_samples.labels_ji,
+        related_odds=odds,
     )
     eval_samples = (
         fit_samples
         if eval_data is fit_data
         else collect_relations(model, eval_data, sensor=sensor, progress=progress)
     )
+    show_odds = start_odds != 1.0 or odds != 1.0
     reports = {
-        f"before (T = {start_t:.2f})": relation_report(eval_samples, start_t, bins=args.bins),
-        f"after (T = {temperature:.2f})": relation_report(
-            eval_samples, temperature, bins=args.bins
+        _label("before", start_t, start_odds, show_odds): relation_report(
+            eval_samples, start_t, bins=args.bins, related_odds=start_odds
+        ),
+        _label("after", temperature, odds, show_odds): relation_report(
+            eval_samples, temperature, bins=args.bins, related_odds=odds
         ),
     }
     set_relation_temperature(model, sensor, temperature)  # the other sensor's stays
+    set_relation_related_odds(model, sensor, odds)
     # An fp16 file (the shipped model) loads as fp16-exact floats: keep it fp16, losing nothing.
     half = all(
         torch.equal(t, t.half().float())
@@ -159,8 +196,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
     )
     print(f"evaluated on {args.data} ({eval_split}, {len(eval_data)} images, ground-truth boxes):")
     print(format_report(reports))
-    key = "relation_temperature" + ("_rgbd" if sensor == "rgbd" else "")
-    print(f"wrote {out} ({key} {temperature:.4f})")
+    suffix = "_rgbd" if sensor == "rgbd" else ""
+    stored = f"relation_temperature{suffix} {temperature:.4f}"
+    if show_odds:
+        stored += f", relation_related_odds{suffix} {odds:g}"
+    print(f"wrote {out} ({stored})")
     if args.diagram is not None:
         write_reliability_diagram(
             args.diagram,
@@ -174,6 +214,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             "fit_split": args.split,
             "eval_split": eval_split,
             "temperature": temperature,
+            "related_odds": odds,
             "reports": reports,
         }
         write_atomic(args.json, json.dumps(jsonable(payload), indent=2) + "\n", option="--json")

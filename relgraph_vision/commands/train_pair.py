@@ -3,7 +3,7 @@
 Writes a model that answers relations with the pair network alone (``relation_fusion="pair"``)
 or, with ``--fusion mean``, with the mean of its and the pooled-feature head's probabilities;
 ``--fusion-rgb`` may give images without depth another answer (``pooled``: the pooled-feature
-head alone). Its temperatures reset to 1 (run ``calibrate`` per sensor next).
+head alone). Its temperatures and related odds reset to 1 (run ``calibrate`` per sensor next).
 """
 
 from __future__ import annotations
@@ -255,6 +255,9 @@ def run_train_pair(args: argparse.Namespace) -> int:
     set_relation_temperature(model, "rgb", 1.0)
     if head.use_depth:
         set_relation_temperature(model, "rgbd", 1.0)
+    # a lean chosen for the old pair network says nothing of the new one
+    model.relation_head.related_odds = 1.0
+    model.relation_related_odds_rgbd = None
     save_model(model, out, half=True)
     rgb = f", without depth {args.fusion_rgb!r}" if args.fusion_rgb else ""
     print(f"wrote {out} (relation_fusion {args.fusion!r}{rgb}, temperatures 1: run calibrate next)")

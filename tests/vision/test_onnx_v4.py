@@ -30,7 +30,11 @@ from relgraph_vision.export import (  # noqa: E402
     onnx_output_names,
     paste_box_masks_traceable,
 )
-from relgraph_vision.io import relation_temperature, set_relation_temperature  # noqa: E402
+from relgraph_vision.io import (  # noqa: E402
+    relation_temperature,
+    set_relation_related_odds,
+    set_relation_temperature,
+)
 from relgraph_vision.mask_head import paste_box_masks  # noqa: E402
 
 #: Physics-world scenes used for no training and no other v4 test (training used seed 100, the
@@ -41,7 +45,8 @@ SEED, COUNT = 104, 3
 def _tiny_v4(**overrides) -> torch.nn.Module:
     """A random 64-px v4 network (mask branch, pair network on masks and depth) whose answers
     depend on what the graph must carry: object scores (so detections pass 0.5), a pair
-    network that has an opinion (its last layer starts at zero), and two temperatures."""
+    network that has an opinion (its last layer starts at zero), two temperatures and two
+    related odds."""
     torch.manual_seed(0)
     config = ModelConfig.preset(
         "cpu-rgbd",
@@ -54,8 +59,10 @@ def _tiny_v4(**overrides) -> torch.nn.Module:
     net = build_model(config).eval()
     torch.nn.init.normal_(net.relation_head.pair_head.fc[-1].weight, std=0.5)
     set_relation_temperature(net, "rgb", 1.3)
+    set_relation_related_odds(net, "rgb", 1.5)
     if net.relation_head.pair_head.use_depth:
         set_relation_temperature(net, "rgbd", 0.7)
+        set_relation_related_odds(net, "rgbd", 3.0)
     return net
 
 
