@@ -392,7 +392,6 @@ def fit_temperature(
     labels_ji: Any | None = None,
     *,
     bounds: tuple[float, float] = TEMPERATURE_BOUNDS,
-    related_odds: float = 1.0,
 ) -> float:
     """The temperature T minimising the NLL of the relation output on labelled pairs.
 
@@ -413,9 +412,6 @@ def fit_temperature(
         int [M] true relation of "j ... i"; default the mirror of ``labels_ij``.
     bounds : (float, float), default (0.05, 20)
         Lowest and highest T.
-    related_odds : float, default 1.0
-        The output's lean toward related pairs (:func:`~relgraph_vision.relation_head.
-        lean_related`), fixed while T is fitted: the T fitted is the one applied with it.
 
     Returns
     -------
@@ -471,7 +467,7 @@ def fit_temperature(
         return lo + (hi - lo) * torch.sigmoid(u)
 
     def loss() -> torch.Tensor:
-        probs = pair_probabilities(l_ij, l_ji, log_t().exp(), related_odds)
+        probs = pair_probabilities(l_ij, l_ji, log_t().exp())
         return (_nll(probs, y_ij) + _nll(probs[:, mirror], y_ji)) / 2
 
     optimizer = torch.optim.LBFGS(

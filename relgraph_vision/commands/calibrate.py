@@ -2,7 +2,7 @@
 
 Prints ECE and accuracy before and after; ``--diagram`` and ``--json`` keep them.
 ``--related-odds K`` stores a lean toward related pairs with the sensor's temperature
-(``relation_head.lean_related``), and the temperature is fitted with it applied.
+(``relation_head.lean_related``), applied after it; the temperature is fitted without it.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def configure_calibrate(parser: argparse.ArgumentParser) -> None:
         type=float,
         metavar="K",
         help="multiply the odds of related (on or under) against no_rel by K for this sensor, "
-        "after the temperature, and store K in the file; T is fitted with it applied. Above 1 "
+        "after the temperature, and store K in the file (T is fitted without it). Above 1 "
         "the relations lean toward calling pairs related (a missed support collapses a pile, "
         "an invented one costs a pick). Default: the model's own (1 where it has none)",
     )
@@ -158,12 +158,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
         raise ValueError(
             f"{args.data} ({args.split}): no pair of ground-truth boxes overlaps; nothing to fit on"
         )
+    # T is the network's calibration, fitted on the softmax as it is: fitted with the lean
+    # applied it would sharpen the output to take the lean back (the NLL is lowest unleaned).
     temperature = fit_temperature(
-        fit_samples.logits_ij,
-        fit_samples.logits_ji,
-        fit_samples.labels_ij,
-        fit_samples.labels_ji,
-        related_odds=odds,
+        fit_samples.logits_ij, fit_samples.logits_ji, fit_samples.labels_ij, fit_samples.labels_ji
     )
     eval_samples = (
         fit_samples

@@ -10,7 +10,7 @@ import torch
 
 from relgraph_vision import ModelConfig, build_model, io
 from relgraph_vision.api import detect
-from relgraph_vision.calibration import fit_temperature, relation_report
+from relgraph_vision.calibration import relation_report
 from relgraph_vision.io import ModelFileError
 from relgraph_vision.model import RelGraphNet
 from relgraph_vision.relation_head import lean_related, pair_probabilities
@@ -126,10 +126,10 @@ def test_detect_leans_each_sensor_by_its_odds_and_restores_the_head(monkeypatch)
     np.testing.assert_allclose(b[answered], expected, atol=1e-5)
 
 
-def test_report_and_fit_read_the_odds():
-    """relation_report's figures are those of the leaned output; the temperature fitted at an
-    odds is the one minimising the NLL with that odds applied."""
-    from relgraph_vision.calibration import RelationSamples
+def test_report_reads_the_odds():
+    """relation_report's figures are those of the leaned output: on labels that follow the
+    softmax at odds 1, a lean raises the NLL and calls more pairs related."""
+    from relgraph_vision.calibration import RelationSamples, ordered_pairs
 
     g = torch.Generator().manual_seed(0)
     logits = 3 * torch.randn(400, 3, generator=g)
@@ -147,15 +147,15 @@ def test_report_and_fit_read_the_odds():
     )
     plain, leaned = relation_report(samples, 1.0), relation_report(samples, 1.0, related_odds=3.0)
     assert leaned["related_odds"] == 3.0 and plain["related_odds"] == 1.0
-    assert leaned["nll_scored"] > plain["nll_scored"]  # the labels follow the softmax at odds 1
-    t1 = fit_temperature(samples.logits_ij, samples.logits_ji, labels)
-    t3 = fit_temperature(samples.logits_ij, samples.logits_ji, labels, related_odds=3.0)
-    assert t1 == pytest.approx(1.0, abs=0.1) and t3 != pytest.approx(t1, abs=1e-3)
-
-    def nll(t):
-        return relation_report(samples, t, related_odds=3.0)["nll_scored"]
-
-    assert nll(t3) <= min(nll(t3 * 0.9), nll(t3 * 1.1))
+    assert leaned["nll_scored"] > plain["nll_scored"]
+    called = {
+        k: int((ordered_pairs(samples, related_odds=k)["probs"].argmax(1) < 2).sum())
+        for k in (1.0, 3.0)
+    }
+    assert called[3.0] > called[1.0]
+    leaned_probs = ordered_pairs(samples, 1.0, related_odds=3.0)["probs"]
+    expected = lean_related(torch.from_numpy(ordered_pairs(samples, 1.0)["probs"]), 3.0)
+    np.testing.assert_allclose(leaned_probs, expected.numpy(), atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -176,11 +176,12 @@ def odds_file(tmp_path_factory):
     return io.save_model(net, tmp_path_factory.mktemp("odds-model") / "m.pt")
 
 
-def test_calibrate_stores_the_odds_of_its_sensor_and_fits_with_them(
+def test_calibrate_stores_the_odds_of_its_sensor_and_fits_without_them(
     depth_set, odds_file, tmp_path, capsys
 ):
-    """--related-odds K stores K for the sensor calibrated (the other keeps its own), fits T
-    with K applied, and says both; without the option a later calibration keeps the odds."""
+    """--related-odds K stores K for the sensor calibrated (the other keeps its own) and says
+    so; T is fitted without it (the T of a calibration without the option); a later
+    calibration without the option keeps the odds."""
     from relgraph_vision.cli import main
 
     base = ["calibrate", "--data", str(depth_set), "--split", "all", "--no-progress"]
@@ -200,7 +201,14 @@ def test_calibrate_stores_the_odds_of_its_sensor_and_fits_with_them(
     assert figures["temperature"] == pytest.approx(io.relation_temperature(first, "rgbd"))
     assert main([*base, "--model", str(one), "--out", str(two), "--sensor", "rgbd"]) == 0
     assert "before (T = " in capsys.readouterr().out
-    assert io.relation_related_odds(io.load_model(two), "rgbd") == 2.5
+    second = io.load_model(two)
+    assert io.relation_related_odds(second, "rgbd") == 2.5
+    plain = tmp_path / "plain.pt"
+    assert main([*base, "--model", str(odds_file), "--out", str(plain), "--sensor", "rgbd"]) == 0
+    assert ", odds" not in capsys.readouterr().out  # no lean anywhere: the rows as before
+    unleaned = io.load_model(plain)
+    assert io.relation_temperature(first, "rgbd") == io.relation_temperature(unleaned, "rgbd")
+    assert io.relation_related_odds(unleaned, "rgbd") == 1.0
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "1001", "inf"])
