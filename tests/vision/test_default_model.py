@@ -30,7 +30,8 @@ V4_RUNS = ["default-model-v4-1.json"]
 V4_ADDS = {"mask_head": True, "relation_input": "masks+depth"}
 #: The v5 runs, in training order, from v4.1's file: the detector with its whole backbone
 #: (stage 1 only), then every head on its features (stage 2 only); then ``train-pair`` and
-#: calibration as for v4 (v5.1: ``train-pair`` on three sets, ``--related-weight 3``).
+#: calibration as for v4 (v5.1: ``train-pair`` on three sets, ``--related-weight 3``; v5.2:
+#: v5.1 calibrated with ``--related-odds 1.75`` with depth).
 V5_RUNS = ["default-model-v5-1.json", "default-model-v5-2.json"]
 
 #: Physics-world scenes the floors were measured on: seed 103 was used neither for training
@@ -39,8 +40,8 @@ SEED, COUNT = 103, 48
 
 #: Measured on these 48 scenes (RGB, no depth) when the floors were set (v5, calibrated,
 #: float16): mAP 0.875, OR 0.616, OP 0.525, mAP_G 0.307 (docs/model-history.md); each floor
-#: sits 0.055 to 0.057 below that. The shipped v5.1 (v5 with another pair network) scores
-#: 0.875, 0.607, 0.517, 0.307. v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
+#: sits 0.055 to 0.057 below that. v5.1 (v5 with another pair network) scores 0.875, 0.607,
+#: 0.517, 0.307, and so does the shipped v5.2 (v5.1 leaned with depth only: the same here). v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
 #: here and fails the mAP, OR and OP floors; an untrained network scores near 0 on every one.
 FLOORS = {"mAP": 0.82, "OR": 0.56, "OP": 0.47, "mAP_G": 0.25}
 
