@@ -511,8 +511,8 @@ def relation_report(
     Returns
     -------
     dict
-        ``temperature``; ``related_odds``; ``images``; ``ordered_pairs`` and ``scored_pairs`` (ordered pairs the
-        head ran on); ``on_under_pairs`` (true relation on or under) and on them
+        ``temperature``; ``related_odds``; ``images``; ``ordered_pairs`` and ``scored_pairs``
+        (ordered pairs the head ran on); ``on_under_pairs`` (true relation on or under) and on them
         ``on_under_accuracy`` (argmax equals the truth) and ``on_under_order_accuracy``
         (P(true direction) > P(other direction): on told from under, no_rel aside);
         ``three_way_accuracy`` over all ordered pairs; ``scene_accuracy`` (share of images with

@@ -41,8 +41,9 @@ SEED, COUNT = 103, 48
 #: Measured on these 48 scenes (RGB, no depth) when the floors were set (v5, calibrated,
 #: float16): mAP 0.875, OR 0.616, OP 0.525, mAP_G 0.307 (docs/model-history.md); each floor
 #: sits 0.055 to 0.057 below that. v5.1 (v5 with another pair network) scores 0.875, 0.607,
-#: 0.517, 0.307, and so does the shipped v5.2 (v5.1 leaned with depth only: the same here). v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281
-#: here and fails the mAP, OR and OP floors; an untrained network scores near 0 on every one.
+#: 0.517, 0.307, and so does the shipped v5.2 (v5.1 leaned with depth only: the same here).
+#: v4.1 scores mAP 0.773, OR 0.469, OP 0.402, mAP_G 0.281 here and fails the mAP, OR and OP
+#: floors; an untrained network scores near 0 on every one.
 FLOORS = {"mAP": 0.82, "OR": 0.56, "OP": 0.47, "mAP_G": 0.25}
 
 
