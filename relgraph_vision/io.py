@@ -588,11 +588,7 @@ def relation_temperature(model: Any, sensor: str = "rgb") -> float:
     >>> relation_temperature(net, "rgb"), relation_temperature(net, "rgbd")
     (1.5, 0.9)
     """
-    rgb = float(model.relation_head.temperature)
-    if _check_sensor(sensor) == "rgbd":
-        rgbd = getattr(model, "relation_temperature_rgbd", None)
-        return rgb if rgbd is None else float(rgbd)
-    return rgb
+    return _get_for_sensor(model, sensor, "temperature")
 
 
 def relation_related_odds(model: Any, sensor: str = "rgb") -> float:
@@ -612,11 +608,7 @@ def relation_related_odds(model: Any, sensor: str = "rgb") -> float:
     >>> relation_related_odds(net, "rgb"), relation_related_odds(net, "rgbd")
     (1.0, 2.0)
     """
-    rgb = float(getattr(model.relation_head, "related_odds", 1.0))
-    if _check_sensor(sensor) == "rgbd":
-        rgbd = getattr(model, "relation_related_odds_rgbd", None)
-        return rgb if rgbd is None else float(rgbd)
-    return rgb
+    return _get_for_sensor(model, sensor, "related_odds")
 
 
 def relation_fusion(model: Any, sensor: str = "rgb") -> str:
@@ -692,6 +684,16 @@ def set_relation_related_odds(model: Any, sensor: str, value: float) -> None:
     from relgraph_vision.relation_head import check_related_odds
 
     _set_for_sensor(model, sensor, check_related_odds(value), "related_odds")
+
+
+def _get_for_sensor(model: Any, sensor: str, name: str) -> float:
+    """The head's attribute ``name`` (1.0 where it has none) for "rgb"; for "rgbd" the model's
+    ``relation_<name>_rgbd`` where it is set, else the rgb one."""
+    rgb = float(getattr(model.relation_head, name, 1.0))
+    if _check_sensor(sensor) == "rgbd":
+        rgbd = getattr(model, f"relation_{name}_rgbd", None)
+        return rgb if rgbd is None else float(rgbd)
+    return rgb
 
 
 def _set_for_sensor(model: Any, sensor: str, value: float, name: str) -> None:
