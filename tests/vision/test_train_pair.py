@@ -264,12 +264,20 @@ def test_train_pair_command_writes_a_pair_fusion_model(mask_data, tmp_path, caps
     from relgraph_vision.cli import main
 
     root, model_file = mask_data
+    # a calibrated input: its temperatures and odds say nothing of the new pair network
+    calibrated = io.load_model(model_file)
+    for sensor, value in (("rgb", 1.5), ("rgbd", 2.0)):
+        io.set_relation_temperature(calibrated, sensor, value)
+        io.set_relation_related_odds(calibrated, sensor, value)
+    model_file = io.save_model(calibrated, tmp_path / "calibrated.pt")
     out, cache = tmp_path / "pair.pt", tmp_path / "ex.pt"
     args = ["train-pair", "--data", str(root), "--model", str(model_file), "--no-progress"]
     assert main([*args, "--out", str(out), "--examples", str(cache), "--epochs", "2"]) == 0
+    assert "temperatures and related odds 1: run calibrate next" in capsys.readouterr().out
     model = io.load_model(out)
     assert model.config.relation_fusion == "pair" and model.relation_head.fusion == "pair"
-    assert io.relation_temperature(model, "rgb") == io.relation_temperature(model, "rgbd") == 1.0
+    for setting in (io.relation_temperature, io.relation_related_odds):
+        assert setting(model, "rgb") == setting(model, "rgbd") == 1.0
     assert cache.exists()
     capsys.readouterr()
     again = tmp_path / "again.pt"
