@@ -260,5 +260,6 @@ def run_train_pair(args: argparse.Namespace) -> int:
     model.relation_related_odds_rgbd = None
     save_model(model, out, half=True)
     rgb = f", without depth {args.fusion_rgb!r}" if args.fusion_rgb else ""
-    print(f"wrote {out} (relation_fusion {args.fusion!r}{rgb}, temperatures and related odds 1: run calibrate next)")
+    reset = "temperatures and related odds 1: run calibrate next"
+    print(f"wrote {out} (relation_fusion {args.fusion!r}{rgb}, {reset})")
     return 0
