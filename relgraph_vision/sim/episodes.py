@@ -79,6 +79,10 @@ HEIGHT_WINDOW = 2
 #: The grasps the removal by height weighs: those scored at least this (a detection with none
 #: is weighed by its best grasp).
 HEIGHT_GRASP_SCORE = 0.5
+#: A detection the removal by height took as likely on the target is not taken so again while
+#: one of its label lies where it was (box IoU at least this): the pick failed, or it was a
+#: reading of nothing or of the target itself.
+TRIED_IOU = 0.5
 
 
 # -- decisions and policies ------------------------------------------------------------------
@@ -240,6 +244,18 @@ def _overlaps(a: relgraph.SceneObject, b: relgraph.SceneObject) -> bool:
     return min(a.bbox[2], b.bbox[2]) > max(a.bbox[0], b.bbox[0]) and min(
         a.bbox[3], b.bbox[3]
     ) > max(a.bbox[1], b.bbox[1])
+
+
+def _box_iou(a: relgraph.SceneObject, b: relgraph.SceneObject) -> float:
+    """The IoU of the boxes of ``a`` and ``b`` (0 where either has none)."""
+    if a.bbox is None or b.bbox is None:
+        return 0.0
+    w = min(a.bbox[2], b.bbox[2]) - max(a.bbox[0], b.bbox[0])
+    h = min(a.bbox[3], b.bbox[3]) - max(a.bbox[1], b.bbox[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    area = [(o.bbox[2] - o.bbox[0]) * (o.bbox[3] - o.bbox[1]) for o in (a, b)]
+    return w * h / (area[0] + area[1] - w * h)
 
 
 def highest_over(
@@ -532,8 +548,14 @@ class CarefulPolicy(_Detecting):
          the one highest above the table, read from the depth image and the table plane; it
          picks that detection through that grasp. What rests on an object lies higher than
          it, so this takes the top of the pile over the target first and the target when it
-         is on top (docs/sim.md, "Results", for what it measured). Without depth, or when no
-         such grasp has a depth reading, the ``"risk"`` rule decides.
+         is on top (docs/sim.md, "Results", for what it measured) — unless, the target
+         being the highest over itself, a detection with a grasp lies on it with more than
+         1 − floor probability (score × P(on), or P(on) without ``existence``): an object
+         leaning on a tall target lies lower than its top. Then it takes, of those, the
+         highest P(on) × (1 − risk), and not again in that episode while a detection of its
+         label lies where it was (box IoU ≥ :data:`TRIED_IOU`: the pick failed, or it read
+         nothing or the target again). Without depth, or when no such grasp has a depth
+         reading, the ``"risk"`` rule decides.
        - ``"risk"``: a safe non-target object (risk 1 − Π (1 − score_k · P(k on x)) at most
          1 − floor): of those, the likeliest clean removal, the highest score × (1 − risk),
          since a detection of nothing removes nothing and a failed grasp brings the
@@ -618,11 +640,13 @@ class CarefulPolicy(_Detecting):
         self.look_budget = int(look_budget)
         self.look_value = float(look_value)
         self._looked = 0
+        self._tried_on: list[relgraph.SceneObject] = []
 
     def reset(self, world: World, target: str) -> None:
         super().reset(world, target)
         self._looked = 0
         self._can_look = callable(getattr(world, "look", None))
+        self._tried_on = []
 
     def _plan(self, scene: relgraph.Scene, goal: relgraph.SceneObject) -> relgraph.Plan:
         return relgraph.plan(
@@ -715,13 +739,39 @@ class CarefulPolicy(_Detecting):
             view=view,
         )
 
+    def _likeliest_on(
+        self, scene: relgraph.Scene, goal: relgraph.SceneObject
+    ) -> relgraph.SceneObject | None:
+        """The detection with a grasp likeliest on ``goal`` and clean to remove (the highest
+        P(on goal) x (1 - risk)), when one is on it with more than 1 - floor probability
+        (score-weighed with ``existence``), else None."""
+        g = scene.ids.index(goal.id)
+        p_on = scene.to_matrix()[:, g, 0]
+        if self.existence:
+            p_on = p_on * np.array([o.score for o in scene.objects])
+        risk = _risks(scene, existence=self.existence)
+        likely = [
+            x
+            for x, o in enumerate(scene.objects)
+            if x != g
+            and o.grasps
+            and p_on[x] > 1.0 - self.floor
+            and not any(o.label == t.label and _box_iou(o, t) >= TRIED_IOU for t in self._tried_on)
+        ]
+        if not likely:
+            return None
+        best = scene.objects[max(likely, key=lambda x: (p_on[x] * (1.0 - risk[x]), -x))]
+        self._tried_on.append(best)
+        return best
+
     def _removal(
         self, scene: relgraph.Scene, goal: relgraph.SceneObject | None
     ) -> tuple[relgraph.SceneObject | None, str]:
         """The pick when no plan to ``goal`` (None: the target unseen) reaches the floor, and why.
 
         By height (``removal="height"`` and the look had depth): :func:`highest_over` the
-        goal. Otherwise (or when no detection has a reading at its grasp), by risk: among the
+        goal, or, where that is the goal itself, the detection likeliest on it if one is
+        likely enough (:meth:`_likeliest_on`). Otherwise (or when no detection has a reading at its grasp), by risk: among the
         other objects whose risk is at most 1 - floor, the likeliest clean removal:
         the highest score x (1 - risk), since a detection that is not there removes nothing and
         a failed grasp counts towards the episode's end; when none is that safe, the safest
@@ -733,6 +783,12 @@ class CarefulPolicy(_Detecting):
                 if goal is None:
                     return highest, "highest object"
                 if highest.id == goal.id:
+                    on_it = self._likeliest_on(scene, goal)
+                    if on_it is not None:
+                        return on_it, (
+                            f"{self.target} is the highest over itself, "
+                            f"but {on_it.label} likely on it"
+                        )
                     return highest, f"{self.target} is the highest over itself"
                 return highest, f"highest over the {self.target}"
         others = [x for x, o in enumerate(scene.objects) if goal is None or o.id != goal.id]

@@ -866,6 +866,39 @@ def test_highest_over_weighs_every_good_grasp_and_returns_the_one_to_pick_by():
     assert chosen.id == "box" and chosen.grasps == (grasp(12, 12, 0.4),)  # its best grasp
 
 
+def test_careful_by_height_takes_what_likely_lies_on_a_target_highest_over_itself(two_views):
+    """The tape is the highest over itself, but the box (with a grasp) lies on it with more
+    than 1 - floor probability, score-weighed: the box goes first (an object leaning on a
+    tall target lies lower than its top), once: seen again where it was, it is not taken so
+    again in that episode. Where nothing is that likely on it, each object under 0.1 (0.09
+    x 0.9; 0.5 x 0.15 for a box unlikely to be there), the tape (the tape may lie on the
+    others, so no removal lifts the plan to the floor)."""
+    heights = np.zeros((32, 32))
+    heights[0:3, 0:3] = 0.06  # the tape's top; the box's grasp (5, 5) is lower
+    world = HeightWorld([MISS], heights)
+    policy = CarefulPolicy(sensor="rgbd")
+    policy.reset(world, "tape")
+    two_views[1]["far"] = _grasped(FAR, GRASPED)
+    decision = policy.decide(world)
+    assert decision.obj.id == "box-far"
+    assert decision.note.endswith("tape is the highest over itself, but box likely on it")
+    # the box is still there (the pick failed, or it was a reading of nothing): not again
+    decision = policy.decide(world)
+    assert decision.obj.id == "tape-far" and decision.note.endswith("highest over itself")
+    policy.reset(world, "tape")  # a new episode forgets it
+    assert policy.decide(world).obj.id == "box-far"
+    for on, scores in (
+        ({(1, 0): 0.09, (0, 1): 0.4, (2, 0): 0.09, (0, 2): 0.4}, (0.9, 0.9, 0.9)),
+        ({(1, 0): 0.5, (0, 1): 0.4, (2, 0): 0.09, (0, 2): 0.4}, (0.9, 0.15, 0.9)),
+    ):
+        two_views[1]["far"] = _grasped(_unsure(on, scores, FAR_BOXES), GRASPED)
+        policy.reset(world, "tape")
+        decision = policy.decide(world)
+        assert decision.plan.success_probability < 0.9  # no plan reaches the floor
+        assert decision.obj.id == "tape-far"
+        assert decision.note.endswith("tape is the highest over itself")
+
+
 def test_careful_by_height_removes_the_highest_object_over_the_target(two_views):
     """No plan reaches the floor: with depth it removes the box lying high over the tape
     (by risk it removed the cup beside the pile); the tape itself once it is the highest;
