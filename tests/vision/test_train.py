@@ -522,7 +522,8 @@ def test_torchrun_two_processes_gloo(tmp_path: Path, config: TrainConfig) -> Non
     cfg = tmp_path / "cfg.json"
     cfg.write_text(config.model_copy(update={"eval_every": 0}).model_dump_json())
     out = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # TMPDIR: torchrun's agent leaves its torchelastic_* folder behind; here pytest removes it
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TMPDIR": str(tmp_path)}
     command = [
         sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
         "-m", "relgraph_vision", "train", "--config", str(cfg), "--out", str(out),
