@@ -204,14 +204,20 @@ def _first_with_label(scene: relgraph.Scene, label: str) -> relgraph.SceneObject
     return max(found, key=lambda o: o.score) if found else None
 
 
+def _on(scene: relgraph.Scene, existence: bool = False) -> np.ndarray:
+    """[k, x] = P(k on x) (the diagonal 0); with ``existence`` score_k P(k on x), each k
+    weighed by the probability that it is there."""
+    p_on = scene.to_matrix()[:, :, 0]
+    if existence:
+        p_on = p_on * np.array([o.score for o in scene.objects])[:, None]
+    return p_on
+
+
 def _risks(scene: relgraph.Scene, existence: bool = False) -> np.ndarray:
     """Each object's risk of something resting on it, every object present: 1 - prod_k(1 - P(k
     on x)), as ``relgraph.Step.risk``; with ``existence`` each k weighed by its score,
     1 - prod_k(1 - score_k P(k on x)), as ``relgraph.plan(..., existence="score")``."""
-    p_on = scene.to_matrix()[:, :, 0]  # [k, x] = P(k on x); the diagonal is 0
-    if existence:
-        p_on = p_on * np.array([o.score for o in scene.objects])[:, None]
-    return 1.0 - np.prod(1.0 - p_on, axis=0)
+    return 1.0 - np.prod(1.0 - _on(scene, existence), axis=0)
 
 
 def _safest(
@@ -244,18 +250,6 @@ def _overlaps(a: relgraph.SceneObject, b: relgraph.SceneObject) -> bool:
     return min(a.bbox[2], b.bbox[2]) > max(a.bbox[0], b.bbox[0]) and min(
         a.bbox[3], b.bbox[3]
     ) > max(a.bbox[1], b.bbox[1])
-
-
-def _box_iou(a: relgraph.SceneObject, b: relgraph.SceneObject) -> float:
-    """The IoU of the boxes of ``a`` and ``b`` (0 where either has none)."""
-    if a.bbox is None or b.bbox is None:
-        return 0.0
-    w = min(a.bbox[2], b.bbox[2]) - max(a.bbox[0], b.bbox[0])
-    h = min(a.bbox[3], b.bbox[3]) - max(a.bbox[1], b.bbox[1])
-    if w <= 0 or h <= 0:
-        return 0.0
-    area = [(o.bbox[2] - o.bbox[0]) * (o.bbox[3] - o.bbox[1]) for o in (a, b)]
-    return w * h / (area[0] + area[1] - w * h)
 
 
 def highest_over(
@@ -746,23 +740,28 @@ class CarefulPolicy(_Detecting):
         P(on goal) x (1 - risk)), when one is on it with more than 1 - floor probability
         (score-weighed with ``existence``), else None."""
         g = scene.ids.index(goal.id)
-        p_on = scene.to_matrix()[:, g, 0]
-        if self.existence:
-            p_on = p_on * np.array([o.score for o in scene.objects])
+        p_on = _on(scene, self.existence)[:, g]
         risk = _risks(scene, existence=self.existence)
         likely = [
             x
             for x, o in enumerate(scene.objects)
-            if x != g
-            and o.grasps
-            and p_on[x] > 1.0 - self.floor
-            and not any(o.label == t.label and _box_iou(o, t) >= TRIED_IOU for t in self._tried_on)
+            if x != g and o.grasps and p_on[x] > 1.0 - self.floor and not self._tried(o)
         ]
         if not likely:
             return None
         best = scene.objects[max(likely, key=lambda x: (p_on[x] * (1.0 - risk[x]), -x))]
         self._tried_on.append(best)
         return best
+
+    def _tried(self, obj: relgraph.SceneObject) -> bool:
+        """Whether ``_likeliest_on`` took a detection of ``obj``'s label where ``obj`` lies
+        (box IoU at least :data:`TRIED_IOU`) this episode."""
+        from relgraph_vision.metrics import box_iou  # torch is loaded: the policy detects
+
+        where = [t.bbox for t in self._tried_on if t.label == obj.label and t.bbox is not None]
+        return (
+            bool(where) and obj.bbox is not None and box_iou([obj.bbox], where).max() >= TRIED_IOU
+        )
 
     def _removal(
         self, scene: relgraph.Scene, goal: relgraph.SceneObject | None
@@ -771,11 +770,12 @@ class CarefulPolicy(_Detecting):
 
         By height (``removal="height"`` and the look had depth): :func:`highest_over` the
         goal, or, where that is the goal itself, the detection likeliest on it if one is
-        likely enough (:meth:`_likeliest_on`). Otherwise (or when no detection has a reading at its grasp), by risk: among the
-        other objects whose risk is at most 1 - floor, the likeliest clean removal:
-        the highest score x (1 - risk), since a detection that is not there removes nothing and
-        a failed grasp counts towards the episode's end; when none is that safe, the safest
-        (lowest risk), or the target itself when it is safer than that one."""
+        likely enough (:meth:`_likeliest_on`). Otherwise (or when no detection has a reading
+        at its grasp), by risk: among the other objects whose risk is at most 1 - floor, the
+        likeliest clean removal: the highest score x (1 - risk), since a detection that is not
+        there removes nothing and a failed grasp counts towards the episode's end; when none
+        is that safe, the safest (lowest risk), or the target itself when it is safer than
+        that one."""
         heights = _heights(self._observation) if self.removal == "height" else None
         if heights is not None:
             highest = highest_over(scene, heights, goal)
